@@ -1,0 +1,1 @@
+"""Depth sources behind one interface (see :mod:`drivers.base`)."""

@@ -1,0 +1,217 @@
+"""Recording folders: ``camera.json`` + ``depth/NNNNNN.png`` (+ ``groundtruth.jsonl``).
+
+The plain, tool-friendly format the simulator writes and the evaluation reads:
+16-bit PNGs (0 = no data) any image viewer opens, intrinsics in JSON, one
+ground-truth object per line. ``frames.jsonl`` (optional, written by
+:class:`FolderWriter`) keeps each frame's original timestamp; without it the
+timestamp follows from ``fps`` (30 when absent).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from appliance.geometry import Intrinsics, Mount
+from drivers.base import DepthSource, Frame, FrameError, SourceError, StopKind, check_depth_image
+
+CAMERA_KEYS = {"width": int, "height": int, "fx": float, "fy": float, "cx": float, "cy": float,
+               "depth_scale_m": float}
+OPTIONAL_KEYS = {"mount", "fps", "distortion_model", "coeffs", "source"}
+MOUNT_KEYS = {"height_mm", "pitch_deg", "roll_deg"}
+
+
+def _number(value: Any, kind: type, where: str) -> float | int:
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise SourceError(f"{where}: expected a number, got {value!r}")
+    if kind is int and float(value) != int(value):
+        raise SourceError(f"{where}: expected an integer, got {value!r}")
+    if not math.isfinite(float(value)):
+        raise SourceError(f"{where}: expected a finite number, got {value!r}")
+    return kind(value)
+
+
+def read_camera_json(path: Path) -> tuple[Intrinsics, float, Mount | None, float | None]:
+    """Parse and validate ``camera.json``; SourceError names the file and key."""
+    try:
+        data = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise SourceError(f"{path}: missing (a recording folder needs camera.json)") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise SourceError(f"{path}: not valid JSON ({exc})") from None
+    if not isinstance(data, dict):
+        raise SourceError(f"{path}: expected a JSON object")
+    unknown = set(data) - set(CAMERA_KEYS) - OPTIONAL_KEYS
+    if unknown:
+        raise SourceError(f"{path}: unknown key(s) {', '.join(sorted(unknown))}")
+    vals: dict[str, Any] = {}
+    for key, kind in CAMERA_KEYS.items():
+        if key not in data:
+            raise SourceError(f"{path}: missing key '{key}'")
+        vals[key] = _number(data[key], kind, f"{path}: '{key}'")
+    if vals["depth_scale_m"] <= 0:
+        raise SourceError(f"{path}: 'depth_scale_m' must be > 0")
+    try:
+        intr = Intrinsics(vals["width"], vals["height"], vals["fx"], vals["fy"], vals["cx"], vals["cy"],
+                          str(data.get("distortion_model", "none")),
+                          tuple(float(c) for c in data.get("coeffs", (0.0,) * 5)))
+    except (ValueError, TypeError) as exc:
+        raise SourceError(f"{path}: {exc}") from None
+    mount = None
+    if "mount" in data:
+        m = data["mount"]
+        if not isinstance(m, dict) or set(m) - MOUNT_KEYS:
+            raise SourceError(f"{path}: 'mount' must be an object with {sorted(MOUNT_KEYS)}")
+        mount = Mount(**{k: float(_number(v, float, f"{path}: 'mount.{k}'")) for k, v in m.items()})
+    fps = None
+    if "fps" in data:
+        fps = float(_number(data["fps"], float, f"{path}: 'fps'"))
+        if fps <= 0:
+            raise SourceError(f"{path}: 'fps' must be > 0")
+    return intr, vals["depth_scale_m"], mount, fps
+
+
+def _read_jsonl(path: Path) -> dict[int, dict[str, Any]]:
+    out: dict[int, dict[str, Any]] = {}
+    if not path.exists():
+        return out
+    for lineno, line in enumerate(path.read_text().splitlines(), start=1):
+        if not line.strip():
+            continue
+        try:
+            obj = json.loads(line)
+            out[int(obj["frame"])] = obj
+        except (json.JSONDecodeError, KeyError, TypeError, ValueError) as exc:
+            raise SourceError(f"{path}:{lineno}: bad line ({exc})") from None
+    return out
+
+
+class FolderSource(DepthSource):
+    """Plays a recording folder frame by frame, as fast as it is read."""
+
+    def __init__(self, path: str | Path, loop: bool = False) -> None:
+        super().__init__()
+        self.path = Path(path)
+        self.name = f"folder {self.path}"
+        self.loop = loop
+        self._files: list[Path] = []
+        self._index = 0
+        self._intr: Intrinsics | None = None
+        self._mount: Mount | None = None
+
+    def open(self) -> None:
+        if not self.path.is_dir():
+            raise SourceError(f"{self.path}: not a recording folder (no such directory)")
+        self._intr, self.depth_scale_m, self._mount, fps = read_camera_json(self.path / "camera.json")
+        self.fps = fps or 30.0
+        depth_dir = self.path / "depth"
+        if not depth_dir.is_dir():
+            raise SourceError(f"{depth_dir}: missing (a recording folder needs depth/NNNNNN.png)")
+        self._files = sorted(depth_dir.glob("*.png"))
+        if not self._files:
+            raise SourceError(f"{depth_dir}: no PNG frames")
+        self.ground_truth = _read_jsonl(self.path / "groundtruth.jsonl")
+        self._stamps = _read_jsonl(self.path / "frames.jsonl")
+        self._index = 0
+
+    @property
+    def intrinsics(self) -> Intrinsics:
+        if self._intr is None:
+            raise SourceError(f"{self.path}: not opened")
+        return self._intr
+
+    @property
+    def mount(self) -> Mount | None:
+        return self._mount
+
+    def __len__(self) -> int:
+        return len(self._files)
+
+    def read(self) -> Frame | FrameError | None:
+        if self.stop_reason is not None:
+            return None
+        if self._index >= len(self._files):
+            if not self.loop or not self._files:
+                self._stop(StopKind.END_OF_STREAM, f"{self.path}: end of recording ({len(self._files)} frames)")
+                return None
+            self._index = 0
+        file = self._files[self._index]
+        self._index += 1
+        try:
+            number = int(file.stem)
+        except ValueError:
+            return FrameError(self._index - 1, f"{file}: name is not a frame number (NNNNNN.png)")
+        return self.load(file, number)
+
+    def load(self, file: Path, number: int) -> Frame | FrameError:
+        """Decode one PNG; a FrameError names the file and what is wrong with it."""
+        intr = self.intrinsics
+        raw = file.read_bytes() if file.exists() else b""
+        depth = cv2.imdecode(np.frombuffer(raw, np.uint8), cv2.IMREAD_UNCHANGED) if raw else None
+        if depth is None:
+            return FrameError(number, f"{file}: not a readable PNG (missing, truncated or corrupt)")
+        problem = check_depth_image(depth, intr, str(file))
+        if problem:
+            return FrameError(number, problem)
+        stamp = self._stamps.get(number, {}).get("timestamp_ms")
+        gt = self.ground_truth.get(number)
+        if stamp is None and gt is not None:
+            stamp = gt.get("timestamp_ms")
+        if stamp is None:
+            stamp = number * 1000.0 / self.fps
+        return Frame(depth=depth, depth_scale_m=self.depth_scale_m, intrinsics=intr,
+                     timestamp_ms=float(stamp), frame_number=number, mount=self._mount, ground_truth=gt)
+
+    def close(self) -> None:
+        super().close()
+
+
+class FolderWriter:
+    """Writes frames into a recording folder (the simulator and ``record`` use it)."""
+
+    def __init__(self, path: str | Path, intrinsics: Intrinsics, depth_scale_m: float,
+                 mount: Mount | None = None, fps: float | None = None) -> None:
+        self.path = Path(path)
+        (self.path / "depth").mkdir(parents=True, exist_ok=True)
+        meta: dict[str, Any] = {k: getattr(intrinsics, k) for k in ("width", "height", "fx", "fy", "cx", "cy")}
+        meta["depth_scale_m"] = depth_scale_m
+        if mount is not None:
+            meta["mount"] = mount.to_dict()
+        if fps is not None:
+            meta["fps"] = fps
+        (self.path / "camera.json").write_text(json.dumps(meta, indent=1) + "\n")
+        self.intrinsics = intrinsics
+        self._gt = (self.path / "groundtruth.jsonl").open("w")
+        self._stamps = (self.path / "frames.jsonl").open("w")
+        self.count = 0
+
+    def write(self, frame: Frame) -> None:
+        problem = check_depth_image(frame.depth, self.intrinsics, f"frame {frame.frame_number}")
+        if problem:
+            raise ValueError(problem)
+        file = self.path / "depth" / f"{frame.frame_number:06d}.png"
+        if not cv2.imwrite(str(file), frame.depth):
+            raise OSError(f"{file}: could not write PNG")
+        self._stamps.write(json.dumps({"frame": frame.frame_number, "timestamp_ms": frame.timestamp_ms}) + "\n")
+        if frame.ground_truth is not None:
+            self._gt.write(json.dumps({"frame": frame.frame_number, **frame.ground_truth}) + "\n")
+        self.count += 1
+
+    def close(self) -> None:
+        for f in (self._gt, self._stamps):
+            if not f.closed:
+                f.close()
+        gt = self.path / "groundtruth.jsonl"
+        if gt.exists() and gt.stat().st_size == 0:
+            gt.unlink()
+
+    def __enter__(self) -> FolderWriter:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
