@@ -1,0 +1,139 @@
+"""Typed settings of every part of the appliance, with defaults and limits.
+
+These dataclasses are the single description of what can be configured.
+:mod:`appliance.config` reads TOML into them, checking each key against the
+field's type and ``limits`` metadata, so an unknown key or an out-of-range
+value names itself. Parts of the program take the section they need
+(the estimator takes :class:`EstimatorSettings`), never the raw TOML.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+
+def setting(default: Any, lo: float | None = None, hi: float | None = None,
+            choices: tuple[str, ...] | None = None, doc: str = "") -> Any:
+    """A dataclass field with its allowed range or choices as metadata."""
+    meta = {"lo": lo, "hi": hi, "choices": choices, "doc": doc}
+    if isinstance(default, list | dict):
+        return field(default_factory=lambda: type(default)(default), metadata=meta)
+    return field(default=default, metadata=meta)
+
+
+SOURCE_KINDS = ("simulator", "folder", "realsense-file", "d415")
+SCENARIOS = ("floor", "loaded", "rack", "pair", "long", "empty", "approach", "still")
+RS_FILTERS = ("decimation", "spatial", "temporal", "hole_filling", "threshold")
+TARGET_RULES = ("forward", "nearest", "leftmost", "rightmost", "expected", "index")
+
+
+@dataclass
+class SourceSettings:
+    kind: str = setting("simulator", choices=SOURCE_KINDS, doc="where frames come from")
+    path: str = setting("", doc="recording folder, .bag or .db3 (folder / realsense-file)")
+    scenario: str = setting("floor", choices=SCENARIOS, doc="simulator scenario")
+    seed: int = setting(0, 0, 2**31 - 1, doc="simulator seed")
+    width: int = setting(848, 64, 1920, doc="depth stream width (px)")
+    height: int = setting(480, 48, 1080, doc="depth stream height (px)")
+    fps: float = setting(30.0, 1.0, 90.0, doc="frames per second")
+    loop: bool = setting(False, doc="restart recordings at their end")
+    realtime: bool = setting(True, doc="pace simulator/recordings at fps")
+    serial: str = setting("", doc="D415 serial number; empty = the first found")
+    filters: list = setting([], doc=f"RealSense post-filters, of {RS_FILTERS}")
+    frame_timeout_ms: float = setting(1000.0, 50.0, 60000.0, doc="no frame this long = camera fault")
+
+
+@dataclass
+class MountSettings:
+    """Camera mount. height/pitch/roll level the image; x/y/z/yaw place the
+    camera in the vehicle frame (x forward, y left, z up, origin at the fork
+    centre on the floor)."""
+
+    height_mm: float = setting(600.0, 0.0, 5000.0)
+    pitch_deg: float = setting(0.0, -45.0, 45.0, doc="negative = looking down")
+    roll_deg: float = setting(0.0, -20.0, 20.0)
+    x_mm: float = setting(0.0, -5000.0, 5000.0, doc="camera ahead of the fork centre")
+    y_mm: float = setting(0.0, -2000.0, 2000.0, doc="camera left of the fork centre")
+    yaw_deg: float = setting(0.0, -45.0, 45.0, doc="camera yaw in the vehicle frame, positive = left")
+    from_recording: bool = setting(True, doc="use a recording's own mount when it has one")
+
+
+@dataclass
+class PalletSettings:
+    type: str = setting("epal", doc="built-in type (epal, epal-long) or the name of a [pallet.custom] entry")
+    custom: dict = setting({}, doc="custom types by name: face geometry tables")
+
+
+@dataclass
+class EstimatorSettings:
+    """Thesis Table A.1 and the gates of the quality check."""
+
+    min_range_mm: float = setting(500.0, 100.0, 10000.0)
+    max_range_mm: float = setting(4000.0, 200.0, 10000.0)
+    slice_depth_mm: float = setting(400.0, 50.0, 2000.0)
+    slice_step_mm: float = setting(100.0, 10.0, 1000.0)
+    crop_margin_side_px: int = setting(80, 0, 400, doc="at 848 px width; scaled with resolution")
+    crop_margin_vertical_px: int = setting(50, 0, 400, doc="at 848 px width; scaled with resolution")
+    pocket_tolerance_mm: float = setting(50.0, 1.0, 200.0, doc="pocket width/height acceptance")
+    pocket_y_diff_max_mm: float = setting(10.0, 1.0, 100.0)
+    floor_closing_px: int = setting(5, 1, 50)
+    max_yaw_deg: float = setting(15.0, 1.0, 45.0)
+    quality_threshold: float = setting(0.5, 0.0, 100.0, doc="accept when Q = 10 r / rmse > this")
+    icp_voxel_schedule_mm: list = setting([40.0, 20.0, 10.0], doc="coarse-to-fine kiss-icp voxel sizes")
+    icp_max_iterations: int = setting(30, 1, 500)
+    inlier_distance_mm: float = setting(15.0, 1.0, 200.0, doc="correspondence distance for r and rmse")
+    max_candidates: int = setting(10, 1, 10)
+
+
+@dataclass
+class TargetSettings:
+    rule: str = setting("forward", choices=TARGET_RULES)
+    expected_lateral_mm: float = setting(0.0, -5000.0, 5000.0)
+    expected_distance_mm: float = setting(2000.0, 0.0, 10000.0)
+    tolerance_mm: float = setting(300.0, 1.0, 5000.0)
+    index: int = setting(0, 0, 9)
+
+
+@dataclass
+class TrackingSettings:
+    confirm_after: int = setting(3, 1, 100, doc="consistent accepted measurements to confirm a track")
+    drop_after_ms: float = setting(500.0, 10.0, 60000.0)
+    gate_sigma: float = setting(4.0, 1.0, 20.0, doc="Mahalanobis gate")
+
+
+@dataclass
+class ModbusSettings:
+    enabled: bool = setting(False)
+    host: str = setting("127.0.0.1")
+    port: int = setting(5020, 1, 65535)
+    unit_id: int = setting(1, 0, 247)
+
+
+@dataclass
+class CanSettings:
+    enabled: bool = setting(False)
+    interface: str = setting("virtual", doc="python-can interface: socketcan, virtual, ...")
+    channel: str = setting("palletd")
+    bitrate: int = setting(500000, 10000, 1000000)
+    period_ms: float = setting(20.0, 1.0, 1000.0)
+    base_id: int = setting(0x300, 0, 0x7FF)
+
+
+@dataclass
+class ServiceSettings:
+    status_interval_s: float = setting(1.0, 0.0, 3600.0, doc="status line period; 0 = none")
+    log_level: str = setting("info", choices=("debug", "info", "warning", "error"))
+
+
+@dataclass
+class Settings:
+    source: SourceSettings = field(default_factory=SourceSettings)
+    mount: MountSettings = field(default_factory=MountSettings)
+    pallet: PalletSettings = field(default_factory=PalletSettings)
+    estimator: EstimatorSettings = field(default_factory=EstimatorSettings)
+    target: TargetSettings = field(default_factory=TargetSettings)
+    tracking: TrackingSettings = field(default_factory=TrackingSettings)
+    modbus: ModbusSettings = field(default_factory=ModbusSettings)
+    can: CanSettings = field(default_factory=CanSettings)
+    service: ServiceSettings = field(default_factory=ServiceSettings)
