@@ -98,12 +98,20 @@ def epal() -> PalletType:
 
 
 def epal_long() -> PalletType:
-    """EPAL/EUR seen from its 1200 mm side: pockets 382.5 × 78 above the bottom board."""
+    """EPAL/EUR seen from its 1200 mm side: pockets 382.5 × 100 above the bottom board.
+
+    Between the blocks nothing closes the opening at 100–122 mm (the cross
+    boards run across the 800 mm width and show only above the blocks), so the
+    opening is the 22 mm bottom board's top to the deck's underside: 100 mm,
+    the EPAL entry height on all four sides, and its middle is 72 mm above
+    the underside. (An earlier spec said 78 mm / 61 mm, counting the block
+    height only; the boxes below are the geometry, see docs/frames.md.)
+    """
     return PalletType(
         name="epal-long", face_width_mm=1200.0, height_mm=144.0, length_mm=800.0,
-        pocket_width_mm=382.5, pocket_height_mm=78.0, pocket_bottom_mm=22.0,
-        pocket_centres_x_mm=(-263.75, 263.75), reference_height_mm=61.0,
-        boxes=_view_boxes(_epal_body_boxes(), "long", 61.0),
+        pocket_width_mm=382.5, pocket_height_mm=100.0, pocket_bottom_mm=22.0,
+        pocket_centres_x_mm=(-263.75, 263.75), reference_height_mm=72.0,
+        boxes=_view_boxes(_epal_body_boxes(), "long", 72.0),
     )
 
 

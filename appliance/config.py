@@ -1,0 +1,588 @@
+"""Read a TOML configuration file into :class:`appliance.settings.Settings`.
+
+The dataclasses in :mod:`appliance.settings` are the only description of what
+can be configured; this module walks their fields to check a file, so a new
+setting needs no code here. Every problem stops start-up with one line that
+names the file, the line and the dotted key, and all problems of a file are
+reported together, so an operator at the vehicle fixes them in one pass
+instead of one restart per typo. ``palletd check-config`` prints exactly the
+lines start-up would.
+
+tomllib gives no line numbers for keys, hence :func:`key_lines`, a small
+scanner that maps each dotted key to the line that sets it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import itertools
+import json
+import math
+import re
+import tomllib
+import typing
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from appliance import pallet_types
+from appliance.pallet_types import PalletType
+from appliance.settings import RS_FILTERS, PalletSettings, Settings
+
+Key = tuple[str, ...]
+
+__all__ = [
+    "ConfigError",
+    "Problem",
+    "default_settings",
+    "dump_toml",
+    "key_lines",
+    "load_config",
+    "parse_config",
+    "resolve_pallet_type",
+    "settings_to_dict",
+]
+
+
+# --------------------------------------------------------------------------- errors
+
+
+@dataclass(frozen=True)
+class Problem:
+    """One thing wrong with a config file; ``str()`` is the line shown to the user."""
+
+    filename: str
+    line: int | None
+    message: str
+
+    def __str__(self) -> str:
+        where = f"{self.filename}:{self.line}" if self.line else self.filename
+        return f"{where}: {self.message}"
+
+
+class ConfigError(Exception):
+    """The config file cannot be used. ``str()`` is one line per problem, in file order."""
+
+    def __init__(self, problems: Sequence[Problem]) -> None:
+        self.problems = sorted(problems, key=lambda p: p.line or 0)
+        super().__init__("\n".join(str(p) for p in self.problems))
+
+
+# --------------------------------------------------------------------------- public API
+
+
+def default_settings() -> Settings:
+    """The settings an empty config file gives."""
+    return Settings()
+
+
+def load_config(path: str | Path) -> Settings:
+    """Read and check a config file; raises :class:`ConfigError` naming the file."""
+    filename = str(path)
+    try:
+        text = Path(path).read_bytes().decode("utf-8")
+    except FileNotFoundError:
+        raise ConfigError([Problem(filename, None, "config file not found")]) from None
+    except UnicodeDecodeError as exc:
+        raise ConfigError([Problem(filename, None, f"config file is not UTF-8 text: {exc}")]) from None
+    except OSError as exc:
+        raise ConfigError([Problem(filename, None, f"cannot read config file: {exc.strerror or exc}")]) from None
+    return parse_config(text, filename)
+
+
+def parse_config(text: str, filename: str) -> Settings:
+    """Parse and check TOML text; ``filename`` is only used in messages."""
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError([_syntax_problem(exc, text, filename)]) from None
+    checker = _Checker(filename, key_lines(text))
+    settings = checker.check(data)
+    if checker.problems:
+        raise ConfigError(checker.problems)
+    return settings
+
+
+def resolve_pallet_type(pallet: PalletSettings) -> PalletType:
+    """The :class:`PalletType` that ``[pallet]`` selects: a built-in or a ``[pallet.custom.NAME]`` table.
+
+    Custom tables are kept as plain tables in the settings (so they print back
+    as TOML); this is where the rest of the program turns them into geometry.
+    """
+    if pallet.type in pallet.custom:
+        return pallet_types.custom(pallet.type, **pallet.custom[pallet.type])
+    return pallet_types.builtin(pallet.type)
+
+
+def settings_to_dict(settings: Settings) -> dict[str, Any]:
+    """Settings as nested plain dicts, section by section, as a TOML file would hold them."""
+    return dataclasses.asdict(settings)
+
+
+def dump_toml(settings: Settings, docs: bool = True) -> str:
+    """The effective settings as TOML that :func:`parse_config` reads back to the same settings.
+
+    A tiny emitter for the simple types the settings hold (tomli-w is not a
+    dependency). With ``docs`` each key carries its field's doc as a comment.
+    """
+    out: list[str] = []
+    for section in dataclasses.fields(settings):
+        obj = getattr(settings, section.name)
+        tables: list[tuple[Key, dict[str, Any]]] = []
+        out.append(f"[{_toml_key(section.name)}]")
+        for f in dataclasses.fields(obj):
+            value = getattr(obj, f.name)
+            if isinstance(value, dict):
+                tables.extend(((section.name, f.name, name), sub) for name, sub in value.items())
+                continue
+            line = f"{_toml_key(f.name)} = {_toml_value(value)}"
+            doc = f.metadata.get("doc", "") if docs else ""
+            out.append(f"{line}  # {doc}" if doc else line)
+        for key, table in tables:
+            out.append("")
+            out.append("[" + ".".join(_toml_key(k) for k in key) + "]")
+            out.extend(f"{_toml_key(k)} = {_toml_value(v)}" for k, v in table.items())
+        out.append("")
+    return "\n".join(out)
+
+
+# --------------------------------------------------------------------------- key -> line index
+
+_BARE_KEY = r"[A-Za-z0-9_-]+"
+_BASIC_STR = r'"(?:[^"\\\n]|\\.)*"'
+_LITERAL_STR = r"'[^'\n]*'"
+_SIMPLE_KEY = rf"(?:{_BARE_KEY}|{_BASIC_STR}|{_LITERAL_STR})"
+_DOTTED_KEY = rf"{_SIMPLE_KEY}(?:\s*\.\s*{_SIMPLE_KEY})*"
+_KEY_VALUE_RE = re.compile(rf"\s*({_DOTTED_KEY})\s*=(.*)")
+_HEADER_RE = re.compile(rf"\s*(\[\[?)\s*({_DOTTED_KEY})\s*\]\]?\s*(?:#.*)?$")
+_STRINGS_RE = re.compile(rf"{_BASIC_STR}|{_LITERAL_STR}")
+
+
+def key_lines(text: str) -> dict[Key, int]:
+    """Map each dotted key set in ``text`` to its 1-based line.
+
+    Table headers map to their line; ``a.b = 1`` maps ``prefix + (a, b)``.
+    Keys inside inline tables and multi-line arrays are not indexed: a lookup
+    falls back to the nearest indexed parent (see :meth:`_Checker.line_of`),
+    which is the line of the ``key = {...}`` or ``key = [`` that holds them.
+    Only meant for text tomllib has accepted, so it need not reject anything.
+    """
+    index: dict[Key, int] = {}
+    prefix: Key = ()
+    depth = 0                       # open brackets of a multi-line array / inline table
+    closing: str | None = None      # delimiter of an open multi-line string
+    for number, line in enumerate(text.splitlines(), start=1):
+        if closing is not None:
+            if closing in line:
+                closing = None
+                depth += _bracket_depth(line.split(closing, 1)[1])
+            continue
+        if depth > 0:
+            depth += _bracket_depth(line)
+            continue
+        header = _HEADER_RE.match(line)
+        if header:
+            prefix = _decode_key(header.group(2))
+            index.setdefault(prefix, number)
+            continue
+        pair = _KEY_VALUE_RE.match(line)
+        if not pair:
+            continue
+        key = prefix + _decode_key(pair.group(1))
+        for i in range(len(prefix) + 1, len(key) + 1):
+            index.setdefault(key[:i], number)
+        value = pair.group(2)
+        for delim in ('"""', "'''"):
+            if value.count(delim) % 2 == 1:
+                closing = delim
+                break
+        else:
+            depth = _bracket_depth(value)
+    return index
+
+
+def _decode_key(text: str) -> Key:
+    """Dotted key text to its parts, letting tomllib undo quoting and escapes."""
+    node: Any = tomllib.loads(f"{text} = 0")
+    parts: list[str] = []
+    while isinstance(node, dict):
+        (name, node), = node.items()
+        parts.append(name)
+    return tuple(parts)
+
+
+def _bracket_depth(text: str) -> int:
+    """Net count of opening brackets in a line, ignoring strings and comments."""
+    code = _STRINGS_RE.sub('""', text).split("#", 1)[0]
+    return code.count("[") + code.count("{") - code.count("]") - code.count("}")
+
+
+def _syntax_problem(exc: tomllib.TOMLDecodeError, text: str, filename: str) -> Problem:
+    """tomllib's own message, which names line and column, placed at that line."""
+    message = str(exc)
+    found = re.search(r"at line (\d+)", message)
+    if found:
+        line: int | None = int(found.group(1))
+    elif "end of document" in message:
+        line = max(1, len(text.splitlines()))
+    else:
+        line = None
+    return Problem(filename, line, f"TOML syntax error: {message}")
+
+
+# --------------------------------------------------------------------------- value formatting
+
+
+def _toml_key(name: str) -> str:
+    return name if re.fullmatch(_BARE_KEY, name) else json.dumps(name, ensure_ascii=False)
+
+
+def _toml_value(value: Any) -> str:
+    """One value as TOML; floats keep a decimal point so they read back as floats."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, float):
+        if math.isnan(value):
+            return "nan"
+        if math.isinf(value):
+            return "inf" if value > 0 else "-inf"
+        return repr(value)
+    if isinstance(value, str):
+        return json.dumps(value, ensure_ascii=False)
+    if isinstance(value, list | tuple):
+        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+    if isinstance(value, dict):
+        return "{ " + ", ".join(f"{_toml_key(k)} = {_toml_value(v)}" for k, v in value.items()) + " }"
+    raise TypeError(f"cannot write {type(value).__name__} as TOML")
+
+
+def _show(value: Any) -> str:
+    """A value as the user wrote it, for messages: numbers without a trailing .0."""
+    if isinstance(value, float) and value.is_integer() and abs(value) < 1e15:
+        return str(int(value))
+    if isinstance(value, list):
+        return "[" + ", ".join(_show(v) for v in value) + "]"
+    if isinstance(value, dict):
+        return "{...}"
+    return _toml_value(value) if isinstance(value, bool | int | float | str) else str(value)
+
+
+def _describe(value: Any) -> str:
+    """What a wrong value is, for 'expected X, got Y'."""
+    kinds = [(bool, "boolean"), (int, "integer"), (float, "number"), (str, "string"), (list, "array")]
+    for kind, name in kinds:
+        if isinstance(value, kind):
+            return f"{name} {_show(value)}"
+    if isinstance(value, dict):
+        return "a table"
+    return f"{type(value).__name__} {value}"
+
+
+_EXPECTED = {bool: "true or false", int: "an integer", float: "a number", str: "a string",
+             list: "an array", dict: "a table"}
+
+
+def _suggest(word: str, options: Sequence[str]) -> str:
+    """' (did you mean 'x'?)' for the closest option, or nothing."""
+    close = difflib.get_close_matches(word, list(options), n=1)
+    return f" (did you mean {close[0]!r}?)" if close else ""
+
+
+def _dotted(key: Key) -> str:
+    return ".".join(key)
+
+
+# --------------------------------------------------------------------------- checking
+
+
+class _InvalidError(Exception):
+    """A single value failed its check; the checker records it and carries on."""
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool)
+
+
+def _convert(value: Any, kind: type) -> Any:
+    """``value`` as ``kind`` (int is accepted for float, bool is never a number)."""
+    if kind is float and _is_number(value):
+        if not math.isfinite(value):
+            raise _InvalidError(f"= {_show(value)}: must be a finite number")
+        return float(value)
+    if kind is int and isinstance(value, int) and not isinstance(value, bool):
+        return value
+    if kind in (bool, str, list, dict) and isinstance(value, kind):
+        return value
+    raise _InvalidError(f": expected {_EXPECTED.get(kind, kind.__name__)}, got {_describe(value)}")
+
+
+def _check_limits(value: Any, meta: typing.Mapping[str, Any]) -> None:
+    """Range and choices from the field's ``setting()`` metadata."""
+    lo, hi, choices = meta.get("lo"), meta.get("hi"), meta.get("choices")
+    if _is_number(value):
+        if lo is not None and value < lo:
+            raise _InvalidError(f"= {_show(value)}: must be >= {_show(float(lo))}")
+        if hi is not None and value > hi:
+            raise _InvalidError(f"= {_show(value)}: must be <= {_show(float(hi))}")
+    if choices and value not in choices:
+        raise _InvalidError(f"= {_show(value)}: must be one of {', '.join(map(repr, choices))}"
+                       + _suggest(str(value), choices))
+
+
+def _check_filters(values: list) -> list:
+    """RealSense post-filters: known names, each once, applied in the order given."""
+    for i, name in enumerate(values):
+        if not isinstance(name, str):
+            raise _InvalidError(f"[{i}]: expected a string, got {_describe(name)}")
+        if name not in RS_FILTERS:
+            raise _InvalidError(f"[{i}] = {_show(name)}: must be one of {', '.join(map(repr, RS_FILTERS))}"
+                           + _suggest(name, RS_FILTERS))
+        if name in values[:i]:
+            raise _InvalidError(f"[{i}] = {_show(name)}: listed twice")
+    return list(values)
+
+
+def _check_voxel_schedule(values: list) -> list:
+    """kiss-icp runs coarse to fine, so voxel sizes must be positive and strictly decreasing."""
+    if not values:
+        raise _InvalidError(" = []: needs at least one voxel size")
+    for i, size in enumerate(values):
+        if not _is_number(size):
+            raise _InvalidError(f"[{i}]: expected a number, got {_describe(size)}")
+        if not math.isfinite(size) or size <= 0:
+            raise _InvalidError(f"[{i}] = {_show(size)}: must be a positive number")
+    if any(b >= a for a, b in itertools.pairwise(values)):
+        raise _InvalidError(f" = {_show(values)}: must be strictly decreasing (coarse to fine)")
+    return [float(v) for v in values]
+
+
+# Element checks of list fields; a list field not named here takes any array.
+_LIST_CHECKS: dict[Key, Callable[[list], list]] = {
+    ("source", "filters"): _check_filters,
+    ("estimator", "icp_voxel_schedule_mm"): _check_voxel_schedule,
+}
+
+# Keys of a [pallet.custom.NAME] table: (type, required); the names are custom()'s arguments.
+_CUSTOM_KEYS: dict[str, tuple[str, bool]] = {
+    "face_width_mm": ("number", True),
+    "height_mm": ("number", True),
+    "length_mm": ("number", True),
+    "block_x_mm": ("blocks", True),
+    "pocket_height_mm": ("number", True),
+    "pocket_bottom_mm": ("number", False),
+}
+
+
+class _Checker:
+    """Walks the parsed TOML against the settings dataclasses, collecting every problem."""
+
+    def __init__(self, filename: str, lines: dict[Key, int]) -> None:
+        self.filename = filename
+        self.lines = lines
+        self.problems: list[Problem] = []
+        self.bad: set[Key] = set()           # keys that failed, so cross-field checks skip them
+        self.custom_names: set[str] = set()  # every [pallet.custom.NAME] written, valid or not
+
+    # ---- reporting
+
+    def line_of(self, *keys: Key) -> int | None:
+        """Line of the first key (or its nearest indexed parent) found in the file."""
+        for key in keys:
+            for i in range(len(key), 0, -1):
+                if key[:i] in self.lines:
+                    return self.lines[key[:i]]
+        return None
+
+    def error(self, key: Key, message: str, *line_keys: Key) -> None:
+        self.bad.add(key)
+        self.problems.append(Problem(self.filename, self.line_of(key, *line_keys), message))
+
+    def unknown(self, key: Key, options: Sequence[str], what: str = "key") -> None:
+        self.error(key, f"unknown {what} {_dotted(key)!r}" + _suggest(key[-1], options))
+
+    # ---- walking
+
+    def check(self, data: dict[str, Any]) -> Settings:
+        settings = Settings()
+        sections = {f.name: f for f in dataclasses.fields(Settings)}
+        for name, table in data.items():
+            if name not in sections:
+                self.unknown((name,), list(sections), "section" if isinstance(table, dict) else "key")
+            elif not isinstance(table, dict):
+                self.error((name,), f"{name}: expected a table [{name}], got {_describe(table)}")
+            else:
+                self.check_section(getattr(settings, name), (name,), table)
+        self.cross_checks(settings)
+        return settings
+
+    def check_section(self, obj: Any, prefix: Key, table: dict[str, Any]) -> None:
+        """Set each valid key of one section on its dataclass; record the rest."""
+        fields = {f.name: f for f in dataclasses.fields(obj)}
+        types = typing.get_type_hints(type(obj))
+        for name, value in table.items():
+            key = (*prefix, name)
+            if name not in fields:
+                self.unknown(key, list(fields))
+                continue
+            try:
+                if key == ("pallet", "custom"):
+                    value = self.check_custom_types(key, value)
+                else:
+                    value = self.check_value(key, value, types[name], fields[name].metadata)
+            except _InvalidError as exc:
+                self.error(key, f"{_dotted(key)}{exc}")
+                continue
+            setattr(obj, name, value)
+
+    def check_value(self, key: Key, value: Any, kind: type, meta: typing.Mapping[str, Any]) -> Any:
+        value = _convert(value, typing.get_origin(kind) or kind)
+        if isinstance(value, list) and key in _LIST_CHECKS:
+            value = _LIST_CHECKS[key](value)
+        _check_limits(value, meta)
+        return value
+
+    # ---- custom pallet types
+
+    def check_custom_types(self, key: Key, value: Any) -> dict[str, dict[str, Any]]:
+        """``[pallet.custom.NAME]`` tables, each proven by building it with :func:`pallet_types.custom`."""
+        value = _convert(value, dict)
+        good: dict[str, dict[str, Any]] = {}
+        self.custom_names.update(value)
+        for name, table in value.items():
+            sub = (*key, name)
+            if name in pallet_types.BUILTIN:
+                self.error(sub, f"{_dotted(sub)}: a custom type may not reuse the built-in name {name!r}")
+            elif not isinstance(table, dict):
+                self.error(sub, f"{_dotted(sub)}: expected a table [{_dotted(sub)}], got {_describe(table)}")
+            else:
+                geometry = self.check_custom_table(sub, table)
+                if geometry is not None:
+                    good[name] = geometry
+        return good
+
+    def check_custom_table(self, key: Key, table: dict[str, Any]) -> dict[str, Any] | None:
+        args: dict[str, Any] = {}
+        for name, value in table.items():
+            sub = (*key, name)
+            if name not in _CUSTOM_KEYS:
+                self.unknown(sub, list(_CUSTOM_KEYS))
+                continue
+            try:
+                args[name] = _custom_blocks(value) if _CUSTOM_KEYS[name][0] == "blocks" else _custom_length(value)
+            except _InvalidError as exc:
+                self.error(sub, f"{_dotted(sub)}{exc}")
+        missing = [n for n, (_, required) in _CUSTOM_KEYS.items() if required and n not in table]
+        if missing:
+            self.error(key, f"{_dotted(key)}: missing {', '.join(missing)}")
+        if missing or len(args) != len(table):
+            return None
+        try:
+            pallet_types.custom(key[-1], **args)
+        except ValueError as exc:
+            sub = (*key, _custom_culprit(str(exc)))
+            self.error(sub, f"{_dotted(sub)}: {exc}")
+            return None
+        return args
+
+    # ---- cross-field checks
+
+    def cross_checks(self, s: Settings) -> None:
+        """Checks between keys; each runs only when the keys it reads were valid on their own."""
+        checks = [self.check_ranges, self.check_slices, self.check_source_path, self.check_pallet_type,
+                  self.check_target_index]
+        for check in checks:
+            check(s)
+
+    def any_bad(self, *keys: Key) -> bool:
+        return any(k in self.bad or k[:1] in self.bad for k in keys)
+
+    def check_ranges(self, s: Settings) -> None:
+        lo, hi = ("estimator", "min_range_mm"), ("estimator", "max_range_mm")
+        e = s.estimator
+        if not self.any_bad(lo, hi) and e.min_range_mm >= e.max_range_mm:
+            self.error(lo, f"estimator.min_range_mm = {_show(e.min_range_mm)}: must be < "
+                           f"estimator.max_range_mm = {_show(e.max_range_mm)}", hi)
+
+    def check_slices(self, s: Settings) -> None:
+        """Consecutive depth slices must overlap by the depth a yawed pallet face spans.
+
+        A face of width w at yaw θ spans w·sin θ in depth; with slices of depth
+        d every s mm, some slice holds the whole face only if d - s >= w·sin θ.
+        """
+        depth, step, yaw = (("estimator", k) for k in ("slice_depth_mm", "slice_step_mm", "max_yaw_deg"))
+        if self.any_bad(depth, step, yaw, ("pallet", "type"), ("pallet", "custom")):
+            return
+        e = s.estimator
+        overlap = e.slice_depth_mm - e.slice_step_mm
+        where = (depth, step, yaw, ("pallet", "type"))
+        if overlap <= 0:
+            self.error(depth, f"estimator.slice_depth_mm = {_show(e.slice_depth_mm)}: must be > "
+                              f"estimator.slice_step_mm = {_show(e.slice_step_mm)} (slices must overlap)", *where)
+            return
+        try:
+            pallet = resolve_pallet_type(s.pallet)
+        except (KeyError, ValueError, TypeError):
+            return                                   # reported by check_pallet_type
+        spread = pallet.face_width_mm * math.sin(math.radians(e.max_yaw_deg))
+        if overlap < spread:
+            self.error(depth, f"estimator.slice_depth_mm - estimator.slice_step_mm = {_show(e.slice_depth_mm)} - "
+                              f"{_show(e.slice_step_mm)} = {_show(overlap)} mm of overlap is less than the "
+                              f"{pallet.face_width_mm:.0f} mm face of {pallet.name!r} spans in depth at "
+                              f"estimator.max_yaw_deg = {_show(e.max_yaw_deg)}: "
+                              f"{pallet.face_width_mm:.0f}·sin({_show(e.max_yaw_deg)}°) = {spread:.0f} mm; "
+                              "raise slice_depth_mm or lower slice_step_mm", *where)
+
+    def check_source_path(self, s: Settings) -> None:
+        kind, path = ("source", "kind"), ("source", "path")
+        if not self.any_bad(kind, path) and s.source.kind in ("folder", "realsense-file") and not s.source.path:
+            self.error(path, f"source.path: required when source.kind = {_show(s.source.kind)}", kind)
+
+    def check_pallet_type(self, s: Settings) -> None:
+        key = ("pallet", "type")
+        if self.any_bad(key, ("pallet", "custom")):
+            return                                   # a bad [pallet.custom.NAME] is reported where it is
+        known = sorted(pallet_types.BUILTIN) + sorted(self.custom_names)
+        if s.pallet.type not in known:
+            self.error(key, f"pallet.type = {_show(s.pallet.type)}: must be a built-in type "
+                            f"({', '.join(sorted(pallet_types.BUILTIN))}) or a [pallet.custom.NAME] table"
+                            + _suggest(s.pallet.type, known))
+
+    def check_target_index(self, s: Settings) -> None:
+        """``rule = "index"`` picks among the candidates the estimator keeps, so it must be one of them."""
+        idx, most = ("target", "index"), ("estimator", "max_candidates")
+        if (not self.any_bad(idx, most, ("target", "rule")) and s.target.rule == "index"
+                and s.target.index >= s.estimator.max_candidates):
+            self.error(idx, f"target.index = {s.target.index}: must be < estimator.max_candidates = "
+                            f"{s.estimator.max_candidates} when target.rule = \"index\"", most)
+
+
+def _custom_length(value: Any) -> float:
+    number = _convert(value, float)
+    if number < 0:
+        raise _InvalidError(f" = {_show(number)}: must be >= 0")
+    return number
+
+
+def _custom_blocks(value: Any) -> list[list[float]]:
+    """``block_x_mm = [[left, right], ...]``: pairs of numbers."""
+    blocks = _convert(value, list)
+    out = []
+    for i, pair in enumerate(blocks):
+        if not (isinstance(pair, list) and len(pair) == 2 and all(_is_number(v) for v in pair)):
+            raise _InvalidError(f"[{i}] = {_show(pair)}: expected [left, right] in mm")
+        out.append([_convert(v, float) for v in pair])
+    return out
+
+
+def _custom_culprit(message: str) -> str:
+    """The key of a custom table that :func:`pallet_types.custom`'s ValueError is about."""
+    if "block" in message:
+        return "block_x_mm"
+    if "pocket" in message:
+        return "pocket_height_mm"
+    return "face_width_mm"
+

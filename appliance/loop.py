@@ -1,0 +1,168 @@
+"""The single perception loop: source → estimate → track → publish.
+
+A capture thread reads the source as fast as it delivers and keeps only the
+newest frame in a one-slot mailbox, so when processing is slower than the
+camera the newest frame wins: no growing queue, no growing latency. The
+processing side never blocks on I/O; it hands each result to ``on_result``.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+from drivers.base import DepthSource, Frame, FrameError, SourceError, StopReason
+
+log = logging.getLogger("palletd.loop")
+
+
+class Mailbox:
+    """One slot: ``put`` overwrites (counting what it dropped), ``take`` waits."""
+
+    def __init__(self) -> None:
+        self._cond = threading.Condition()
+        self._item: Frame | FrameError | None = None
+        self.dropped = 0
+        self.closed = False
+
+    def put(self, item: Frame | FrameError) -> None:
+        with self._cond:
+            if self._item is not None:
+                self.dropped += 1
+            self._item = item
+            self._cond.notify()
+
+    def close(self) -> None:
+        with self._cond:
+            self.closed = True
+            self._cond.notify_all()
+
+    def take(self, timeout_s: float) -> Frame | FrameError | None:
+        """The newest item, or None after ``timeout_s`` or once closed and empty."""
+        with self._cond:
+            if self._item is None and not self.closed:
+                self._cond.wait(timeout_s)
+            item, self._item = self._item, None
+            return item
+
+
+@dataclass
+class LoopStats:
+    """Counters for the status line and, later, the fieldbus."""
+
+    frames: int = 0
+    frame_errors: int = 0
+    dropped: int = 0
+    last_error: str = ""
+    started_s: float = field(default_factory=time.monotonic)
+    _stamps: deque = field(default_factory=lambda: deque(maxlen=90))
+
+    def tick(self, now_s: float) -> None:
+        self.frames += 1
+        self._stamps.append(now_s)
+
+    def fps(self) -> float:
+        if len(self._stamps) < 2:
+            return 0.0
+        span = self._stamps[-1] - self._stamps[0]
+        return (len(self._stamps) - 1) / span if span > 0 else 0.0
+
+
+class PerceptionLoop:
+    """Runs ``process`` on the newest frame until the source stops or ``stop()``.
+
+    ``process(frame) -> dict`` is the estimate/track chain; its dict is passed
+    to ``on_result`` with the loop's counters. Exceptions from ``process`` are
+    logged with the frame number and counted; the loop keeps running.
+    """
+
+    def __init__(self, source: DepthSource, process: Callable[[Frame], dict[str, Any]] | None = None,
+                 on_result: Callable[[dict[str, Any]], None] | None = None,
+                 status: Callable[[str], None] | None = None, status_interval_s: float = 1.0) -> None:
+        self.source = source
+        self.process = process or (lambda frame: {})
+        self.on_result = on_result or (lambda result: None)
+        self.status = status or log.info
+        self.status_interval_s = status_interval_s
+        self.stats = LoopStats()
+        self.mailbox = Mailbox()
+        self._stop = threading.Event()
+        self._capture: threading.Thread | None = None
+        self.stop_reason: StopReason | None = None
+
+    def stop(self) -> None:
+        self._stop.set()
+        self.mailbox.close()
+
+    def _capture_loop(self) -> None:
+        try:
+            while not self._stop.is_set():
+                item = self.source.read()
+                if item is None:
+                    break
+                self.mailbox.put(item)
+        except SourceError as exc:
+            self.stats.last_error = str(exc)
+            log.error("source failed: %s", exc)
+        finally:
+            self.stop_reason = self.source.stop_reason
+            self.mailbox.close()
+
+    def run(self, max_frames: int | None = None) -> StopReason | None:
+        """Process frames; returns why it stopped (None when stopped by ``stop``)."""
+        self._capture = threading.Thread(target=self._capture_loop, name="capture", daemon=True)
+        self._capture.start()
+        next_status = time.monotonic() + self.status_interval_s
+        try:
+            while not self._stop.is_set():
+                item = self.mailbox.take(timeout_s=0.1)
+                now = time.monotonic()
+                if item is None and self.mailbox.closed:
+                    break
+                if isinstance(item, FrameError):
+                    self.stats.frame_errors += 1
+                    self.stats.last_error = item.message
+                    log.warning("frame %d: %s", item.frame_number, item.message)
+                elif item is not None:
+                    self._handle(item, now)
+                    if max_frames is not None and self.stats.frames >= max_frames:
+                        break
+                if self.status_interval_s > 0 and now >= next_status:
+                    self.status(self.status_line())
+                    next_status = now + self.status_interval_s
+        finally:
+            self._stop.set()
+            self.mailbox.close()
+            self._capture.join(timeout=2.0)
+        return self.stop_reason
+
+    def _handle(self, frame: Frame, now_s: float) -> None:
+        self.stats.tick(now_s)
+        self.stats.dropped = self.mailbox.dropped
+        try:
+            result = self.process(frame)
+        except Exception as exc:  # the loop must survive any single bad frame
+            self.stats.frame_errors += 1
+            self.stats.last_error = f"frame {frame.frame_number}: {type(exc).__name__}: {exc}"
+            log.exception("processing frame %d failed", frame.frame_number)
+            return
+        result.setdefault("frame", frame.frame_number)
+        result.setdefault("timestamp_ms", frame.timestamp_ms)
+        self.last_result = result
+        self.on_result(result)
+
+    def status_line(self) -> str:
+        s = self.stats
+        parts = [f"source={self.source.name}", f"frames={s.frames}", f"fps={s.fps():.1f}",
+                 f"dropped={s.dropped}", f"errors={s.frame_errors}"]
+        last = getattr(self, "last_result", None)
+        if last:
+            parts += [f"{k}={v}" for k, v in last.items() if k in ("found", "accepted", "reason", "latency_ms")]
+        if s.last_error:
+            parts.append(f"last_error={s.last_error!r}")
+        return "status " + " ".join(parts)
