@@ -176,8 +176,8 @@ def key_lines(text: str) -> dict[Key, int]:
     for number, line in enumerate(text.splitlines(), start=1):
         if closing is not None:
             if closing in line:
-                closing = None
                 depth += _bracket_depth(line.split(closing, 1)[1])
+                closing = None
             continue
         if depth > 0:
             depth += _bracket_depth(line)
@@ -311,7 +311,7 @@ def _convert(value: Any, kind: type) -> Any:
     """``value`` as ``kind`` (int is accepted for float, bool is never a number)."""
     if kind is float and _is_number(value):
         if not math.isfinite(value):
-            raise _InvalidError(f"= {_show(value)}: must be a finite number")
+            raise _InvalidError(f" = {_show(value)}: must be a finite number")
         return float(value)
     if kind is int and isinstance(value, int) and not isinstance(value, bool):
         return value
@@ -325,12 +325,12 @@ def _check_limits(value: Any, meta: typing.Mapping[str, Any]) -> None:
     lo, hi, choices = meta.get("lo"), meta.get("hi"), meta.get("choices")
     if _is_number(value):
         if lo is not None and value < lo:
-            raise _InvalidError(f"= {_show(value)}: must be >= {_show(float(lo))}")
+            raise _InvalidError(f" = {_show(value)}: must be >= {_show(float(lo))}")
         if hi is not None and value > hi:
-            raise _InvalidError(f"= {_show(value)}: must be <= {_show(float(hi))}")
+            raise _InvalidError(f" = {_show(value)}: must be <= {_show(float(hi))}")
     if choices and value not in choices:
-        raise _InvalidError(f"= {_show(value)}: must be one of {', '.join(map(repr, choices))}"
-                       + _suggest(str(value), choices))
+        raise _InvalidError(f" = {_show(value)}: must be one of {', '.join(map(repr, choices))}"
+                            + _suggest(str(value), choices))
 
 
 def _check_filters(values: list) -> list:
@@ -340,7 +340,7 @@ def _check_filters(values: list) -> list:
             raise _InvalidError(f"[{i}]: expected a string, got {_describe(name)}")
         if name not in RS_FILTERS:
             raise _InvalidError(f"[{i}] = {_show(name)}: must be one of {', '.join(map(repr, RS_FILTERS))}"
-                           + _suggest(name, RS_FILTERS))
+                                + _suggest(name, RS_FILTERS))
         if name in values[:i]:
             raise _InvalidError(f"[{i}] = {_show(name)}: listed twice")
     return list(values)
@@ -368,12 +368,12 @@ _LIST_CHECKS: dict[Key, Callable[[list], list]] = {
 
 # Keys of a [pallet.custom.NAME] table: (type, required); the names are custom()'s arguments.
 _CUSTOM_KEYS: dict[str, tuple[str, bool]] = {
-    "face_width_mm": ("number", True),
-    "height_mm": ("number", True),
-    "length_mm": ("number", True),
+    "face_width_mm": ("length", True),
+    "height_mm": ("length", True),
+    "length_mm": ("length", True),
     "block_x_mm": ("blocks", True),
-    "pocket_height_mm": ("number", True),
-    "pocket_bottom_mm": ("number", False),
+    "pocket_height_mm": ("length", True),
+    "pocket_bottom_mm": ("offset", False),
 }
 
 
@@ -390,9 +390,16 @@ class _Checker:
     # ---- reporting
 
     def line_of(self, *keys: Key) -> int | None:
-        """Line of the first key (or its nearest indexed parent) found in the file."""
+        """Line of the first of ``keys`` set in the file, else of the nearest indexed parent of one.
+
+        Exact keys win over parents so that a cross-field error points at the
+        key the user wrote rather than at the section header.
+        """
         for key in keys:
-            for i in range(len(key), 0, -1):
+            if key in self.lines:
+                return self.lines[key]
+        for key in keys:
+            for i in range(len(key) - 1, 0, -1):
                 if key[:i] in self.lines:
                     return self.lines[key[:i]]
         return None
@@ -465,20 +472,29 @@ class _Checker:
         return good
 
     def check_custom_table(self, key: Key, table: dict[str, Any]) -> dict[str, Any] | None:
+        """One custom type, or None when it has a problem.
+
+        The geometry is built (and so checked) whenever every key it needs is
+        valid, even if the table also has an unknown key, so that a typo does
+        not hide a geometry problem until the next run.
+        """
         args: dict[str, Any] = {}
+        unknown = bad = False
         for name, value in table.items():
             sub = (*key, name)
             if name not in _CUSTOM_KEYS:
                 self.unknown(sub, list(_CUSTOM_KEYS))
+                unknown = True
                 continue
             try:
-                args[name] = _custom_blocks(value) if _CUSTOM_KEYS[name][0] == "blocks" else _custom_length(value)
+                args[name] = _CUSTOM_CONVERT[_CUSTOM_KEYS[name][0]](value)
             except _InvalidError as exc:
                 self.error(sub, f"{_dotted(sub)}{exc}")
+                bad = True
         missing = [n for n, (_, required) in _CUSTOM_KEYS.items() if required and n not in table]
         if missing:
             self.error(key, f"{_dotted(key)}: missing {', '.join(missing)}")
-        if missing or len(args) != len(table):
+        if missing or bad:
             return None
         try:
             pallet_types.custom(key[-1], **args)
@@ -486,7 +502,7 @@ class _Checker:
             sub = (*key, _custom_culprit(str(exc)))
             self.error(sub, f"{_dotted(sub)}: {exc}")
             return None
-        return args
+        return None if unknown else args
 
     # ---- cross-field checks
 
@@ -562,6 +578,13 @@ class _Checker:
 
 def _custom_length(value: Any) -> float:
     number = _convert(value, float)
+    if number <= 0:
+        raise _InvalidError(f" = {_show(number)}: must be > 0")
+    return number
+
+
+def _custom_offset(value: Any) -> float:
+    number = _convert(value, float)
     if number < 0:
         raise _InvalidError(f" = {_show(number)}: must be >= 0")
     return number
@@ -576,6 +599,11 @@ def _custom_blocks(value: Any) -> list[list[float]]:
             raise _InvalidError(f"[{i}] = {_show(pair)}: expected [left, right] in mm")
         out.append([_convert(v, float) for v in pair])
     return out
+
+
+_CUSTOM_CONVERT: dict[str, Callable[[Any], Any]] = {
+    "length": _custom_length, "offset": _custom_offset, "blocks": _custom_blocks,
+}
 
 
 def _custom_culprit(message: str) -> str:

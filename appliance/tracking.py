@@ -1,0 +1,219 @@
+"""Kalman tracking of pallets in the vehicle frame (filterpy), with gating,
+association and a sticky target.
+
+Why the vehicle frame: the pallet is still and the vehicle moves, so odometry
+(speed, yaw rate) predicts how the pallet moves relative to the forks; without
+odometry a constant-velocity model absorbs the approach. One filter per seen
+pallet; measurements are associated by Mahalanobis distance so the target
+never jumps to a neighbour; a track is confirmed after N consistent
+measurements and dropped after a timeout, so a stale track never reads valid.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from filterpy.kalman import KalmanFilter
+
+from appliance.settings import TargetSettings, TrackingSettings
+from appliance.vehicle import VehiclePose
+
+# Measurement noise after ICP over thousands of points (1σ), per axis, as
+# a + b·(distance/1 m)²: stereo depth error grows with z² (D415, §3.1).
+_NOISE_DEPTH_MM = (1.0, 1.5)      # along the camera's view (vehicle x)
+_NOISE_LATERAL_MM = (0.6, 0.6)    # vehicle y and z
+_NOISE_YAW_DEG = (0.08, 0.08)
+# Relative motion between vehicle and still pallet: white-noise acceleration.
+# x, y: vehicle accelerating and turning (~0.3 m/s²); z: the floor is flat, a
+# pallet's height changes only by the vehicle's pitching on an uneven floor.
+_ACCEL_MM_S2 = np.array([300.0, 300.0, 10.0])
+_YAW_ACCEL_DEG_S2 = 5.0
+
+
+@dataclass(frozen=True)
+class Measurement:
+    """One accepted pose of one pallet in the vehicle frame."""
+
+    pose: VehiclePose
+    quality: float = 1.0
+
+    def vector(self) -> np.ndarray:
+        return np.array([self.pose.x_mm, self.pose.y_mm, self.pose.z_mm, self.pose.yaw_deg])
+
+
+@dataclass(frozen=True)
+class Odometry:
+    """Vehicle motion since the last frame: forward speed and yaw rate (left positive)."""
+
+    speed_mm_s: float = 0.0
+    yaw_rate_deg_s: float = 0.0
+
+
+def measurement_noise(m: Measurement, quality_ref: float = 1.0) -> np.ndarray:
+    """R for one measurement: grows with distance² and shrinks with quality Q."""
+    d_m = math.hypot(m.pose.x_mm, m.pose.y_mm) / 1000.0
+    scale = float(np.clip(quality_ref / max(m.quality, 1e-3), 1.0, 10.0))
+    sig = np.array([_NOISE_DEPTH_MM[0] + _NOISE_DEPTH_MM[1] * d_m**2,
+                    _NOISE_LATERAL_MM[0] + _NOISE_LATERAL_MM[1] * d_m**2,
+                    _NOISE_LATERAL_MM[0] + _NOISE_LATERAL_MM[1] * d_m**2,
+                    _NOISE_YAW_DEG[0] + _NOISE_YAW_DEG[1] * d_m**2]) * scale
+    return np.diag(sig**2)
+
+
+class Track:
+    """One pallet: state [x, y, z, yaw, ẋ, ẏ, ż, yaẇ] in the vehicle frame."""
+
+    def __init__(self, track_id: int, m: Measurement, t_ms: float) -> None:
+        self.id = track_id
+        kf = KalmanFilter(dim_x=8, dim_z=4)
+        kf.x = np.concatenate([m.vector(), np.zeros(4)])
+        kf.H = np.hstack([np.eye(4), np.zeros((4, 4))])
+        kf.R = measurement_noise(m)
+        kf.P = np.diag(np.concatenate([np.diag(kf.R) * 4.0, [1500.0**2, 300.0**2, 100.0**2, 10.0**2]]))
+        self.kf = kf
+        self.hits = 1
+        self.created_ms = t_ms
+        self.last_update_ms = t_ms
+        self.confirmed = False
+
+    def predict(self, dt_s: float, odometry: Odometry | None) -> None:
+        if dt_s <= 0:
+            return
+        if odometry is not None:
+            self._apply_odometry(dt_s, odometry)
+        f = np.eye(8)
+        f[:4, 4:] = np.eye(4) * dt_s
+        q = np.zeros((8, 8))
+        acc = np.concatenate([_ACCEL_MM_S2, [_YAW_ACCEL_DEG_S2]]) ** 2
+        for i in range(4):  # discrete white-noise acceleration per axis
+            q[i, i] = acc[i] * dt_s**4 / 4
+            q[i, i + 4] = q[i + 4, i] = acc[i] * dt_s**3 / 2
+            q[i + 4, i + 4] = acc[i] * dt_s**2
+        self.kf.predict(F=f, Q=q)
+
+    def _apply_odometry(self, dt_s: float, odo: Odometry) -> None:
+        """Move the (still) pallet by the inverse of the vehicle's own motion."""
+        dpsi = math.radians(odo.yaw_rate_deg_s) * dt_s
+        c, s = math.cos(-dpsi), math.sin(-dpsi)
+        x, y = self.kf.x[0] - odo.speed_mm_s * dt_s, self.kf.x[1]
+        self.kf.x[0], self.kf.x[1] = c * x - s * y, s * x + c * y
+        self.kf.x[3] -= math.degrees(dpsi)
+
+    def mahalanobis2(self, m: Measurement) -> float:
+        r = measurement_noise(m)
+        s = self.kf.H @ self.kf.P @ self.kf.H.T + r
+        innov = m.vector() - self.kf.H @ self.kf.x
+        return float(innov @ np.linalg.solve(s, innov))
+
+    def update(self, m: Measurement, t_ms: float, confirm_after: int) -> None:
+        self.kf.update(m.vector(), R=measurement_noise(m))
+        self.hits += 1
+        self.last_update_ms = t_ms
+        if self.hits >= confirm_after:
+            self.confirmed = True
+
+    def pose(self) -> VehiclePose:
+        x = self.kf.x
+        return VehiclePose(float(x[0]), float(x[1]), float(x[2]), float(x[3]))
+
+    def sigma(self) -> np.ndarray:
+        return np.sqrt(np.diag(self.kf.P)[:4])
+
+
+@dataclass
+class TrackerState:
+    """What one step of the tracker says about this frame."""
+
+    target: Track | None
+    tracks: list[Track] = field(default_factory=list)
+    updated_target: bool = False
+
+
+class Tracker:
+    """All tracks, their association to measurements and the target choice."""
+
+    def __init__(self, settings: TrackingSettings, target: TargetSettings, max_tracks: int = 10) -> None:
+        self.settings = settings
+        self.target_settings = target
+        self.max_tracks = max_tracks
+        self.tracks: list[Track] = []
+        self.target_id: int | None = None
+        self._next_id = 1
+        self._last_ms: float | None = None
+
+    def set_target_rule(self, target: TargetSettings) -> None:
+        """New hints (config, CLI, PLC): choose the target again among confirmed tracks."""
+        self.target_settings = target
+        self.target_id = None
+
+    def reset(self) -> None:
+        self.tracks.clear()
+        self.target_id = None
+        self._last_ms = None
+
+    def step(self, t_ms: float, measurements: list[Measurement], odometry: Odometry | None = None) -> TrackerState:
+        dt_s = 0.0 if self._last_ms is None else (t_ms - self._last_ms) / 1000.0
+        self._last_ms = t_ms
+        for tr in self.tracks:
+            tr.predict(dt_s, odometry)
+        updated = self._associate(t_ms, measurements)
+        self.tracks = [tr for tr in self.tracks if t_ms - tr.last_update_ms <= self.settings.drop_after_ms]
+        target = self._choose_target()
+        return TrackerState(target, list(self.tracks), target is not None and target.id in updated)
+
+    def _associate(self, t_ms: float, measurements: list[Measurement]) -> set[int]:
+        gate2 = self.settings.gate_sigma**2
+        pairs = sorted((tr.mahalanobis2(m), ti, mi) for ti, tr in enumerate(self.tracks)
+                       for mi, m in enumerate(measurements))
+        used_t: set[int] = set()
+        used_m: set[int] = set()
+        updated: set[int] = set()
+        for d2, ti, mi in pairs:
+            if d2 > gate2 or ti in used_t or mi in used_m:
+                continue
+            used_t.add(ti)
+            used_m.add(mi)
+            self.tracks[ti].update(measurements[mi], t_ms, self.settings.confirm_after)
+            updated.add(self.tracks[ti].id)
+        for mi, m in enumerate(measurements):
+            if mi not in used_m and len(self.tracks) < self.max_tracks:
+                self.tracks.append(Track(self._next_id, m, t_ms))
+                self._next_id += 1
+        return updated
+
+    def _choose_target(self) -> Track | None:
+        by_id = {tr.id: tr for tr in self.tracks}
+        if self.target_id in by_id:
+            return by_id[self.target_id]          # sticky: a neighbour never replaces the target
+        confirmed = [tr for tr in self.tracks if tr.confirmed]
+        chosen = select_target([tr.pose() for tr in confirmed], self.target_settings)
+        if chosen is None:
+            self.target_id = None
+            return None
+        self.target_id = confirmed[chosen].id
+        return confirmed[chosen]
+
+
+def select_target(poses: list[VehiclePose], rule: TargetSettings) -> int | None:
+    """Index of the pallet the rule picks (vehicle frame: x forward, y left), or None."""
+    if not poses:
+        return None
+    idx = list(range(len(poses)))
+    if rule.rule == "nearest":
+        return min(idx, key=lambda i: math.hypot(poses[i].x_mm, poses[i].y_mm))
+    if rule.rule == "leftmost":
+        return max(idx, key=lambda i: poses[i].y_mm)
+    if rule.rule == "rightmost":
+        return min(idx, key=lambda i: poses[i].y_mm)
+    if rule.rule == "index":
+        order = sorted(idx, key=lambda i: -poses[i].y_mm)   # 0 = leftmost
+        return order[rule.index] if rule.index < len(order) else None
+    if rule.rule == "expected":
+        def miss(i: int) -> float:
+            return math.hypot(poses[i].x_mm - rule.expected_distance_mm, poses[i].y_mm - rule.expected_lateral_mm)
+        best = min(idx, key=miss)
+        return best if miss(best) <= rule.tolerance_mm else None
+    # "forward": nearest to the forward axis, i.e. smallest |α|
+    return min(idx, key=lambda i: abs(math.atan2(poses[i].y_mm, poses[i].x_mm)))

@@ -1,0 +1,124 @@
+"""The Kalman tracker on measurement streams with known truth."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from appliance.settings import TargetSettings, TrackingSettings
+from appliance.tracking import Measurement, Odometry, Tracker, select_target
+from appliance.vehicle import VehiclePose
+
+DT_MS = 1000.0 / 30.0
+
+
+def _noisy(rng: np.random.Generator, x: float, y: float, z: float, yaw: float, sig: float = 3.0) -> Measurement:
+    n = rng.normal(0.0, 1.0, 4)
+    return Measurement(VehiclePose(x + sig * n[0], y + sig * n[1], z + sig * n[2], yaw + 0.1 * sig * n[3]), 1.0)
+
+
+def test_still_pallet_is_smoothed_well_below_the_raw_noise() -> None:
+    rng = np.random.default_rng(3)
+    tr = Tracker(TrackingSettings(), TargetSettings())
+    raw, tracked = [], []
+    for k in range(300):
+        m = _noisy(rng, 2000.0, 50.0, 61.0, 2.0)
+        st = tr.step(k * DT_MS, [m])
+        raw.append(m.vector())
+        if k >= 30:
+            tracked.append(st.target.kf.x[:4].copy())
+    raw_sd, tr_sd = np.std(raw[30:], axis=0), np.std(tracked, axis=0)
+    assert tr_sd[2] < 0.3 * raw_sd[2]           # height: the floor is flat
+    assert tr_sd[1] < 0.6 * raw_sd[1]           # lateral: the vehicle may turn
+    assert np.mean(tracked, axis=0)[:3] == pytest.approx([2000.0, 50.0, 61.0], abs=1.0)
+
+
+def test_approach_at_one_metre_per_second_without_odometry() -> None:
+    rng = np.random.default_rng(4)
+    tr = Tracker(TrackingSettings(), TargetSettings())
+    errs = []
+    for k in range(60):
+        x_true = 3200.0 - 1000.0 * k / 30.0
+        st = tr.step(k * DT_MS, [_noisy(rng, x_true, -20.0, 61.0, -3.0)])
+        if k >= 15:
+            errs.append(abs(st.target.pose().x_mm - x_true))
+    assert np.percentile(errs, 95) < 5.0
+
+
+def test_odometry_predicts_a_turning_vehicle() -> None:
+    tr = Tracker(TrackingSettings(drop_after_ms=5000.0), TargetSettings())
+    truth = np.array([2500.0, 0.0])
+    odo = Odometry(speed_mm_s=500.0, yaw_rate_deg_s=10.0)
+    for k in range(10):
+        tr.step(k * DT_MS, [Measurement(VehiclePose(*truth, 0.0, 0.0))])
+    # move the vehicle for 1 s with no measurement: the pallet must be predicted from odometry alone
+    pose_world = truth.copy()
+    heading, pos = 0.0, np.zeros(2)
+    for k in range(10, 40):
+        pos += odo.speed_mm_s * DT_MS / 1000 * np.array([math.cos(heading), math.sin(heading)])
+        heading += math.radians(odo.yaw_rate_deg_s) * DT_MS / 1000
+        st = tr.step(k * DT_MS, [], odo)
+    rel = pose_world - pos
+    c, s = math.cos(-heading), math.sin(-heading)
+    expected = np.array([c * rel[0] - s * rel[1], s * rel[0] + c * rel[1]])
+    got = st.target.pose()
+    assert math.hypot(got.x_mm - expected[0], got.y_mm - expected[1]) < 15.0
+    assert got.yaw_deg == pytest.approx(-math.degrees(heading), abs=0.5)
+
+
+def test_an_outlier_is_gated_and_does_not_move_the_track() -> None:
+    rng = np.random.default_rng(5)
+    tr = Tracker(TrackingSettings(), TargetSettings())
+    for k in range(30):
+        st = tr.step(k * DT_MS, [_noisy(rng, 2000.0, 0.0, 61.0, 0.0, sig=1.0)])
+    before = st.target.pose()
+    st = tr.step(30 * DT_MS, [Measurement(VehiclePose(2150.0, 80.0, 61.0, 6.0), 1.0)])
+    assert not st.updated_target
+    assert st.target.pose().x_mm == pytest.approx(before.x_mm, abs=2.0)
+
+
+def test_confirmation_and_drop() -> None:
+    s = TrackingSettings(confirm_after=3, drop_after_ms=200.0)
+    tr = Tracker(s, TargetSettings())
+    m = Measurement(VehiclePose(2000.0, 0.0, 61.0, 0.0))
+    assert tr.step(0.0, [m]).target is None
+    assert tr.step(DT_MS, [m]).target is None
+    assert tr.step(2 * DT_MS, [m]).target is not None
+    t = 2 * DT_MS
+    while t < 2 * DT_MS + 200.0:
+        t += DT_MS
+        st = tr.step(t, [])
+    st = tr.step(t + DT_MS, [])
+    assert st.target is None and not st.tracks
+
+
+def test_a_neighbour_never_replaces_the_target() -> None:
+    rng = np.random.default_rng(6)
+    tr = Tracker(TrackingSettings(drop_after_ms=400.0), TargetSettings(rule="forward"))
+    for k in range(20):
+        st = tr.step(k * DT_MS, [_noisy(rng, 2000.0, 40.0, 61.0, 0.0, 1.0), _noisy(rng, 2000.0, 900.0, 61.0, 0.0, 1.0)])
+    target_id = st.target.id
+    assert abs(st.target.pose().y_mm - 40.0) < 5.0
+    # the target is occluded for 200 ms, only the neighbour is measured
+    for k in range(20, 26):
+        st = tr.step(k * DT_MS, [_noisy(rng, 2000.0, 900.0, 61.0, 0.0, 1.0)])
+        assert st.target is not None and st.target.id == target_id
+    # the neighbour moves close to where the target was: association keeps them apart
+    st = tr.step(26 * DT_MS, [_noisy(rng, 2000.0, 41.0, 61.0, 0.0, 1.0), _noisy(rng, 2000.0, 900.0, 61.0, 0.0, 1.0)])
+    assert st.target.id == target_id and st.updated_target
+
+
+@pytest.mark.parametrize("rule, expected", [("forward", 1), ("nearest", 2), ("leftmost", 0), ("rightmost", 2),
+                                            ("expected", 0), ("index", 1)])
+def test_target_rules(rule: str, expected: int) -> None:
+    poses = [VehiclePose(2500.0, 700.0, 0, 0), VehiclePose(2000.0, 30.0, 0, 0), VehiclePose(1500.0, -600.0, 0, 0)]
+    hint = TargetSettings(rule=rule, expected_lateral_mm=650.0, expected_distance_mm=2400.0, tolerance_mm=200.0,
+                          index=1)
+    assert select_target(poses, hint) == expected
+
+
+def test_expected_position_outside_tolerance_selects_nothing() -> None:
+    hint = TargetSettings(rule="expected", expected_lateral_mm=0.0, expected_distance_mm=4000.0, tolerance_mm=100.0)
+    assert select_target([VehiclePose(2000.0, 0.0, 0, 0)], hint) is None
