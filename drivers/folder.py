@@ -159,13 +159,29 @@ class FolderSource(DepthSource):
         if problem:
             return FrameError(number, problem)
         stamp = self._stamps.get(number, {}).get("timestamp_ms")
+        mount = self._frame_mount(number)
+        if isinstance(mount, FrameError):
+            return mount
         gt = self.ground_truth.get(number)
         if stamp is None and gt is not None:
             stamp = gt.get("timestamp_ms")
         if stamp is None:
             stamp = number * 1000.0 / self.fps
         return Frame(depth=depth, depth_scale_m=self.depth_scale_m, intrinsics=intr,
-                     timestamp_ms=float(stamp), frame_number=number, mount=self._mount, ground_truth=gt)
+                     timestamp_ms=float(stamp), frame_number=number, mount=mount, ground_truth=gt)
+
+    def _frame_mount(self, number: int) -> Mount | FrameError | None:
+        """A frame's own mount from frames.jsonl (the simulator varies it per frame), else camera.json's."""
+        m = self._stamps.get(number, {}).get("mount")
+        if m is None:
+            return self._mount
+        where = f"{self.path / 'frames.jsonl'}: frame {number} 'mount'"
+        if not isinstance(m, dict) or set(m) - MOUNT_KEYS:
+            return FrameError(number, f"{where} must be an object with {sorted(MOUNT_KEYS)}")
+        try:
+            return Mount(**{k: float(_number(v, float, f"{where}.{k}")) for k, v in m.items()})
+        except SourceError as exc:
+            return FrameError(number, str(exc))
 
     def close(self) -> None:
         super().close()
@@ -186,6 +202,7 @@ class FolderWriter:
             meta["fps"] = fps
         (self.path / "camera.json").write_text(json.dumps(meta, indent=1) + "\n")
         self.intrinsics = intrinsics
+        self.mount = mount
         self._gt = (self.path / "groundtruth.jsonl").open("w")
         self._stamps = (self.path / "frames.jsonl").open("w")
         self.count = 0
@@ -197,7 +214,10 @@ class FolderWriter:
         file = self.path / "depth" / f"{frame.frame_number:06d}.png"
         if not cv2.imwrite(str(file), frame.depth):
             raise OSError(f"{file}: could not write PNG")
-        self._stamps.write(json.dumps({"frame": frame.frame_number, "timestamp_ms": frame.timestamp_ms}) + "\n")
+        stamp: dict[str, Any] = {"frame": frame.frame_number, "timestamp_ms": frame.timestamp_ms}
+        if frame.mount is not None and frame.mount != self.mount:
+            stamp["mount"] = frame.mount.to_dict()       # per-frame mount (simulated single-shot scenarios)
+        self._stamps.write(json.dumps(stamp) + "\n")
         if frame.ground_truth is not None:
             self._gt.write(json.dumps({"frame": frame.frame_number, **frame.ground_truth}) + "\n")
         self.count += 1

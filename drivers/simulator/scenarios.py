@@ -1,0 +1,315 @@
+"""The named scenarios of ``appliance.settings.SCENARIOS``: which scene and mount each frame shows.
+
+Single-shot scenarios (floor, loaded, rack, pair, long, empty) draw a fresh
+random scene and mount per frame from (seed, frame index), so any frame can be
+regenerated alone and a recording is a sample of the situations the estimator
+must handle. Sequences (approach, still) draw one scene per seed and move the
+camera through it, which is what the tracker needs.
+
+Every draw keeps the target pallet's face inside the image with a margin:
+the camera height range follows from the distance, the pitch and the vertical
+field of view, and the lateral offset from the horizontal one.
+"""
+
+from __future__ import annotations
+
+import math
+import zlib
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from appliance.geometry import Intrinsics, Mount, PalletPose, project_points
+from appliance.pallet_types import PalletType, epal, epal_long
+from appliance.settings import SCENARIOS
+from drivers.simulator.scene import (
+    PlacedPallet,
+    RackBay,
+    Scene,
+    add_clutter,
+    add_load,
+    add_rack,
+    add_side_wall,
+    add_wall,
+)
+
+SEQUENCES = ("approach", "still")
+APPROACH_START_MM, APPROACH_END_MM, APPROACH_SPEED_MM_S = 3200.0, 1200.0, 1000.0
+APPROACH_HOLD_S = 1.0              # dwell at the end before the drive repeats (endless demo streams)
+STILL_DISTANCE_MM = 2000.0
+DISTANCE_RANGE_MM = (1200.0, 3200.0)
+HEIGHT_RANGE_MM = (300.0, 900.0)
+MARGIN_DEG = 3.0                   # keep the pallet face this far inside the image border
+
+
+@dataclass(frozen=True)
+class View:
+    """Half fields of view (rad) of an intrinsics, for placing things in the image."""
+
+    h_half: float
+    v_half: float
+
+    @staticmethod
+    def of(intr: Intrinsics) -> View:
+        return View(math.atan(min(intr.cx + 0.5, intr.width - 0.5 - intr.cx) / intr.fx),
+                    math.atan(min(intr.cy + 0.5, intr.height - 0.5 - intr.cy) / intr.fy))
+
+
+@dataclass(frozen=True)
+class Shot:
+    """One frame's world: the scene, the camera mount, and a key equal for frames that look the same."""
+
+    scene: Scene
+    mount: Mount
+    key: tuple[Any, ...]
+
+
+def scenario_rng(scenario: str, seed: int, *stream: int) -> np.random.Generator:
+    """Independent, reproducible random stream per (scenario, seed, ...) — crc32 keeps it stable across runs."""
+    return np.random.default_rng([int(seed), zlib.crc32(scenario.encode()), *stream])
+
+
+# --- placement --------------------------------------------------------------------------------------------------------
+
+
+def _tilt(rng: np.random.Generator) -> tuple[float, float]:
+    """Camera pitch 0…−6° (looking down) and roll ±1°."""
+    return float(rng.uniform(-6.0, 0.0)), float(rng.uniform(-1.0, 1.0))
+
+
+def _height_window(view: View, d: float, pitch_deg: float, bottom_mm: float, top_mm: float) -> tuple[float, float]:
+    """Camera heights that show a face from ``bottom_mm`` to ``top_mm`` above the floor at distance d."""
+    vh = view.v_half - math.radians(MARGIN_DEG)
+    p = math.radians(pitch_deg)
+    hi = bottom_mm + (d - 150.0) * math.tan(vh - p)      # the near corner of a yawed face sits ~150 mm closer
+    lo = top_mm - d * math.tan(vh + p)
+    return lo, hi
+
+
+def _floor_mount(rng: np.random.Generator, view: View, d: float) -> Mount:
+    pitch, roll = _tilt(rng)
+    lo, hi = _height_window(view, d, pitch, 0.0, 144.0)
+    lo, hi = max(HEIGHT_RANGE_MM[0], lo), min(HEIGHT_RANGE_MM[1], hi)
+    h = float(rng.uniform(lo, hi)) if hi > lo else hi
+    return Mount(round(h, 1), round(pitch, 3), round(roll, 3))
+
+
+def _lateral(rng: np.random.Generator, view: View, d: float, ptype: PalletType) -> float:
+    """A lateral offset that keeps the whole face (plus margin) in the image."""
+    room = d * math.tan(view.h_half - math.radians(MARGIN_DEG + 1.0)) - ptype.face_width_mm / 2.0 - 100.0
+    return float(rng.uniform(-room, room)) if room > 0 else 0.0
+
+
+def _distance(rng: np.random.Generator) -> float:
+    return float(rng.uniform(*DISTANCE_RANGE_MM))
+
+
+def _yaw(rng: np.random.Generator, limit: float = 15.0) -> float:
+    return float(rng.uniform(-limit, limit))
+
+
+def _backdrop(scene: Scene, rng: np.random.Generator, view: View, target: PlacedPallet | None,
+              far_mm: float = 0.0, near_mm: float = 800.0) -> None:
+    """Hall walls and floor clutter that keep out of the line of sight to the pallets (add those first).
+
+    The back wall stands 0.3–4 m behind the target (or ``far_mm``), turned by
+    up to 10° about a point behind the target so it never cuts into it.
+    """
+    x0 = 0.0
+    if target is not None:
+        far_mm = max(far_mm, target.pose.z_mm + target.ptype.length_mm + 300.0)
+        x0 = target.pose.x_mm
+    if rng.random() < 0.75:
+        add_wall(scene, far_mm + float(rng.uniform(300.0, 4000.0)), _yaw(rng, 10.0), x0)
+    if rng.random() < 0.3:
+        side = 1.0 if rng.random() < 0.5 else -1.0
+        add_side_wall(scene, side * float(rng.uniform(1500.0, 3500.0)), -2000.0, 15000.0)
+    x_half = (far_mm + 2000.0) * math.tan(view.h_half)
+    add_clutter(scene, rng, int(rng.integers(0, 5)), (near_mm, far_mm + 3000.0), x_half)
+
+
+def _neighbour(scene: Scene, of: PlacedPallet, dx: float, dz: float, dyaw: float) -> PlacedPallet:
+    """A pallet beside ``of``: offset in its pallet frame, same underside height."""
+    p = of.point(dx, 0.0, dz)
+    return scene.add_pallet(of.ptype, float(p[0]), float(p[2]), of.pose.yaw_deg + dyaw, of.underside_mm)
+
+
+# --- single-shot scenarios --------------------------------------------------------------------------------------------
+
+
+def _floor_pallet(rng: np.random.Generator, view: View, ptype: PalletType,
+                  load_p: float) -> tuple[Scene, Mount, PlacedPallet]:
+    """The target on the floor at a random distance, yaw and lateral offset, and a mount that shows it."""
+    d = _distance(rng)
+    mount = _floor_mount(rng, view, d)
+    scene = Scene()
+    pallet = scene.add_pallet(ptype, _lateral(rng, view, d, ptype), d, _yaw(rng), 0.0, target=True)
+    if rng.random() < load_p:
+        add_load(scene, pallet, rng)
+    return scene, mount, pallet
+
+
+def _floor_scene(rng: np.random.Generator, view: View, ptype: PalletType, load_p: float) -> tuple[Scene, Mount]:
+    scene, mount, pallet = _floor_pallet(rng, view, ptype, load_p)
+    _backdrop(scene, rng, view, pallet)
+    return scene, mount
+
+
+def floor(rng: np.random.Generator, view: View) -> tuple[Scene, Mount]:
+    """An empty EPAL on the floor, seen from its 800 mm side."""
+    return _floor_scene(rng, view, epal(), 0.0)
+
+
+def loaded(rng: np.random.Generator, view: View) -> tuple[Scene, Mount]:
+    """An EPAL with goods on it (overhanging the deck a little)."""
+    return _floor_scene(rng, view, epal(), 1.0)
+
+
+def long(rng: np.random.Generator, view: View) -> tuple[Scene, Mount]:
+    """An EPAL seen from its 1200 mm side (epal-long), loaded half the time."""
+    return _floor_scene(rng, view, epal_long(), 0.5)
+
+
+def pair(rng: np.random.Generator, view: View) -> tuple[Scene, Mount]:
+    """Two EPALs side by side on the floor; the target is the one nearer the optical axis."""
+    scene, mount, target = _floor_pallet(rng, view, epal(), 0.4)
+    side = math.copysign(1.0, target.pose.x_mm) if abs(target.pose.x_mm) > 1.0 else (1.0 if rng.random() < .5 else -1.0)
+    gap = float(rng.uniform(50.0, 500.0))
+    other = _neighbour(scene, target, side * (target.ptype.face_width_mm + gap), float(rng.uniform(-150, 150)),
+                       float(rng.uniform(-3.0, 3.0)))
+    if rng.random() < 0.4:
+        add_load(scene, other, rng)
+    _backdrop(scene, rng, view, target)
+    return scene, mount
+
+
+def _rack_bay(rng: np.random.Generator) -> RackBay:
+    return RackBay(overhang_mm=float(rng.uniform(20.0, 60.0)), beam_height_mm=float(rng.uniform(100.0, 160.0)),
+                   gap_mm=float(rng.uniform(75.0, 150.0)), level_pitch_mm=float(rng.uniform(1200.0, 1800.0)))
+
+
+def _rack_placement(rng: np.random.Generator, view: View) -> tuple[float, float, float, Mount]:
+    """Distance, lateral offset, beam height (= pallet underside) and a mount that shows the pallet."""
+    d = _distance(rng)
+    pitch, roll = _tilt(rng)
+    h = float(rng.uniform(*HEIGHT_RANGE_MM))
+    lo_h, hi_h = _height_window(view, d, pitch, 0.0, 144.0)       # camera-height window for underside 0
+    lo, hi = max(150.0, h - hi_h), min(1800.0, h - lo_h)          # … shifted: underside window for height h
+    underside = float(rng.uniform(lo, hi)) if hi > lo else max(150.0, hi)
+    return d, _lateral(rng, view, d, epal()), underside, Mount(round(h, 1), round(pitch, 3), round(roll, 3))
+
+
+def rack(rng: np.random.Generator, view: View) -> tuple[Scene, Mount]:
+    """An EPAL on rack beams overhanging the front beam by 20–60 mm, neighbours left and right, target in the middle."""
+    d, x, underside, mount = _rack_placement(rng, view)
+    scene = Scene()
+    target = scene.add_pallet(epal(), x, d, _yaw(rng), underside, target=True)
+    bay = _rack_bay(rng)
+    slots = add_rack(scene, target, bay)
+    for dx in slots:
+        if dx != 0.0 and rng.random() < 0.85:
+            _neighbour(scene, target, dx, float(rng.uniform(-15.0, 15.0)), float(rng.uniform(-1.0, 1.0)))
+    for p in list(scene.pallets):
+        if rng.random() < 0.7:
+            add_load(scene, p, rng)
+    if rng.random() < 0.7:
+        add_wall(scene, d + 1200.0 + float(rng.uniform(200.0, 3000.0)), target.pose.yaw_deg, x)
+    return scene, mount
+
+
+def empty(rng: np.random.Generator, view: View) -> tuple[Scene, Mount]:
+    """No pallet, but what a detector could mistake for one: an empty rack bay, or a hall with clutter."""
+    if rng.random() < 0.5:
+        d, x, underside, mount = _rack_placement(rng, view)
+        scene = Scene()
+        ptype = epal()                             # the rack is sized for one, but none is placed
+        phantom = PlacedPallet(ptype, PalletPose(x, -(underside + ptype.reference_height_mm), d, _yaw(rng)))
+        add_rack(scene, phantom, _rack_bay(rng))
+        if rng.random() < 0.7:
+            add_wall(scene, d + 1200.0 + float(rng.uniform(200.0, 3000.0)), phantom.pose.yaw_deg, x)
+        return scene, mount
+    d = _distance(rng)
+    mount = _floor_mount(rng, view, d)
+    scene = Scene()
+    if rng.random() < 0.5:                         # a pallet-sized solid block: no pockets, so not a pallet
+        scene.add_box((-400.0, -144.0, 0.0), (400.0, 0.0, 1200.0), _yaw(rng), (float(rng.uniform(-300, 300)), 0, d),
+                      "clutter:block")
+    _backdrop(scene, rng, view, None, far_mm=d + 1500.0, near_mm=600.0)
+    add_clutter(scene, rng, int(rng.integers(1, 4)), (d - 500.0, d + 2500.0), d * math.tan(view.h_half))
+    return scene, mount
+
+
+SINGLE_SHOT = {"floor": floor, "loaded": loaded, "rack": rack, "pair": pair, "long": long, "empty": empty}
+
+
+# --- sequences --------------------------------------------------------------------------------------------------------
+
+
+def approach_distance_mm(t_s: float) -> float:
+    """Target distance at time t: 3.2 m → 1.2 m at 1 m/s, a 1 s dwell, then again (so endless streams loop)."""
+    drive = (APPROACH_START_MM - APPROACH_END_MM) / APPROACH_SPEED_MM_S
+    tc = t_s % (drive + APPROACH_HOLD_S)
+    return APPROACH_START_MM - APPROACH_SPEED_MM_S * min(tc, drive)
+
+
+def _sequence_scene(rng: np.random.Generator, view: View, distance: float, mount_at: float) -> tuple[Scene, Mount]:
+    """One floor scene with the target at ``distance`` and a mount that still shows it at ``mount_at``."""
+    ptype = epal()
+    mount = _floor_mount(rng, view, mount_at)
+    scene = Scene()
+    pallet = scene.add_pallet(ptype, float(rng.uniform(-100.0, 100.0)), distance, _yaw(rng, 8.0), 0.0, target=True)
+    if rng.random() < 0.5:
+        add_load(scene, pallet, rng)
+    _backdrop(scene, rng, view, pallet, near_mm=distance - 400.0)
+    return scene, mount
+
+
+class ScenarioPlayer:
+    """Which scene and mount frame ``index`` of a scenario shows; sequences keep their scene."""
+
+    def __init__(self, scenario: str, seed: int, intrinsics: Intrinsics, fps: float) -> None:
+        if scenario not in SCENARIOS:
+            raise ValueError(f"unknown scenario {scenario!r}; known: {', '.join(SCENARIOS)}")
+        self.scenario, self.seed, self.fps = scenario, int(seed), float(fps)
+        self.view = View.of(intrinsics)
+        self._base: tuple[Scene, Mount] | None = None
+        if scenario == "approach":
+            self._base = _sequence_scene(scenario_rng(scenario, seed), self.view, APPROACH_START_MM, APPROACH_END_MM)
+        elif scenario == "still":
+            self._base = _sequence_scene(scenario_rng(scenario, seed), self.view, STILL_DISTANCE_MM, STILL_DISTANCE_MM)
+
+    def shot(self, index: int) -> Shot:
+        if self._base is None:
+            scene, mount = SINGLE_SHOT[self.scenario](scenario_rng(self.scenario, self.seed, index), self.view)
+            return Shot(scene, mount, (index,))
+        scene, mount = self._base
+        if self.scenario == "still":
+            return Shot(scene, mount, ())
+        travel = APPROACH_START_MM - approach_distance_mm(index / self.fps)
+        return Shot(scene.shifted(0.0, -travel), mount, (round(travel, 6),))
+
+    def noise_rng(self, index: int) -> np.random.Generator:
+        """The sensor noise stream of frame ``index`` (independent of the scene stream)."""
+        return scenario_rng(self.scenario, self.seed, index, 1)
+
+
+# --- ground truth -----------------------------------------------------------------------------------------------------
+
+
+def _in_image(pose: dict[str, float], intr: Intrinsics) -> bool:
+    if pose["z_mm"] <= 0:
+        return False
+    u, v = project_points(intr, np.array([[pose["x_mm"], pose["y_mm"], pose["z_mm"]]]))[0]
+    return bool(0 <= u < intr.width and 0 <= v < intr.height)
+
+
+def ground_truth(shot: Shot, intr: Intrinsics, scenario: str, timestamp_ms: float) -> dict[str, Any]:
+    """The JSON-able truth of a frame: mount and each pallet whose reference point is in view (target always)."""
+    pallets = []
+    for p in shot.scene.pallets:
+        pose = p.camera_pose(shot.mount)
+        if p.target or _in_image(pose, intr):
+            pallets.append({"type": p.ptype.name, **{k: round(v, 3) for k, v in pose.items()}, "target": p.target})
+    pallets.sort(key=lambda g: not g["target"])
+    return {"timestamp_ms": timestamp_ms, "scenario": scenario, "mount": shot.mount.to_dict(), "pallets": pallets}
