@@ -1,0 +1,145 @@
+"""``palletd replay``: run the estimator over a recording, one JSON object per frame on stdout.
+
+stdout carries nothing but the JSON lines (so it can be piped into ``jq`` or
+``palletd evaluate --replay``); logs and the summary go to stderr.
+A recording is a folder (camera.json + depth/) or a RealSense ``.bag``/``.db3``
+(through :mod:`drivers.factory` when it is installed).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any, TextIO
+
+from appliance.estimator import Estimator, Measurement
+from appliance.geometry import Mount
+from appliance.pallet_types import PalletType
+from appliance.settings import Settings
+
+log = logging.getLogger("palletd.replay")
+
+
+def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    p = subparsers.add_parser("replay", help="run the estimator over a recording, JSON lines on stdout",
+                              description="Estimate the pallet pose in every frame of a recording.")
+    add_common(p)
+    p.add_argument("--output", help="write the JSON lines to this file instead of stdout")
+    return p
+
+
+def add_common(p: argparse.ArgumentParser) -> None:
+    """Arguments shared by replay, evaluate and inspect."""
+    p.add_argument("recording", help="recording folder, .bag or .db3")
+    p.add_argument("--config", help="palletd TOML config (estimator, target, mount, pallet sections)")
+    p.add_argument("--pallet-type", help="pallet type name (built-in or a [pallet.custom] entry of the config)")
+    p.add_argument("--limit", type=int, default=None, help="stop after this many frames")
+
+
+def load_settings(args: argparse.Namespace) -> tuple[Settings, bool]:
+    """Settings from --config (or the defaults) and whether a config was given."""
+    if not getattr(args, "config", None):
+        return Settings(), False
+    from appliance.config import load_config
+    return load_config(args.config), True
+
+
+def pallet_type(settings: Settings, name: str | None) -> PalletType:
+    """The pallet type that --pallet-type (or the config) names."""
+    from dataclasses import replace
+
+    from appliance.config import resolve_pallet_type
+    pallet = settings.pallet if not name else replace(settings.pallet, type=name)
+    return resolve_pallet_type(pallet)
+
+
+def build_estimator(args: argparse.Namespace) -> Estimator:
+    """An estimator configured from the command line."""
+    settings, configured = load_settings(args)
+    m = settings.mount
+    mount = Mount(m.height_mm, m.pitch_deg, m.roll_deg) if configured and not m.from_recording else None
+    fallback = Mount(m.height_mm, m.pitch_deg, m.roll_deg) if configured else None
+    est = Estimator(settings.estimator, pallet_type(settings, args.pallet_type), settings.target,
+                    mount=mount or fallback)
+    est.frame_mount_first = mount is None
+    return est
+
+
+def open_source(path: str) -> Any:
+    """A DepthSource for a recording path: a folder directly, bag/db3 through drivers.factory."""
+    from drivers.base import SourceError
+    from drivers.folder import FolderSource
+    p = Path(path)
+    if p.is_dir():
+        return FolderSource(p)
+    try:
+        from drivers.factory import source_from_spec  # type: ignore[import-not-found]
+    except ImportError:
+        raise SourceError(f"{path}: not a recording folder, and .bag/.db3 playback (drivers.factory) is "
+                          "not installed") from None
+    return source_from_spec(str(p))
+
+
+def frame_mount(frame: Any) -> Mount | None:
+    """The mount a frame was taken with: its ground truth's (simulated recordings vary it per frame), else its own."""
+    gt = getattr(frame, "ground_truth", None)
+    if isinstance(gt, dict) and isinstance(gt.get("mount"), dict):
+        try:
+            return Mount(**{k: float(gt["mount"][k]) for k in ("height_mm", "pitch_deg", "roll_deg")})
+        except (KeyError, TypeError, ValueError):
+            pass
+    return getattr(frame, "mount", None)
+
+
+def measurements(est: Estimator, path: str, limit: int | None = None) -> Iterator[tuple[Any, Measurement | None]]:
+    """(frame or FrameError, measurement or None) for each frame of a recording."""
+    from dataclasses import replace
+
+    from drivers.base import FrameError
+    with open_source(path) as src:
+        for n, item in enumerate(src):
+            if limit is not None and n >= limit:
+                break
+            if isinstance(item, FrameError):
+                log.warning("frame %d: %s", item.frame_number, item.message)
+                yield item, None
+                continue
+            mount = frame_mount(item) if getattr(est, "frame_mount_first", True) else None
+            frame = replace(item, mount=mount) if mount is not None else item
+            yield frame, est.estimate(frame)
+
+
+def error_line(item: Any) -> dict[str, Any]:
+    return {"frame": item.frame_number, "timestamp_ms": None, "found": False, "accepted": False, "pallet": None,
+            "quality": None, "pallets_seen": 0, "candidates": [], "reason": "frame_error", "latency_ms": 0.0}
+
+
+def run(args: argparse.Namespace) -> int:
+    from appliance.config import ConfigError
+    from drivers.base import SourceError
+    try:
+        est = build_estimator(args)
+    except (ConfigError, KeyError, ValueError) as exc:
+        print(f"palletd replay: {exc}", file=sys.stderr)
+        return 2
+    out: TextIO = open(args.output, "w") if args.output else sys.stdout  # noqa: SIM115
+    n = found = accepted = 0
+    try:
+        for item, m in measurements(est, args.recording, args.limit):
+            obj = error_line(item) if m is None else m.to_dict()
+            out.write(json.dumps(obj) + "\n")
+            n += 1
+            found += bool(obj["found"])
+            accepted += bool(obj["accepted"])
+    except SourceError as exc:
+        print(f"palletd replay: {exc}", file=sys.stderr)
+        return 1
+    finally:
+        if out is not sys.stdout:
+            out.close()
+    print(f"palletd replay: {n} frames, found {found}, accepted {accepted}", file=sys.stderr)
+    return 0

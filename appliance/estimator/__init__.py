@@ -1,0 +1,224 @@
+"""The pallet pose estimator: the flowchart of thesis figure 3.1, one module per step.
+
+    level → slicing → rectangles → pockets (→ face + floor closing) → rough_pose
+          → crop → template + refine (kiss-icp) → quality → select
+
+:meth:`Estimator.estimate` below is that chain; each step is a small function
+in the module named after it. It never raises for a bad frame: the result
+says ``found: false`` and why.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections import defaultdict
+from collections.abc import Iterator
+from contextlib import contextmanager
+from typing import Any
+
+import numpy as np
+
+from appliance.estimator import crop, face, pockets, quality, rectangles, refine, rough_pose, select, slicing
+from appliance.estimator.level import FLOOR_MARGIN_MM, LevelView, level_frame, sanitize_depth
+from appliance.estimator.measurement import Candidate, Measurement
+from appliance.estimator.template import build_template
+from appliance.geometry import Mount
+from appliance.pallet_types import PalletType, epal
+from appliance.settings import EstimatorSettings, TargetSettings
+
+__all__ = ["Candidate", "Estimator", "Measurement", "estimate"]
+
+log = logging.getLogger(__name__)
+
+#: a slice must hold this fraction of a whole face's pixels to be searched
+MIN_FACE_FRACTION = 0.3
+#: fewer measured pixels than this fraction of the frame is no depth at all
+MIN_VALID_FRACTION = 0.01
+#: a cloud with fewer points cannot support a registration
+MIN_CLOUD_POINTS = 200
+
+
+class Estimator:
+    """Pallet pose estimation for one pallet type and one set of settings (state: caches only)."""
+
+    def __init__(self, settings: EstimatorSettings | None = None, pallet: PalletType | None = None,
+                 target: TargetSettings | None = None, mount: Mount | None = None) -> None:
+        self.settings = settings or EstimatorSettings()
+        self.pallet = pallet or epal()
+        self.target = target or TargetSettings()
+        self.mount = mount
+        #: use a frame's own mount before the configured one (a recording knows how it was taken)
+        self.frame_mount_first = True
+        self.template = build_template(self.pallet)
+        self.starts = slicing.slice_starts(self.settings)
+        problem = slicing.check_overlap(self.settings, self.pallet)
+        if problem:
+            log.warning("estimator: %s", problem)
+        self.timings: dict[str, float] = defaultdict(float)
+
+    def estimate(self, frame: Any) -> Measurement:
+        """The whole chain for one frame; never raises for bad input."""
+        t0 = time.perf_counter()
+        self._frame_timings: dict[str, float] = defaultdict(float)
+        try:
+            return self._estimate(frame, t0)
+        except Exception:  # a bug must cost one frame, not the appliance
+            log.exception("estimator: frame %s failed", getattr(frame, "frame_number", "?"))
+            return self._result(frame, t0, "internal_error")
+
+    def _estimate(self, frame: Any, t0: float) -> Measurement:
+        problem = check_input(frame)
+        if problem:
+            return self._result(frame, t0, problem)
+        mount = self._mount(frame)
+        with self._stage("Level"):
+            depth = sanitize_depth(frame.depth, frame.depth_scale_m)
+            if np.count_nonzero(depth) < MIN_VALID_FRACTION * depth.size:
+                return self._result(frame, t0, "no_depth", mount)
+            view = level_frame(depth, frame.intrinsics, mount, floor_known=self._floor_known(frame))
+        pairs = []
+        for z0 in slicing.occupied_slices(view.z, self.starts, self.settings.slice_depth_mm, self._min_pixels(view)):
+            pairs += self._pockets_in_slice(view, z0)
+        if not pairs:
+            return self._result(frame, t0, "no_pockets", mount)
+        with self._stage("Rough pose estimation"):
+            roughs = {id(p): rough_pose.rough_pose(p) for p in pairs}
+            pairs = select.merge(pairs, lambda p: roughs[id(p)], lambda p: p.score)[: self.settings.max_candidates]
+        cands = [self._refine(view, p, roughs[id(p)]) for p in pairs]
+        cands = select.merge(cands, lambda c: c.pose, lambda c: (not c.accepted, -c.quality.q))
+        accepted = [c for c in cands if c.accepted]
+        idx = select.choose([c.pose for c in accepted], self.target)
+        if idx is None:
+            best = max(cands, key=lambda c: c.quality.q)
+            reason = best.reason if not accepted else "no_target"
+            return self._result(frame, t0, reason or "no_target", mount, best, cands, found=True)
+        return self._result(frame, t0, "ok", mount, accepted[idx], cands, found=True, accepted=True)
+
+    def _pockets_in_slice(self, view: LevelView, z0: float) -> list[pockets.PocketPair]:
+        """Pocket pairs of one slice, with the floor/face closings when none is found directly (§3.3.4)."""
+        s, pt = self.settings, self.pallet
+        with self._stage("Rectangle detection"):
+            mask = slicing.slice_mask(view.z, z0, s.slice_depth_mm)
+            lim = pockets.pixel_limits(view, pt, s, z0)
+            holes = rectangles.find_rectangles(mask, *lim, holes_only=True)
+        with self._stage("Pocket / face best fit"):
+            pairs = pockets.best_pairs(holes, mask, view, pt, s, z0)
+        if pairs:
+            return pairs
+        if view.contact is not None:
+            with self._stage("Rectangle detection"):
+                drop = round(FLOOR_MARGIN_MM * view.intrinsics.fy / view.step / max(z0 + s.slice_depth_mm / 2, 1.0))
+                closed = face.close_floor_contacts(mask, view.contact, math.ceil(lim[2]), drop)
+                holes = rectangles.find_rectangles(closed, *lim, holes_only=True)
+            with self._stage("Pocket / face best fit"):
+                pairs = pockets.best_pairs(holes, closed, view, pt, s, z0)
+            if pairs:
+                return pairs
+        with self._stage("Pocket / face best fit"):
+            f = view.intrinsics.fx / view.step
+            far, near = z0 + s.slice_depth_mm, max(z0, 200.0)
+            solids = rectangles.find_rectangles(
+                mask, pt.face_width_mm * 0.7 * f / far, pt.height_mm * 0.7 * f / far,
+                pt.face_width_mm * 1.3 * f / near, pt.height_mm * 1.3 * f / near, solid_fill=0.45)
+            found = face.find_face([r for r in solids if not r.hole], mask, view, pt)
+            if found is None:
+                return []
+            thickness = max(1, round(s.floor_closing_px / view.step))
+            closed = face.close_face_bottom(mask, found, thickness)
+            holes = rectangles.find_rectangles(closed, *lim, holes_only=True)
+            return pockets.best_pairs(holes, closed, view, pt, s, z0)
+
+    def _refine(self, view: LevelView, pair: pockets.PocketPair, rough: Any) -> Candidate:
+        s = self.settings
+        with self._stage("Cropping"):
+            box = crop.roi(pair, view, s)
+        with self._stage("PCD conversion"):
+            cloud = crop.crop_cloud(view, box, rough, self.pallet)
+        if len(cloud) < MIN_CLOUD_POINTS:
+            return Candidate(pair, rough, rough, quality.Quality(0.0, math.inf, 0.0), "sparse_cloud", box)
+        with self._stage("ICP"):
+            visible = quality.facing_mask(self.template, rough)
+            pose = refine.refine(self.template.points[visible], cloud, rough, list(s.icp_voxel_schedule_mm),
+                                 s.icp_max_iterations)
+        with self._stage("Quality"):
+            q = quality.measure_quality(quality.visible_template(self.template, pose), view, s.inlier_distance_mm)
+            reason = quality.gate(pose, rough, q, view, self.pallet, s)
+        return Candidate(pair, rough, pose, q, reason, box)
+
+    def _mount(self, frame: Any) -> Mount:
+        if self.frame_mount_first and getattr(frame, "mount", None) is not None:
+            return frame.mount
+        return self.mount or getattr(frame, "mount", None) or Mount()
+
+    def _floor_known(self, frame: Any) -> bool:
+        return getattr(frame, "mount", None) is not None or self.mount is not None
+
+    def _min_pixels(self, view: LevelView) -> float:
+        f = view.intrinsics.fx / view.step
+        return MIN_FACE_FRACTION * (self.pallet.face_width_mm * f / 1000.0) * (self.pallet.height_mm * f / 1000.0)
+
+    @contextmanager
+    def _stage(self, name: str) -> Iterator[None]:
+        t = time.perf_counter()
+        try:
+            yield
+        finally:
+            dt = (time.perf_counter() - t) * 1000.0
+            self._frame_timings[name] += dt
+            self.timings[name] += dt
+
+    def _result(self, frame: Any, t0: float, reason: str, mount: Mount | None = None,
+                target: Candidate | None = None, cands: list[Candidate] | None = None,
+                found: bool = False, accepted: bool = False) -> Measurement:
+        ordered = tuple(sorted(cands or [], key=lambda c: not c.accepted))
+        return Measurement(
+            frame_number=int(getattr(frame, "frame_number", -1)) if _is_int(getattr(frame, "frame_number", -1))
+            else -1,
+            timestamp_ms=_float_or(getattr(frame, "timestamp_ms", 0.0), 0.0), found=found, accepted=accepted,
+            reason=reason, latency_ms=(time.perf_counter() - t0) * 1000.0, mount=mount, target=target,
+            candidates=ordered, timings_ms=dict(getattr(self, "_frame_timings", {})))
+
+
+def _is_int(v: Any) -> bool:
+    try:
+        int(v)
+    except (TypeError, ValueError, OverflowError):
+        return False
+    return True
+
+
+def _float_or(v: Any, default: float) -> float:
+    try:
+        f = float(v)
+    except (TypeError, ValueError):
+        return default
+    return f if math.isfinite(f) else default
+
+
+def check_input(frame: Any) -> str | None:
+    """Why a frame cannot be estimated on (a reason code), or None."""
+    depth = getattr(frame, "depth", None)
+    intr = getattr(frame, "intrinsics", None)
+    if not isinstance(depth, np.ndarray) or intr is None:
+        return "bad_input"
+    if depth.ndim != 2 or depth.shape != (intr.height, intr.width):
+        return "wrong_size"
+    if not (depth.dtype == np.uint16 or np.issubdtype(depth.dtype, np.floating)):
+        return "bad_input"
+    scale = _float_or(getattr(frame, "depth_scale_m", None), -1.0)
+    if scale <= 0:
+        return "bad_input"
+    return None
+
+
+_default: Estimator | None = None
+
+
+def estimate(frame: Any) -> Measurement:
+    """Estimate with default settings (EPAL, Table A.1); build an :class:`Estimator` to configure."""
+    global _default
+    if _default is None:
+        _default = Estimator()
+    return _default.estimate(frame)

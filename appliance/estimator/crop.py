@@ -1,0 +1,65 @@
+"""Step 7: crop the region of interest and deproject only it (thesis §3.4.1).
+
+The ROI is the box around the pocket rectangles plus margins (80 px at the
+sides, 50 px above and below at 848 px width, Table A.1), scaled with the
+stream width. Only its pixels are deprojected — the thesis spent 22 ms turning
+the whole frame into a cloud. Two cuts the thesis did not make keep the cloud
+small and about the pallet: points far in front of or behind the face are
+dropped, and the floor (when the mount height is known); the pixel stride
+grows when the ROI is large (a near pallet) so the cloud stays near
+``MAX_POINTS``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from appliance.estimator.level import FLOOR_MARGIN_MM, LevelView, level_points
+from appliance.estimator.pockets import PocketPair
+from appliance.geometry import PalletPose
+from appliance.pallet_types import PalletType
+from appliance.settings import EstimatorSettings
+
+#: a cloud of about this many points is enough for a 10 mm voxel map of the face
+MAX_POINTS = 6000
+#: keep points from this far in front of the face ...
+FRONT_MM = 250.0
+
+
+def roi(pair: PocketPair, view: LevelView, settings: EstimatorSettings) -> tuple[int, int, int, int]:
+    """Full-resolution pixel box (u0, v0, u1, v1) around the pockets plus the scaled margins."""
+    intr = view.intrinsics
+    scale = intr.width / 848.0
+    pts = view.to_full(np.vstack([pair.left.rect.corners, pair.right.rect.corners]))
+    side = settings.crop_margin_side_px * scale
+    vert = settings.crop_margin_vertical_px * scale
+    u0 = max(math.floor(pts[:, 0].min() - side), 0)
+    u1 = min(math.ceil(pts[:, 0].max() + side) + 1, intr.width)
+    v0 = max(math.floor(pts[:, 1].min() - vert), 0)
+    v1 = min(math.ceil(pts[:, 1].max() + vert) + 1, intr.height)
+    return u0, v0, u1, v1
+
+
+def crop_cloud(view: LevelView, box: tuple[int, int, int, int], pose: PalletPose,
+               pallet: PalletType) -> np.ndarray:
+    """Level-frame points (N×3, mm) of the ROI near the rough pose's face."""
+    u0, v0, u1, v1 = box
+    area = max((u1 - u0) * (v1 - v0), 1)
+    stride = max(1, math.ceil(math.sqrt(area / MAX_POINTS)))
+    sub = view.depth[v0:v1:stride, u0:u1:stride]
+    vv, uu = np.nonzero(sub > 0)
+    if vv.size == 0:
+        return np.zeros((0, 3))
+    d = sub[vv, uu]
+    uv = np.stack([uu * stride + u0, vv * stride + v0], axis=-1)
+    pts = level_points(view, uv, d)
+    # Distance along the face normal from the rough face plane.
+    yaw = math.radians(pose.yaw_deg)
+    normal = np.array([math.sin(yaw), 0.0, math.cos(yaw)])
+    along = (pts - pose.translation()) @ normal
+    keep = (along > -FRONT_MM) & (along < pallet.length_mm * 0.25 + 100.0)
+    if view.floor_y_mm is not None:
+        keep &= pts[:, 1] < view.floor_y_mm - FLOOR_MARGIN_MM / 2.0
+    return pts[keep]

@@ -1,0 +1,90 @@
+"""Step 5: pallet face detection and floor closing (thesis §3.3.4).
+
+A border follower only finds a pocket whose four sides are in the slice. Two
+cases leave the pockets as U shapes open at the bottom:
+
+- on a rack with overhang, the beam is not in the slice (the thesis case);
+- on the floor here, because the floor is blanked in the level frame (the
+  floor seen *through* a pocket lies just behind the face and would otherwise
+  fill the lower part of the pocket in the slices that hold the face).
+
+Two closings, tried in turn: :func:`close_floor_contacts` joins the bottoms of
+the legs standing on the floor (blocks) across gaps up to a pocket wide, which
+follows a yawed face's slanted bottom; :func:`close_face_bottom` is the
+thesis' method — find the solid rectangle closest to the pallet face's size
+and draw a 5-px line between its two bottom corners.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+
+import cv2
+import numpy as np
+
+from appliance.estimator.level import LevelView, level_points
+from appliance.estimator.pockets import corner_depths
+from appliance.estimator.rectangles import Rect
+from appliance.pallet_types import PalletType
+
+#: a face rectangle must match the face width and height within this fraction
+FACE_TOLERANCE = 0.25
+
+
+def close_floor_contacts(mask: np.ndarray, contact: np.ndarray, max_gap_px: int, drop_px: int) -> np.ndarray:
+    """Mask with the bottoms of neighbouring legs standing on the floor joined by a strip.
+
+    The legs' bottom edges are the lowest solid pixels of the slice near the
+    floor; each edge segment is joined to the next one to its right when the
+    gap is at most ``max_gap_px``, by a strip reaching ``drop_px`` below the
+    edges, where the blanked floor margin cut the legs short.
+    """
+    legs = cv2.bitwise_and(mask, contact)
+    below = np.zeros_like(legs)
+    below[:-1] = legs[1:]
+    edge = cv2.bitwise_and(legs, cv2.bitwise_not(below))
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(edge, connectivity=8)
+    if n <= 2:
+        return mask
+    order = 1 + np.argsort(stats[1:, cv2.CC_STAT_LEFT])
+    out = mask.copy()
+    for a, b in itertools.pairwise(order):
+        ax = int(stats[a, cv2.CC_STAT_LEFT] + stats[a, cv2.CC_STAT_WIDTH] - 1)
+        bx = int(stats[b, cv2.CC_STAT_LEFT])
+        if not 1 < bx - ax <= max_gap_px:
+            continue
+        ya = int(np.nonzero(labels[:, ax] == a)[0].max())
+        yb = int(np.nonzero(labels[:, bx] == b)[0].max())
+        quad = np.array([[ax, ya], [bx, yb], [bx, yb + drop_px + 1], [ax, ya + drop_px + 1]], dtype=np.int32)
+        cv2.fillConvexPoly(out, quad, 255)
+    return out
+
+
+def find_face(solids: list[Rect], mask: np.ndarray, view: LevelView, pallet: PalletType) -> Rect | None:
+    """The solid rectangle closest in 3-D to the pallet face (width × height), if any is close enough."""
+    best, best_err = None, FACE_TOLERANCE * 2.0
+    for rect in solids:
+        d = corner_depths(rect, mask, view.depth_work)
+        if np.isnan(d).any():
+            continue
+        c = level_points(view, view.to_full(rect.corners), d)
+        width = (math.hypot(*(c[1] - c[0])[[0, 2]]) + math.hypot(*(c[2] - c[3])[[0, 2]])) / 2.0
+        height = ((c[3, 1] - c[0, 1]) + (c[2, 1] - c[1, 1])) / 2.0
+        ew = abs(width / pallet.face_width_mm - 1.0)
+        eh = abs(height / pallet.height_mm - 1.0)
+        if ew <= FACE_TOLERANCE and eh <= FACE_TOLERANCE and ew + eh < best_err:
+            best, best_err = rect, ew + eh
+    return best
+
+
+def close_face_bottom(mask: np.ndarray, face: Rect, thickness_px: int) -> np.ndarray:
+    """Mask with a line of the given thickness just below the face's bottom edge (BL → BR)."""
+    out = mask.copy()
+    t = max(1, int(thickness_px))
+    bl, br = face.corners[3], face.corners[2]
+    off = np.array([0.0, (t - 1) / 2.0])
+    p0 = tuple(int(v) for v in np.round(bl + off))
+    p1 = tuple(int(v) for v in np.round(br + off))
+    cv2.line(out, p0, p1, 255, thickness=t)
+    return out

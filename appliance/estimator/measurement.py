@@ -1,0 +1,86 @@
+"""What the estimator says about one frame: :class:`Measurement` and its :class:`Candidate` pallets.
+
+Poses are kept in the level frame (where the method works) and reported in the
+camera optical frame (what ``palletd replay`` prints and ground truth uses).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+from appliance.estimator.pockets import PocketPair
+from appliance.estimator.quality import Quality
+from appliance.geometry import CameraPose, Mount, PalletPose, level_to_camera_pose
+
+
+@dataclass(frozen=True)
+class Candidate:
+    """One pallet the pocket search found, refined and judged; ``reason`` None means accepted."""
+
+    pair: PocketPair
+    rough: PalletPose
+    pose: PalletPose
+    quality: Quality
+    reason: str | None
+    roi: tuple[int, int, int, int]
+
+    @property
+    def accepted(self) -> bool:
+        return self.reason is None
+
+
+@dataclass(frozen=True)
+class Measurement:
+    """The estimator's result for one frame.
+
+    ``found``: a pocket pair was found; ``accepted``: the target passed the
+    quality gate. ``pallet`` is the target's pose in the camera frame (the best
+    rejected candidate's when none was accepted; None when nothing was found).
+    ``pallets_seen`` counts distinct accepted pallets, ``candidates`` holds all
+    refined candidates (accepted first). ``reason`` is "ok" or a short code
+    saying why not found / not accepted.
+    """
+
+    frame_number: int
+    timestamp_ms: float
+    found: bool
+    accepted: bool
+    reason: str
+    latency_ms: float
+    mount: Mount | None = None
+    target: Candidate | None = None
+    candidates: tuple[Candidate, ...] = ()
+    timings_ms: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def pallet(self) -> CameraPose | None:
+        if self.target is None or self.mount is None:
+            return None
+        return level_to_camera_pose(self.target.pose, self.mount)
+
+    @property
+    def quality(self) -> Quality | None:
+        return None if self.target is None else self.target.quality
+
+    @property
+    def pallets_seen(self) -> int:
+        return sum(1 for c in self.candidates if c.accepted)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The JSON object of one ``palletd replay`` line."""
+        pallet = self.pallet
+        acc = [c for c in self.candidates if c.accepted]
+        return {
+            "frame": self.frame_number,
+            "timestamp_ms": self.timestamp_ms,
+            "found": self.found,
+            "accepted": self.accepted,
+            "pallet": None if pallet is None else {k: round(v, 2) for k, v in pallet.to_dict().items()},
+            "quality": None if self.quality is None else self.quality.to_dict(),
+            "pallets_seen": self.pallets_seen,
+            "candidates": [{k: round(v, 2) for k, v in level_to_camera_pose(c.pose, self.mount).to_dict().items()}
+                           for c in acc] if self.mount is not None else [],
+            "reason": self.reason,
+            "latency_ms": round(self.latency_ms, 3),
+        }

@@ -1,0 +1,187 @@
+"""Step 4: pocket best fit with deprojected corners (thesis §3.3.3, eq. 3.1/3.2).
+
+Each hole's four corners are deprojected onto the face plane beside it (see
+:func:`measure`), so its true width and height in mm can be compared with
+the pallet type's pockets — the thesis found this far more reliable than pixel
+ratios (§5.1). Pairs are scored with eq. 3.2
+
+    score = y_diff + w1_diff + w2_diff + h1_diff + h2_diff + c_diff
+
+and accepted within ±tolerance of pocket width/height and y_diff below its
+limit. Added here: c_diff must also lie within the tolerance, so the facing
+pockets of two neighbouring pallets (centre distance ≥ 55 mm too long for an
+EPAL) do not pair up; y_diff compares the pockets' top edges (the deck's
+underside, a real edge) rather than their bottoms, which after floor closing
+(:mod:`~appliance.estimator.face`) are drawn lines; and several disjoint pairs may come from one slice, so a
+row of pallets at one depth is seen whole.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from appliance.estimator.level import LevelView, level_points
+from appliance.estimator.rectangles import Rect
+from appliance.pallet_types import PalletType
+from appliance.settings import EstimatorSettings
+
+#: corner depth is the median of solid slice pixels within this many working pixels
+CORNER_WINDOW_PX = 2
+#: the face beside a hole is sought in a strip this fraction of the hole's width
+SIDE_STRIP = 0.4
+#: the face is the near end of the strip's depths (the pocket's inner wall lies behind it)
+FACE_PERCENTILE = 10.0
+
+
+@dataclass(frozen=True)
+class Pocket:
+    """A hole measured in 3-D: level-frame corners TL, TR, BR, BL and their derived sizes (mm)."""
+
+    rect: Rect
+    corners: np.ndarray
+    width_mm: float
+    height_mm: float
+    bottom_y_mm: float
+    top_y_mm: float
+    centre: np.ndarray
+
+
+@dataclass(frozen=True)
+class PocketPair:
+    left: Pocket
+    right: Pocket
+    score: float
+    z0: float
+
+
+def pixel_limits(view: LevelView, pallet: PalletType, settings: EstimatorSettings,
+                 z0: float) -> tuple[float, float, float, float]:
+    """Smallest and largest pocket width and height (working px) possible in the slice starting at z0."""
+    tol = settings.pocket_tolerance_mm
+    f = view.intrinsics.fx / view.step
+    near = max(z0, settings.min_range_mm * 0.5, 200.0)
+    far = z0 + settings.slice_depth_mm
+    cos_yaw = math.cos(math.radians(settings.max_yaw_deg))
+    min_w = max((pallet.pocket_width_mm - tol) * cos_yaw * f / far * 0.6, 2.0)
+    min_h = max((pallet.pocket_height_mm - tol) * f / far, 2.0)
+    return min_w, min_h, (pallet.pocket_width_mm + tol) * f / near, (pallet.pocket_height_mm + tol) * f / near
+
+
+def corner_depths(rect: Rect, mask: np.ndarray, depth_work: np.ndarray) -> np.ndarray:
+    """Camera depth (mm) at each corner from the solid slice pixels around it (NaN where none)."""
+    h, w = mask.shape
+    r = CORNER_WINDOW_PX
+    out = np.full(4, np.nan)
+    for i, (x, y) in enumerate(rect.corners):
+        xi, yi = round(x), round(y)
+        x0, x1, y0, y1 = max(xi - r, 0), min(xi + r + 1, w), max(yi - r, 0), min(yi + r + 1, h)
+        if x0 >= x1 or y0 >= y1:
+            continue
+        win = depth_work[y0:y1, x0:x1][mask[y0:y1, x0:x1] > 0]
+        if win.size:
+            out[i] = float(np.median(win))
+    # A corner without solid pixels next to it takes the depth of the other corner on its side.
+    for a, b in ((0, 3), (1, 2)):
+        if np.isnan(out[a]):
+            out[a] = out[b]
+        if np.isnan(out[b]):
+            out[b] = out[a]
+    return out
+
+
+def side_point(rect: Rect, mask: np.ndarray, view: LevelView, side: int) -> np.ndarray | None:
+    """Level-frame point on the face beside a hole (side −1 left, +1 right), or None without solid pixels.
+
+    Seen at an angle, the inner wall of a pocket fills part of the opening and
+    lies behind the face; the nearest solid pixels in a strip beside the hole
+    (a low percentile of their depth) are the block's front face.
+    """
+    c = rect.corners
+    hgt, wid = mask.shape
+    strip = max(2, round(rect.width_px * SIDE_STRIP))
+    edge = (c[0] + c[3]) / 2.0 if side < 0 else (c[1] + c[2]) / 2.0
+    x0 = round(edge[0]) - strip if side < 0 else round(edge[0]) + 1
+    x0, x1 = max(x0, 0), min(x0 + strip, wid)
+    ys = c[:, 1]
+    y0, y1 = max(round(ys.min() + rect.height_px * 0.2), 0), min(round(ys.max() - rect.height_px * 0.2) + 1, hgt)
+    if x0 >= x1 or y0 >= y1:
+        return None
+    sel = mask[y0:y1, x0:x1] > 0
+    vals = view.depth_work[y0:y1, x0:x1][sel]
+    if vals.size < 2:
+        return None
+    d = float(np.percentile(vals, FACE_PERCENTILE))
+    yy, xx = np.nonzero(sel)
+    uv = np.array([[xx.mean() + x0, yy.mean() + y0]])
+    return level_points(view, view.to_full(uv), np.array([d]))[0]
+
+
+def measure(rect: Rect, mask: np.ndarray, view: LevelView) -> Pocket | None:
+    """Corners of a hole on the face plane beside it, in the level frame, and its sizes; None without depth.
+
+    The face plane is the vertical plane through the face points left and right
+    of the hole; each corner is where its pixel's ray meets that plane.
+    """
+    left, right = side_point(rect, mask, view, -1), side_point(rect, mask, view, 1)
+    if left is None or right is None:
+        return None
+    along = np.array([right[0] - left[0], 0.0, right[2] - left[2]])
+    normal = np.array([-along[2], 0.0, along[0]])
+    if np.linalg.norm(normal) < 1e-6:
+        return None
+    intr = view.intrinsics
+    uv = view.to_full(rect.corners)
+    rays_cam = np.stack([(uv[:, 0] - intr.cx) / intr.fx, (uv[:, 1] - intr.cy) / intr.fy, np.ones(4)], axis=-1)
+    rays = rays_cam @ view.level_from_camera.T
+    denom = rays @ normal
+    if np.any(np.abs(denom) < 1e-9):
+        return None
+    t = (left @ normal) / denom
+    if np.any(t <= 0):
+        return None
+    c = rays * t[:, None]
+    top_w = math.hypot(c[1, 0] - c[0, 0], c[1, 2] - c[0, 2])
+    bot_w = math.hypot(c[2, 0] - c[3, 0], c[2, 2] - c[3, 2])
+    height = ((c[3, 1] - c[0, 1]) + (c[2, 1] - c[1, 1])) / 2.0
+    return Pocket(rect, c, (top_w + bot_w) / 2.0, float(height), float((c[2, 1] + c[3, 1]) / 2.0),
+                  float((c[0, 1] + c[1, 1]) / 2.0), c.mean(axis=0))
+
+
+def fits(p: Pocket, pallet: PalletType, tol: float) -> bool:
+    return abs(p.width_mm - pallet.pocket_width_mm) <= tol and abs(p.height_mm - pallet.pocket_height_mm) <= tol
+
+
+def best_pairs(holes: list[Rect], mask: np.ndarray, view: LevelView, pallet: PalletType,
+               settings: EstimatorSettings, z0: float) -> list[PocketPair]:
+    """All disjoint pocket pairs of one slice that pass the gates, best score first."""
+    tol = settings.pocket_tolerance_mm
+    pockets = [p for p in (measure(r, mask, view) for r in holes) if p is not None and fits(p, pallet, tol)]
+    scored: list[tuple[float, int, int]] = []
+    for i, a in enumerate(pockets):
+        for j in range(i + 1, len(pockets)):
+            b = pockets[j]
+            left, right = (a, b) if a.centre[0] < b.centre[0] else (b, a)
+            y_diff = abs(left.top_y_mm - right.top_y_mm)
+            dist = math.hypot(right.centre[0] - left.centre[0], right.centre[2] - left.centre[2])
+            c_diff = abs(dist - pallet.pocket_centre_distance_mm)
+            if y_diff >= settings.pocket_y_diff_max_mm or c_diff > tol:
+                continue
+            score = (y_diff + abs(left.width_mm - pallet.pocket_width_mm)
+                     + abs(right.width_mm - pallet.pocket_width_mm)
+                     + abs(left.height_mm - pallet.pocket_height_mm)
+                     + abs(right.height_mm - pallet.pocket_height_mm) + c_diff)
+            scored.append((score, i, j))
+    scored.sort()
+    used: set[int] = set()
+    out = []
+    for score, i, j in scored:
+        if i in used or j in used:
+            continue
+        used.update((i, j))
+        a, b = pockets[i], pockets[j]
+        left, right = (a, b) if a.centre[0] < b.centre[0] else (b, a)
+        out.append(PocketPair(left, right, score, z0))
+    return out

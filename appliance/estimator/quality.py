@@ -1,0 +1,111 @@
+"""Step 10: alignment quality r, ε, Q = 10·r/ε and the sanity gates (thesis §4.3, eq. 4.1).
+
+kiss-icp returns no fitness, so r (inlier ratio, Open3D's "fitness") and ε
+(inlier RMSE) are computed here from the final correspondences: each template
+point facing the camera, placed at the refined pose, is matched to the nearest
+measured point among the pixels around its projection (a projective nearest
+neighbour — the cloud comes from a depth image, so its neighbours in space are
+its neighbours in the image). Inliers lie within ``inlier_distance_mm``.
+
+A false accept is far worse than a reject (§5.3), so besides Q > τ the pose
+must be a plausible pallet: yaw within the limit, range within the working
+range, the refinement not far from the rough pose, and the pallet's underside not
+below the floor when the floor is known.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from appliance.estimator.level import LevelView
+from appliance.estimator.template import Template
+from appliance.geometry import PalletPose, project_points
+from appliance.pallet_types import PalletType
+from appliance.settings import EstimatorSettings
+
+#: half size of the pixel window searched around a template point's projection
+WINDOW_PX = 2
+#: the refinement may move the rough pose this far before the result is distrusted
+MAX_SHIFT_MM = 120.0
+MAX_TURN_DEG = 10.0
+#: the yaw gate allows the estimate this much beyond the configured limit (its own error)
+YAW_MARGIN_DEG = 2.0
+#: a pallet standing on the floor has its underside within this of the floor
+FLOOR_TOLERANCE_MM = 40.0
+
+
+@dataclass(frozen=True)
+class Quality:
+    fitness: float
+    rmse_mm: float
+    q: float
+
+    def to_dict(self) -> dict[str, float]:
+        return {"fitness": round(self.fitness, 4), "rmse_mm": round(self.rmse_mm, 3), "q": round(self.q, 4)}
+
+
+def facing_mask(template: Template, pose: PalletPose) -> np.ndarray:
+    """Template points whose surface faces the camera (at the level-frame origin) for a pallet pose."""
+    m = pose.matrix()
+    return template.facing(m[:3, :3].T @ (-m[:3, 3]))
+
+
+def visible_template(template: Template, pose: PalletPose) -> np.ndarray:
+    """Template points facing the camera, placed at the pose, in the level frame."""
+    m = pose.matrix()
+    return template.points[facing_mask(template, pose)] @ m[:3, :3].T + m[:3, 3]
+
+
+def measure_quality(points_level: np.ndarray, view: LevelView, inlier_mm: float) -> Quality:
+    """r, ε and Q of level-frame template points against the frame's depth."""
+    if len(points_level) == 0:
+        return Quality(0.0, float("inf"), 0.0)
+    intr = view.intrinsics
+    rot = view.level_from_camera
+    cam = points_level @ rot  # level → camera: R^T p, row-vector form
+    ok = cam[:, 2] > 1.0
+    uv = project_points(intr, cam[ok])
+    best = np.full(len(cam), np.inf)
+    best_ok = np.full(int(ok.sum()), np.inf)
+    ui = np.round(uv[:, 0]).astype(np.int64)
+    vi = np.round(uv[:, 1]).astype(np.int64)
+    p = cam[ok]
+    for dv in range(-WINDOW_PX, WINDOW_PX + 1):
+        for du in range(-WINDOW_PX, WINDOW_PX + 1):
+            u, v = ui + du, vi + dv
+            inside = (u >= 0) & (u < intr.width) & (v >= 0) & (v < intr.height)
+            z = np.zeros(len(u))
+            z[inside] = view.depth[v[inside], u[inside]]
+            x = (u - intr.cx) / intr.fx * z
+            y = (v - intr.cy) / intr.fy * z
+            d2 = (x - p[:, 0]) ** 2 + (y - p[:, 1]) ** 2 + (z - p[:, 2]) ** 2
+            d2[z <= 0] = np.inf
+            np.minimum(best_ok, d2, out=best_ok)
+    best[ok] = best_ok
+    inl = best < inlier_mm * inlier_mm
+    r = float(inl.mean())
+    if not inl.any():
+        return Quality(0.0, float("inf"), 0.0)
+    eps = float(np.sqrt(best[inl].mean()))
+    return Quality(r, eps, 10.0 * r / max(eps, 1e-3))
+
+
+def gate(pose: PalletPose, rough: PalletPose, quality: Quality, view: LevelView, pallet: PalletType,
+         settings: EstimatorSettings) -> str | None:
+    """Why a refined pose is not accepted (a short reason code), or None when it is."""
+    if not quality.q > settings.quality_threshold:
+        return "low_quality"
+    if abs(pose.yaw_deg) > settings.max_yaw_deg + YAW_MARGIN_DEG:
+        return "yaw_limit"
+    if not settings.min_range_mm <= pose.z_mm <= settings.max_range_mm:
+        return "out_of_range"
+    shift = np.linalg.norm(pose.translation() - rough.translation())
+    if shift > MAX_SHIFT_MM or abs(pose.yaw_deg - rough.yaw_deg) > MAX_TURN_DEG:
+        return "refine_diverged"
+    if view.floor_y_mm is not None:
+        underside_y = pose.y_mm + pallet.reference_height_mm
+        if underside_y > view.floor_y_mm + FLOOR_TOLERANCE_MM:
+            return "below_floor"
+    return None

@@ -1,0 +1,83 @@
+"""Step 3: rectangle detection by border following (thesis §3.3.2).
+
+OpenCV's ``findContours`` implements Suzuki–Abe border following. With
+``RETR_CCOMP`` it returns a two-level hierarchy: outer borders of solid shapes
+and the borders of the holes inside them, so the fork pockets (holes in the
+face) and the face itself (a solid) come out separately. Each border is
+approximated by its minimum-area rectangle; shapes that fill that rectangle
+poorly are not rectangles and are dropped, as are ones too small or too large
+in pixels to be a pocket or face anywhere in the working range.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+#: a contour must fill at least this fraction of its minimum-area rectangle
+MIN_FILL = 0.7
+
+
+@dataclass(frozen=True)
+class Rect:
+    """A rectangle in working-image pixels: corners TL, TR, BR, BL (x, y) and whether it is a hole."""
+
+    corners: np.ndarray
+    hole: bool
+
+    @property
+    def width_px(self) -> float:
+        c = self.corners
+        return float((np.linalg.norm(c[1] - c[0]) + np.linalg.norm(c[2] - c[3])) / 2.0)
+
+    @property
+    def height_px(self) -> float:
+        c = self.corners
+        return float((np.linalg.norm(c[3] - c[0]) + np.linalg.norm(c[2] - c[1])) / 2.0)
+
+    @property
+    def centre(self) -> np.ndarray:
+        return self.corners.mean(axis=0)
+
+
+def order_corners(pts: np.ndarray) -> np.ndarray:
+    """Four points → TL, TR, BR, BL (image y down), valid for rotations below 45°."""
+    pts = np.asarray(pts, dtype=np.float64).reshape(4, 2)
+    s = pts[:, 0] + pts[:, 1]
+    d = pts[:, 1] - pts[:, 0]
+    return np.array([pts[np.argmin(s)], pts[np.argmin(d)], pts[np.argmax(s)], pts[np.argmax(d)]])
+
+
+def find_rectangles(mask: np.ndarray, min_w: float, min_h: float, max_w: float, max_h: float,
+                    holes_only: bool = False, solid_fill: float = MIN_FILL) -> list[Rect]:
+    """Rectangles (holes and solids) of a 0/255 mask within the given pixel size limits.
+
+    A hole's border runs over the solid pixels around it, half a pixel outside
+    the hole's edge, so hole rectangles are shrunk by half a pixel per side.
+    A pallet face with open pockets fills only ~60 % of its rectangle, so
+    solids have their own ``solid_fill`` limit.
+    """
+    contours, hierarchy = cv2.findContours(mask, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_SIMPLE)
+    if hierarchy is None:
+        return []
+    parents = hierarchy[0][:, 3]
+    out: list[Rect] = []
+    for contour, parent in zip(contours, parents, strict=True):
+        hole = parent != -1
+        if holes_only and not hole:
+            continue
+        _, _, w, h = cv2.boundingRect(contour)
+        if w < min_w or h < min_h or w > max_w * 1.5 or h > max_h * 1.5:
+            continue
+        (cx, cy), (rw, rh), angle = cv2.minAreaRect(contour)
+        if rw * rh <= 0 or cv2.contourArea(contour) < (MIN_FILL if hole else solid_fill) * rw * rh:
+            continue
+        if hole:
+            rw, rh = rw - 1.0, rh - 1.0
+        corners = order_corners(cv2.boxPoints(((cx, cy), (rw, rh), angle)))
+        rect = Rect(corners, bool(hole))
+        if min_w <= rect.width_px <= max_w and min_h <= rect.height_px <= max_h:
+            out.append(rect)
+    return out

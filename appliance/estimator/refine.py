@@ -1,0 +1,59 @@
+"""Step 9: refinement with kiss-icp, projected to 4 DoF (thesis §3.4.2).
+
+The template (source) is registered onto a kiss-icp ``VoxelHashMap`` of the ROI
+cloud (target) from the rough pose. Facts of kiss-icp 1.3.0 that shape this:
+
+- the neighbour search looks only in the 27 voxels around a point, so a
+  correspondence is found only about one voxel away: the voxel size is the
+  capture range. A coarse-to-fine schedule (40 → 20 → 10 mm by default) pulls
+  in rough poses ~40 mm off and still ends with tight correspondences;
+- it returns only the 4×4 matrix (fitness and RMSE are computed by
+  :mod:`appliance.estimator.quality`);
+- its thread pool size is fixed process-wide by the first ``Registration``, so
+  the one here is built with one thread (the appliance runs one estimator per
+  core budget) and shared.
+
+kiss-icp is unit-agnostic; everything here is in mm, so every parameter is
+passed explicitly (its defaults assume metres). After each stage the pose is
+projected to 4 DoF — pallet pitch and roll are zero in the level frame — so
+the next stage starts from a physically possible pose.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import numpy as np
+from kiss_icp.mapping import VoxelHashMap
+from kiss_icp.registration import Registration
+
+from appliance.geometry import PalletPose
+
+#: kiss-icp's own convergence test is on the norm of the se(3) update (mm and rad mixed here)
+CONVERGENCE = 0.05
+#: kiss-icp weighs residuals by th²/(th + r²)²: th is a squared distance (mm²), ~ (voxel/2)²
+KERNEL_FACTOR = 0.25
+MAX_POINTS_PER_VOXEL = 8
+
+
+@functools.lru_cache(maxsize=4)
+def registration(max_iterations: int) -> Registration:
+    """The shared single-threaded kiss-icp registration (thread count is process-wide)."""
+    return Registration(max_num_iterations=max_iterations, convergence_criterion=CONVERGENCE, max_num_threads=1)
+
+
+def refine(template: np.ndarray, cloud: np.ndarray, initial: PalletPose, schedule_mm: list[float],
+           max_iterations: int) -> PalletPose:
+    """Register template points (pallet frame) onto the cloud (level frame) from ``initial``."""
+    reg = registration(int(max_iterations))
+    src = np.ascontiguousarray(template, dtype=np.float64)
+    tgt = np.ascontiguousarray(cloud, dtype=np.float64)
+    pose = initial
+    for voxel in schedule_mm:
+        vmap = VoxelHashMap(voxel_size=float(voxel), max_distance=1e9, max_points_per_voxel=MAX_POINTS_PER_VOXEL)
+        vmap.add_points(tgt)
+        t = reg.align_points_to_map(src, vmap, pose.matrix(), max_correspondance_distance=float(voxel),
+                                    kernel=KERNEL_FACTOR * float(voxel) ** 2)
+        pose = PalletPose.from_matrix(t)
+        pose = PalletPose(pose.x_mm, pose.y_mm, pose.z_mm, pose.yaw_deg)
+    return pose

@@ -1,0 +1,55 @@
+"""Step 11: several pallets — merge duplicates and choose the target (issue 3 §11).
+
+Overlapping slices see the same pallet several times; candidates whose poses
+lie within ``MERGE_MM`` of each other are one pallet, and the best is kept.
+The target rule comes from :class:`~appliance.settings.TargetSettings`:
+``forward`` (nearest the camera's forward axis, the default), ``nearest``,
+``leftmost``, ``rightmost``, ``expected`` (nearest an expected position within
+a tolerance, like ifm's depthHint) or ``index`` (the n-th from the left).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from typing import TypeVar
+
+from appliance.geometry import PalletPose
+from appliance.settings import TargetSettings
+
+#: two candidates closer than this (x, z) are the same pallet
+MERGE_MM = 150.0
+
+T = TypeVar("T")
+
+
+def merge(items: Sequence[T], pose_of: Callable[[T], PalletPose], better: Callable[[T], float]) -> list[T]:
+    """One item per pallet: the best (lowest ``better``) of those within MERGE_MM of each other."""
+    out: list[T] = []
+    for item in sorted(items, key=better):
+        p = pose_of(item)
+        if all(math.hypot(p.x_mm - pose_of(o).x_mm, p.z_mm - pose_of(o).z_mm) >= MERGE_MM for o in out):
+            out.append(item)
+    return out
+
+
+def choose(poses: Sequence[PalletPose], rule: TargetSettings) -> int | None:
+    """Index of the target among accepted level-frame poses under the rule (None: no target)."""
+    if not poses:
+        return None
+    idx = range(len(poses))
+    if rule.rule == "nearest":
+        return min(idx, key=lambda i: math.hypot(poses[i].x_mm, poses[i].z_mm))
+    if rule.rule == "leftmost":
+        return min(idx, key=lambda i: poses[i].x_mm)
+    if rule.rule == "rightmost":
+        return max(idx, key=lambda i: poses[i].x_mm)
+    if rule.rule == "expected":
+        def dist(i: int) -> float:
+            return math.hypot(poses[i].x_mm - rule.expected_lateral_mm, poses[i].z_mm - rule.expected_distance_mm)
+        best = min(idx, key=dist)
+        return best if dist(best) <= rule.tolerance_mm else None
+    if rule.rule == "index":
+        order = sorted(idx, key=lambda i: poses[i].x_mm)
+        return order[rule.index] if rule.index < len(order) else None
+    return min(idx, key=lambda i: abs(poses[i].x_mm))

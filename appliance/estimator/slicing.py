@@ -1,0 +1,70 @@
+"""Step 2: depth slices of depth d every step s over the working range (thesis §3.3.1).
+
+Each slice keeps the pixels whose level forward distance lies in [z0, z0 + d),
+turning the depth map into a binary image in which a pallet face is a solid
+shape with the fork pockets as holes. The overlap d − s must exceed the depth
+spread of the pallet face at the largest yaw, or some pallets are never whole
+in any slice; :func:`check_overlap` says so at start-up. Unlike the thesis
+(which stopped at the first slice with a hit, §5.1) every slice is evaluated;
+slices with too few pixels to hold a pallet face are skipped, which is where
+most of the time is saved.
+"""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+
+from appliance.pallet_types import PalletType
+from appliance.settings import EstimatorSettings
+
+#: histogram bin of the level forward distance used to count pixels per slice (mm)
+BIN_MM = 50.0
+
+
+def check_overlap(settings: EstimatorSettings, pallet: PalletType) -> str | None:
+    """Why the slice overlap is too small for the pallet at the maximum yaw (None when it is enough)."""
+    spread = pallet.face_width_mm * math.sin(math.radians(settings.max_yaw_deg))
+    overlap = settings.slice_depth_mm - settings.slice_step_mm
+    if overlap <= spread:
+        return (f"slice overlap d - s = {overlap:.0f} mm must exceed the face depth spread {spread:.0f} mm "
+                f"of a {pallet.face_width_mm:.0f} mm face at {settings.max_yaw_deg:.0f} deg yaw")
+    return None
+
+
+def slice_starts(settings: EstimatorSettings) -> list[float]:
+    """Near edges z0 of all slices covering [min_range, max_range]."""
+    starts = []
+    z0 = settings.min_range_mm - settings.slice_depth_mm / 2.0
+    while z0 < settings.max_range_mm:
+        starts.append(max(z0, 1.0))
+        z0 += settings.slice_step_mm
+    return starts
+
+
+def occupied_slices(z: np.ndarray, starts: list[float], depth_mm: float, min_pixels_at_1m: float) -> list[float]:
+    """The slices holding at least as many pixels as a pallet face at that range would.
+
+    The pixel count of a face falls with the square of its distance, so the
+    threshold is scaled from its value at 1 m.
+    """
+    valid = z[z > 0]
+    if valid.size == 0:
+        return []
+    bins = np.bincount((valid / BIN_MM).astype(np.int64))
+    cum = np.concatenate([[0], np.cumsum(bins)])
+    out = []
+    for z0 in starts:
+        lo = min(int(z0 / BIN_MM), len(bins))
+        hi = min(int((z0 + depth_mm) / BIN_MM), len(bins))
+        far_m = max((z0 + depth_mm) / 1000.0, 0.3)
+        if cum[hi] - cum[lo] >= min_pixels_at_1m / (far_m * far_m):
+            out.append(z0)
+    return out
+
+
+def slice_mask(z: np.ndarray, z0: float, depth_mm: float) -> np.ndarray:
+    """Binary (0/255) image of the working pixels with level distance in [z0, z0 + d]."""
+    return cv2.inRange(z, float(z0), float(z0 + depth_mm))

@@ -1,0 +1,113 @@
+"""The whole estimator on bad input, on simulated D415 frames with ground truth, and on the real ToF recording."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from appliance.estimator import Estimator
+from appliance.geometry import Mount, d415_intrinsics
+from appliance.pallet_types import custom
+from drivers.base import Frame
+
+ROOT = Path(__file__).resolve().parents[1]
+TOF = ROOT.parent / "shared" / "data" / "real-tof-plastic-pallet"
+INTR = d415_intrinsics()
+
+
+def frame(depth: np.ndarray, scale: float = 0.001) -> Frame:
+    return Frame(depth, scale, INTR, 0.0, 0, Mount(600.0, -3.0, 0.0))
+
+
+@pytest.mark.parametrize("depth, reason", [
+    (np.zeros((480, 848), np.uint16), "no_depth"),
+    (np.zeros((240, 424), np.uint16), "wrong_size"),
+    (np.full((480, 848), np.nan, np.float32), "no_depth"),
+    (np.zeros((480, 848, 3), np.uint16), "wrong_size"),
+    (np.zeros((480, 848), np.int8), "bad_input"),
+])
+def test_bad_input_is_not_found_with_a_reason(depth, reason):
+    m = Estimator().estimate(frame(depth))
+    assert not m.found and not m.accepted and m.reason == reason and m.pallet is None
+
+
+def test_garbage_and_nan_riddled_depth_never_raise():
+    rng = np.random.default_rng(3)
+    est = Estimator()
+    garbage = rng.integers(0, 65535, (480, 848), dtype=np.uint16)
+    m = est.estimate(frame(garbage))
+    assert not m.accepted and m.reason != "internal_error"
+    floaty = rng.uniform(500, 4000, (480, 848)).astype(np.float32)
+    floaty[rng.random((480, 848)) < 0.3] = np.nan
+    m = est.estimate(frame(floaty))
+    assert not m.accepted and m.reason != "internal_error"
+    assert est.estimate(object()).reason == "bad_input"
+
+
+simulator = pytest.importorskip("drivers.simulator", reason="drivers.simulator (simulated D415) not installed")
+
+
+def _truth(gt):
+    return next(p for p in gt["pallets"] if p["target"])
+
+
+@pytest.mark.parametrize("scenario, ptype", [("floor", "epal"), ("long", "epal-long")])
+def test_simulated_frames_are_found_accurately(scenario, ptype):
+    """Seeds not used for tuning; loose bounds so the test checks the chain, the evaluation checks targets."""
+    from appliance.pallet_types import builtin
+    src = simulator.SimulatedD415(scenario, seed=913, n_frames=6)
+    est = Estimator(pallet=builtin(ptype))
+    accepted = 0
+    with src:
+        for f in src:
+            m = est.estimate(f)
+            if m.accepted:
+                accepted += 1
+                t, p = _truth(f.ground_truth), m.pallet
+                assert math.dist((p.x_mm, p.y_mm, p.z_mm), (t["x_mm"], t["y_mm"], t["z_mm"])) < 50.0
+                assert abs(p.yaw_deg - t["yaw_deg"]) < 3.0
+    assert accepted >= 3
+
+
+def test_empty_scenes_are_never_accepted():
+    est = Estimator()
+    with simulator.SimulatedD415("empty", seed=77, n_frames=6) as src:
+        assert not any(est.estimate(f).accepted for f in src)
+
+
+def test_replay_prints_only_json_lines(tmp_path):
+    rec = tmp_path / "rec"
+    simulator.write_recording("floor", 3, 5, rec)
+    out = subprocess.run([sys.executable, "-m", "appliance.cli", "replay", str(rec)], cwd=ROOT,
+                         capture_output=True, text=True, timeout=120, check=True)
+    lines = [json.loads(x) for x in out.stdout.splitlines()]
+    assert [x["frame"] for x in lines] == [0, 1, 2]
+    for x in lines:
+        assert {"frame", "timestamp_ms", "found", "accepted", "pallet", "quality", "pallets_seen", "reason",
+                "latency_ms"} <= set(x)
+    ev = subprocess.run([sys.executable, "-m", "appliance.cli", "evaluate", str(rec), "--json"], cwd=ROOT,
+                        capture_output=True, text=True, timeout=120, check=True)
+    metrics = json.loads(ev.stdout)
+    assert metrics["frames"] == 3 and metrics["frames_with_pallet"] == 3
+
+
+@pytest.mark.skipif(not TOF.is_dir(), reason=f"real ToF recording not present at {TOF}")
+def test_real_tof_plastic_pallet_does_not_crash_and_pockets_are_plausible():
+    """Plastic 1000 mm face, three runners, openings 340 wide, deck underside at 125 (README geometry)."""
+    from drivers.folder import FolderSource
+    pallet = custom("plastic-1000", 1000.0, 150.0, 1200.0, [(0, 100), (440, 560), (900, 1000)], 125.0)
+    est = Estimator(pallet=pallet)
+    with FolderSource(TOF) as src:
+        results = [est.estimate(f) for f in src]
+    assert len(results) == 59
+    assert all(m.reason != "internal_error" for m in results)
+    for m in results:
+        if m.found and m.target is not None:
+            for pocket in (m.target.pair.left, m.target.pair.right):
+                assert abs(pocket.width_mm - 340.0) <= 50.0

@@ -1,0 +1,189 @@
+"""Unit tests of the estimator's steps on depth maps built by hand (no simulator, no data files).
+
+The scene: a flat wall at 2 m with two rectangular holes the size of EPAL
+fork pockets, seen by a level camera; what lies behind the holes is far away.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from appliance.estimator import face, pockets, rectangles, rough_pose, select, slicing
+from appliance.estimator.level import level_frame, sanitize_depth
+from appliance.estimator.quality import measure_quality
+from appliance.estimator.template import build_template
+from appliance.geometry import Mount, PalletPose, d415_intrinsics
+from appliance.pallet_types import epal, epal_long
+from appliance.settings import EstimatorSettings, TargetSettings
+
+INTR = d415_intrinsics(848, 480)
+FACE_Z = 2000.0
+
+
+def wall_with_pockets(z: float = FACE_Z, width_mm: float = 227.5, height_mm: float = 100.0,
+                      centre_mm: float = 186.25) -> np.ndarray:
+    """Camera depth (mm) of a fronto-parallel wall at z with two pocket-sized holes around the optical axis."""
+    depth = np.full((INTR.height, INTR.width), z, dtype=np.float32)
+    for cx in (-centre_mm, centre_mm):
+        u0 = round(INTR.cx + (cx - width_mm / 2) * INTR.fx / z)
+        u1 = round(INTR.cx + (cx + width_mm / 2) * INTR.fx / z)
+        v0 = round(INTR.cy + (-height_mm / 2) * INTR.fy / z)
+        v1 = round(INTR.cy + (height_mm / 2) * INTR.fy / z)
+        depth[v0:v1, u0:u1] = 6000.0
+    return depth
+
+
+def view_of(depth: np.ndarray, mount: Mount | None = None):
+    return level_frame(depth, INTR, mount or Mount(600.0, 0.0, 0.0), floor_known=False)
+
+
+def test_level_frame_of_a_pitched_camera_makes_a_vertical_wall_level():
+    """A wall perpendicular to the floor keeps one level distance even when the camera looks down."""
+    pitch = -6.0
+    mount = Mount(600.0, pitch, 0.0)
+    rot = mount.level_from_camera()
+    # Build the depth a pitched camera sees of a vertical wall at level z = 2000.
+    u, v = np.meshgrid(np.arange(INTR.width), np.arange(INTR.height))
+    rays = np.stack([(u - INTR.cx) / INTR.fx, (v - INTR.cy) / INTR.fy, np.ones_like(u, dtype=float)], -1)
+    depth = (2000.0 / (rays @ rot.T)[..., 2]).astype(np.float32)
+    view = level_frame(depth, INTR, mount, floor_known=False)
+    assert np.allclose(view.z, 2000.0, atol=0.5)
+    assert view.step == 2
+
+
+def test_sanitize_depth_zeroes_nan_inf_and_negative():
+    raw = np.array([[np.nan, np.inf, -5.0, 1.5]], dtype=np.float32)
+    out = sanitize_depth(raw, 1.0)
+    assert out.tolist() == [[0.0, 0.0, 0.0, 1500.0]]
+
+
+def test_slices_cover_the_range_and_overlap_check_names_the_problem():
+    s = EstimatorSettings()
+    starts = slicing.slice_starts(s)
+    assert starts[0] <= s.min_range_mm and starts[-1] + s.slice_depth_mm >= s.max_range_mm
+    assert np.allclose(np.diff(starts), s.slice_step_mm)
+    assert slicing.check_overlap(s, epal()) is None
+    bad = EstimatorSettings(slice_depth_mm=200.0, slice_step_mm=100.0)
+    assert "overlap" in slicing.check_overlap(bad, epal())
+
+
+def test_only_occupied_slices_are_searched():
+    view = view_of(wall_with_pockets())
+    occ = slicing.occupied_slices(view.z, slicing.slice_starts(EstimatorSettings()), 400.0, 1000.0)
+    assert occ and all(z0 <= FACE_Z <= z0 + 400.0 for z0 in occ)
+
+
+def test_rectangles_finds_the_two_holes_and_not_the_solid_as_hole():
+    view = view_of(wall_with_pockets())
+    mask = slicing.slice_mask(view.z, 1800.0, 400.0)
+    holes = rectangles.find_rectangles(mask, 5, 5, 200, 100, holes_only=True)
+    assert len(holes) == 2
+    expected_w = 227.5 * INTR.fx / FACE_Z / view.step
+    for h in holes:
+        assert h.hole
+        assert h.width_px == pytest.approx(expected_w, abs=1.5)
+
+
+def test_order_corners_is_tl_tr_br_bl():
+    pts = np.array([[10, 20], [0, 0], [10, 0], [0, 20]])
+    assert rectangles.order_corners(pts).tolist() == [[0, 0], [10, 0], [10, 20], [0, 20]]
+
+
+def test_pockets_are_measured_in_millimetres_and_paired():
+    s, pt = EstimatorSettings(), epal()
+    view = view_of(wall_with_pockets())
+    mask = slicing.slice_mask(view.z, 1800.0, s.slice_depth_mm)
+    holes = rectangles.find_rectangles(mask, *pockets.pixel_limits(view, pt, s, 1800.0), holes_only=True)
+    pairs = pockets.best_pairs(holes, mask, view, pt, s, 1800.0)
+    assert len(pairs) == 1
+    p = pairs[0]
+    for pocket in (p.left, p.right):
+        assert pocket.width_mm == pytest.approx(227.5, abs=12.0)
+        assert pocket.height_mm == pytest.approx(100.0, abs=12.0)
+        assert pocket.centre[2] == pytest.approx(FACE_Z, abs=5.0)
+    assert p.left.centre[0] < p.right.centre[0]
+
+
+def test_holes_of_the_wrong_size_are_not_pockets():
+    s, pt = EstimatorSettings(), epal()
+    view = view_of(wall_with_pockets(width_mm=330.0, centre_mm=250.0))
+    mask = slicing.slice_mask(view.z, 1800.0, s.slice_depth_mm)
+    holes = rectangles.find_rectangles(mask, 2, 2, 400, 200, holes_only=True)
+    assert len(holes) == 2
+    assert pockets.best_pairs(holes, mask, view, pt, s, 1800.0) == []
+
+
+def test_rough_pose_of_a_frontal_wall():
+    s, pt = EstimatorSettings(), epal()
+    view = view_of(wall_with_pockets())
+    mask = slicing.slice_mask(view.z, 1800.0, s.slice_depth_mm)
+    holes = rectangles.find_rectangles(mask, *pockets.pixel_limits(view, pt, s, 1800.0), holes_only=True)
+    pose = rough_pose.rough_pose(pockets.best_pairs(holes, mask, view, pt, s, 1800.0)[0])
+    assert abs(pose.x_mm) < 10 and abs(pose.y_mm) < 10
+    assert pose.z_mm == pytest.approx(FACE_Z, abs=5.0)
+    assert abs(pose.yaw_deg) < 1.0
+
+
+def test_floor_closing_turns_u_shapes_into_holes():
+    mask = np.zeros((60, 100), np.uint8)
+    mask[10:40, 10:90] = 255
+    mask[20:40, 25:45] = 0      # two U-shaped openings reaching the bottom of the solid
+    mask[20:40, 55:75] = 0
+    contact = np.zeros_like(mask)
+    contact[35:40] = 255
+    assert rectangles.find_rectangles(mask, 3, 3, 50, 50, holes_only=True) == []
+    closed = face.close_floor_contacts(mask, contact, max_gap_px=30, drop_px=0)
+    assert len(rectangles.find_rectangles(closed, 3, 3, 50, 50, holes_only=True)) == 2
+    # A gap wider than the limit stays open.
+    assert rectangles.find_rectangles(face.close_floor_contacts(mask, contact, 5, 0), 3, 3, 50, 50,
+                                      holes_only=True) == []
+
+
+def test_face_bottom_closing_draws_under_the_face():
+    mask = np.zeros((60, 100), np.uint8)
+    mask[10:40, 10:90] = 255
+    mask[20:40, 25:45] = 0
+    solids = rectangles.find_rectangles(mask, 10, 10, 100, 60, solid_fill=0.4)
+    closed = face.close_face_bottom(mask, solids[0], 3)
+    assert len(rectangles.find_rectangles(closed, 3, 3, 50, 50, holes_only=True)) == 1
+
+
+@pytest.mark.parametrize("ptype", [epal(), epal_long()])
+def test_template_is_the_visible_front(ptype):
+    t = build_template(ptype)
+    assert len(t.points) > 300
+    assert t.points[:, 2].max() <= 200.0 + 1e-6
+    assert np.abs(t.points[:, 0]).max() <= ptype.face_width_mm / 2 + 1e-6
+    # No point on the hidden underside of the deck nor on faces pointing away from the front.
+    assert not np.any(t.normals[:, 2] > 0.5)
+
+
+def test_quality_of_the_true_pose_beats_a_shifted_pose():
+    """r and ε from the projective correspondences: the right pose fits, a 40 mm shift does not."""
+    wall = np.full((INTR.height, INTR.width), FACE_Z, dtype=np.float32)
+    view = view_of(wall)
+    pts = np.stack(np.meshgrid(np.linspace(-300, 300, 30), np.linspace(-50, 50, 6)), -1).reshape(-1, 2)
+    true = np.column_stack([pts, np.full(len(pts), FACE_Z)])
+    good = measure_quality(true, view, 15.0)
+    bad = measure_quality(true + np.array([0.0, 0.0, 40.0]), view, 15.0)
+    assert good.fitness == pytest.approx(1.0) and good.rmse_mm < 3.0 and good.q > 3.0
+    assert bad.fitness == 0.0 and bad.q == 0.0
+
+
+def test_select_rules_and_merge():
+    poses = [PalletPose(-900, 0, 2000, 0), PalletPose(100, 0, 2500, 0), PalletPose(700, 0, 1500, 0)]
+    assert select.choose(poses, TargetSettings(rule="forward")) == 1
+    assert select.choose(poses, TargetSettings(rule="nearest")) == 2
+    assert select.choose(poses, TargetSettings(rule="leftmost")) == 0
+    assert select.choose(poses, TargetSettings(rule="rightmost")) == 2
+    assert select.choose(poses, TargetSettings(rule="index", index=1)) == 1
+    assert select.choose(poses, TargetSettings(rule="expected", expected_lateral_mm=650,
+                                               expected_distance_mm=1600, tolerance_mm=200)) == 2
+    assert select.choose(poses, TargetSettings(rule="expected", expected_lateral_mm=0,
+                                               expected_distance_mm=4000, tolerance_mm=200)) is None
+    dup = [*poses, PalletPose(110, 0, 2520, 0)]
+    merged = select.merge(dup, lambda p: p, lambda p: p.z_mm)
+    assert len(merged) == 3 and math.isclose(merged[1].z_mm, 2000)
