@@ -20,7 +20,7 @@ from filterpy.kalman import KalmanFilter
 from appliance.settings import TargetSettings, TrackingSettings
 from appliance.vehicle import VehiclePose
 
-# Measurement noise after ICP over thousands of points (1σ), per axis, as
+# Observation noise after ICP over thousands of points (1σ), per axis, as
 # a + b·(distance/1 m)²: stereo depth error grows with z² (D415, §3.1).
 _NOISE_DEPTH_MM = (1.0, 1.5)      # along the camera's view (vehicle x)
 _NOISE_LATERAL_MM = (0.6, 0.6)    # vehicle y and z
@@ -33,8 +33,8 @@ _YAW_ACCEL_DEG_S2 = 5.0
 
 
 @dataclass(frozen=True)
-class Measurement:
-    """One accepted pose of one pallet in the vehicle frame."""
+class Observation:
+    """One accepted pose of one pallet in the vehicle frame (what the tracker observes)."""
 
     pose: VehiclePose
     quality: float = 1.0
@@ -51,7 +51,7 @@ class Odometry:
     yaw_rate_deg_s: float = 0.0
 
 
-def measurement_noise(m: Measurement, quality_ref: float = 1.0) -> np.ndarray:
+def measurement_noise(m: Observation, quality_ref: float = 1.0) -> np.ndarray:
     """R for one measurement: grows with distance² and shrinks with quality Q."""
     d_m = math.hypot(m.pose.x_mm, m.pose.y_mm) / 1000.0
     scale = float(np.clip(quality_ref / max(m.quality, 1e-3), 1.0, 10.0))
@@ -65,7 +65,7 @@ def measurement_noise(m: Measurement, quality_ref: float = 1.0) -> np.ndarray:
 class Track:
     """One pallet: state [x, y, z, yaw, ẋ, ẏ, ż, yaẇ] in the vehicle frame."""
 
-    def __init__(self, track_id: int, m: Measurement, t_ms: float) -> None:
+    def __init__(self, track_id: int, m: Observation, t_ms: float) -> None:
         self.id = track_id
         kf = KalmanFilter(dim_x=8, dim_z=4)
         kf.x = np.concatenate([m.vector(), np.zeros(4)])
@@ -101,13 +101,13 @@ class Track:
         self.kf.x[0], self.kf.x[1] = c * x - s * y, s * x + c * y
         self.kf.x[3] -= math.degrees(dpsi)
 
-    def mahalanobis2(self, m: Measurement) -> float:
+    def mahalanobis2(self, m: Observation) -> float:
         r = measurement_noise(m)
         s = self.kf.H @ self.kf.P @ self.kf.H.T + r
         innov = m.vector() - self.kf.H @ self.kf.x
         return float(innov @ np.linalg.solve(s, innov))
 
-    def update(self, m: Measurement, t_ms: float, confirm_after: int) -> None:
+    def update(self, m: Observation, t_ms: float, confirm_after: int) -> None:
         self.kf.update(m.vector(), R=measurement_noise(m))
         self.hits += 1
         self.last_update_ms = t_ms
@@ -153,7 +153,7 @@ class Tracker:
         self.target_id = None
         self._last_ms = None
 
-    def step(self, t_ms: float, measurements: list[Measurement], odometry: Odometry | None = None) -> TrackerState:
+    def step(self, t_ms: float, measurements: list[Observation], odometry: Odometry | None = None) -> TrackerState:
         dt_s = 0.0 if self._last_ms is None else (t_ms - self._last_ms) / 1000.0
         self._last_ms = t_ms
         for tr in self.tracks:
@@ -163,7 +163,7 @@ class Tracker:
         target = self._choose_target()
         return TrackerState(target, list(self.tracks), target is not None and target.id in updated)
 
-    def _associate(self, t_ms: float, measurements: list[Measurement]) -> set[int]:
+    def _associate(self, t_ms: float, measurements: list[Observation]) -> set[int]:
         gate2 = self.settings.gate_sigma**2
         pairs = sorted((tr.mahalanobis2(m), ti, mi) for ti, tr in enumerate(self.tracks)
                        for mi, m in enumerate(measurements))

@@ -8,15 +8,15 @@ import numpy as np
 import pytest
 
 from appliance.settings import TargetSettings, TrackingSettings
-from appliance.tracking import Measurement, Odometry, Tracker, select_target
+from appliance.tracking import Observation, Odometry, Tracker, select_target
 from appliance.vehicle import VehiclePose
 
 DT_MS = 1000.0 / 30.0
 
 
-def _noisy(rng: np.random.Generator, x: float, y: float, z: float, yaw: float, sig: float = 3.0) -> Measurement:
+def _noisy(rng: np.random.Generator, x: float, y: float, z: float, yaw: float, sig: float = 3.0) -> Observation:
     n = rng.normal(0.0, 1.0, 4)
-    return Measurement(VehiclePose(x + sig * n[0], y + sig * n[1], z + sig * n[2], yaw + 0.1 * sig * n[3]), 1.0)
+    return Observation(VehiclePose(x + sig * n[0], y + sig * n[1], z + sig * n[2], yaw + 0.1 * sig * n[3]), 1.0)
 
 
 def test_still_pallet_is_smoothed_well_below_the_raw_noise() -> None:
@@ -52,7 +52,7 @@ def test_odometry_predicts_a_turning_vehicle() -> None:
     truth = np.array([2500.0, 0.0])
     odo = Odometry(speed_mm_s=500.0, yaw_rate_deg_s=10.0)
     for k in range(10):
-        tr.step(k * DT_MS, [Measurement(VehiclePose(*truth, 0.0, 0.0))])
+        tr.step(k * DT_MS, [Observation(VehiclePose(*truth, 0.0, 0.0))])
     # move the vehicle for 1 s with no measurement: the pallet must be predicted from odometry alone
     pose_world = truth.copy()
     heading, pos = 0.0, np.zeros(2)
@@ -74,7 +74,7 @@ def test_an_outlier_is_gated_and_does_not_move_the_track() -> None:
     for k in range(30):
         st = tr.step(k * DT_MS, [_noisy(rng, 2000.0, 0.0, 61.0, 0.0, sig=1.0)])
     before = st.target.pose()
-    st = tr.step(30 * DT_MS, [Measurement(VehiclePose(2150.0, 80.0, 61.0, 6.0), 1.0)])
+    st = tr.step(30 * DT_MS, [Observation(VehiclePose(2150.0, 80.0, 61.0, 6.0), 1.0)])
     assert not st.updated_target
     assert st.target.pose().x_mm == pytest.approx(before.x_mm, abs=2.0)
 
@@ -82,7 +82,7 @@ def test_an_outlier_is_gated_and_does_not_move_the_track() -> None:
 def test_confirmation_and_drop() -> None:
     s = TrackingSettings(confirm_after=3, drop_after_ms=200.0)
     tr = Tracker(s, TargetSettings())
-    m = Measurement(VehiclePose(2000.0, 0.0, 61.0, 0.0))
+    m = Observation(VehiclePose(2000.0, 0.0, 61.0, 0.0))
     assert tr.step(0.0, [m]).target is None
     assert tr.step(DT_MS, [m]).target is None
     assert tr.step(2 * DT_MS, [m]).target is not None

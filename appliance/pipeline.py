@@ -1,0 +1,147 @@
+"""One frame through the whole chain: estimate → track → flags → snapshot.
+
+Both ``palletd run`` (live, publishing to the fieldbus) and ``palletd replay``
+(offline, JSON lines) go through :class:`Pipeline`, so what a PLC reads and
+what a replay test compares are the same numbers.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, replace
+from typing import Any
+
+import numpy as np
+
+from appliance.estimator import Estimator, Measurement
+from appliance.flags import OutlierCheck, ResultAge
+from appliance.geometry import Mount, PalletPose, level_to_camera_pose
+from appliance.pallet_types import PalletType
+from appliance.settings import MountSettings, Settings, TargetSettings
+from appliance.snapshot import Snapshot
+from appliance.tracking import Observation, Odometry, Tracker
+from appliance.vehicle import VehicleFrame, misalignment
+
+#: α/β outlier limits (deg): beyond this from the recent median a value reads invalid (seed 003 ch. 7)
+ALPHA_OUTLIER_DEG = 2.0
+BETA_OUTLIER_DEG = 3.0
+
+
+@dataclass(frozen=True)
+class FrameResult:
+    """Everything one frame produced: the estimator's measurement, the tracked
+    target (vehicle frame) and the snapshot publishers serve."""
+
+    measurement: Measurement
+    snapshot: Snapshot
+    tracked_camera: dict[str, float] | None
+    vehicle: dict[str, float] | None
+
+    def record(self) -> dict[str, Any]:
+        """The ``palletd replay`` JSON object: issue 3's fields plus tracked/vehicle/flags."""
+        obj = self.measurement.to_dict()
+        s = self.snapshot
+        obj["tracked"] = self.tracked_camera
+        obj["vehicle"] = self.vehicle
+        obj["flags"] = {"pallet_found": s.pallet_found, "pose_valid": s.pose_valid,
+                        "tracked_valid": s.tracked_valid, "alpha_valid": s.alpha_valid,
+                        "beta_valid": s.beta_valid, "result_age": s.result_age, "sequence": s.sequence}
+        return obj
+
+
+class Pipeline:
+    """Per-appliance state: the estimator's caches, the tracker, the flag history."""
+
+    def __init__(self, settings: Settings, pallet: PalletType, mount_from_frames: bool | None = None) -> None:
+        self.settings = settings
+        self.pallet = pallet
+        m = settings.mount
+        self.configured_mount = Mount(m.height_mm, m.pitch_deg, m.roll_deg)
+        self.mount_from_frames = m.from_recording if mount_from_frames is None else mount_from_frames
+        self.estimator = Estimator(settings.estimator, pallet, settings.target, mount=self.configured_mount)
+        self.estimator.frame_mount_first = self.mount_from_frames
+        self.tracker = Tracker(settings.tracking, settings.target)
+        self.alpha_check = OutlierCheck(ALPHA_OUTLIER_DEG)
+        self.beta_check = OutlierCheck(BETA_OUTLIER_DEG)
+        self.age = ResultAge()
+        self.sequence = 0
+        self.odometry: Odometry | None = None
+        self.fps = 0.0
+
+    # commands from the PLC / CLI -------------------------------------------------
+    def set_target(self, target: TargetSettings) -> None:
+        self.estimator.target = target
+        self.tracker.set_target_rule(target)
+
+    def set_odometry(self, odometry: Odometry | None) -> None:
+        self.odometry = odometry
+
+    def reset(self) -> None:
+        self.tracker.reset()
+        self.alpha_check.reset()
+        self.beta_check.reset()
+        self.age = ResultAge()
+
+    # the chain ------------------------------------------------------------------
+    def mount_for(self, frame: Any) -> Mount:
+        if self.mount_from_frames and getattr(frame, "mount", None) is not None:
+            return frame.mount
+        return self.configured_mount
+
+    def vehicle_frame(self, mount: Mount) -> VehicleFrame:
+        m = self.settings.mount
+        return VehicleFrame(MountSettings(height_mm=mount.height_mm, pitch_deg=mount.pitch_deg,
+                                          roll_deg=mount.roll_deg, x_mm=m.x_mm, y_mm=m.y_mm, yaw_deg=m.yaw_deg))
+
+    def process(self, frame: Any) -> FrameResult:
+        t0 = time.perf_counter()
+        mount = self.mount_for(frame)
+        meas = self.estimator.estimate(replace(frame, mount=mount) if hasattr(frame, "__dataclass_fields__")
+                                       else frame)
+        vf = self.vehicle_frame(mount)
+        accepted = [c for c in meas.candidates if c.accepted]
+        obs = [Observation(vf.pose_from_level(c.pose), c.quality.q) for c in accepted]
+        state = self.tracker.step(meas.timestamp_ms, obs, self.odometry)
+        age = self.age.step(meas.accepted)
+        self.sequence += 1
+        target = state.target if state.target is not None and state.target.confirmed else None
+        snap_kw: dict[str, Any] = {}
+        tracked_camera = vehicle = None
+        if target is not None:
+            vpose = target.pose()
+            mis = misalignment(vpose)
+            alpha_ok = self.alpha_check.check(mis.alpha_deg)
+            beta_ok = self.beta_check.check(mis.beta_deg)
+            level = vf.pose_to_level(vpose)
+            tracked_camera = _rounded(level_to_camera_pose(level, mount).to_dict())
+            vehicle = _rounded({**vpose.to_dict(), "alpha_deg": mis.alpha_deg, "beta_deg": mis.beta_deg,
+                                "distance_mm": mis.distance_mm})
+            left, right = self._pockets(level, vf)
+            snap_kw = dict(tracked_valid=True, alpha_valid=alpha_ok, beta_valid=beta_ok, x_mm=vpose.x_mm,
+                           y_mm=vpose.y_mm, z_mm=vpose.z_mm, yaw_deg=vpose.yaw_deg, alpha_deg=mis.alpha_deg,
+                           beta_deg=mis.beta_deg, distance_mm=mis.distance_mm,
+                           left_pocket_x_mm=left[0], left_pocket_y_mm=left[1],
+                           right_pocket_x_mm=right[0], right_pocket_y_mm=right[1])
+        else:
+            self.alpha_check.reset()
+            self.beta_check.reset()
+        q = meas.quality.q if meas.quality is not None and meas.accepted else 0.0
+        snap = Snapshot(pallet_found=meas.found, pose_valid=meas.accepted, camera_ok=True, fault=False,
+                        sequence=self.sequence, result_age=age, frame=meas.frame_number,
+                        timestamp_ms=meas.timestamp_ms, quality=q, pallets_seen=meas.pallets_seen,
+                        latency_ms=(time.perf_counter() - t0) * 1000.0, fps=self.fps, reason=meas.reason,
+                        **snap_kw)
+        return FrameResult(meas, snap, tracked_camera, vehicle)
+
+    def _pockets(self, level: PalletPose, vf: VehicleFrame) -> tuple[np.ndarray, np.ndarray]:
+        """Left and right pocket centres (as seen from the vehicle) in the vehicle frame, x and y."""
+        t = level.matrix()
+        pts = [vf.point_from_level((t @ np.array([cx, 0.0, 0.0, 1.0]))[:3]) for cx in self.pallet.pocket_centres_x_mm]
+        left, right = sorted(pts, key=lambda p: -p[1])
+        return left[:2], right[:2]
+
+
+def _rounded(d: dict[str, float]) -> dict[str, float]:
+    return {k: round(float(v), 3) for k, v in d.items()}
+
+

@@ -1,0 +1,38 @@
+"""The whole chain on the simulator: estimate → track → flags → snapshot."""
+
+from __future__ import annotations
+
+import pytest
+
+from appliance.pallet_types import epal
+from appliance.pipeline import Pipeline
+from appliance.settings import Settings
+from drivers.simulator import SimulatedD415
+
+
+def _run(scenario: str, n: int, seed: int) -> list:
+    p = Pipeline(Settings(), epal())
+    src = SimulatedD415(scenario=scenario, seed=seed, n_frames=n)
+    src.open()
+    out = [(f, p.process(f)) for f in src]
+    src.close()
+    return out
+
+
+def test_still_pallet_gets_a_confirmed_track_with_valid_flags() -> None:
+    results = _run("still", 15, seed=11)
+    last = results[-1][1]
+    flags = last.record()["flags"]
+    assert flags["tracked_valid"] and flags["alpha_valid"] and flags["beta_valid"]
+    assert flags["sequence"] == 15 and flags["result_age"] == 0
+    gt = results[-1][0].ground_truth["pallets"][0]
+    assert last.tracked_camera["z_mm"] == pytest.approx(gt["z_mm"], abs=20.0)
+    assert last.vehicle["distance_mm"] == pytest.approx(gt["z_mm"], rel=0.2)
+    assert last.snapshot.left_pocket_y_mm > last.snapshot.right_pocket_y_mm
+
+
+def test_empty_scene_never_confirms_a_track() -> None:
+    for _, r in _run("empty", 20, seed=12):
+        assert not r.snapshot.tracked_valid and r.tracked_camera is None
+        assert not r.snapshot.alpha_valid and not r.snapshot.beta_valid
+    assert r.snapshot.result_age == 255
