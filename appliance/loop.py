@@ -83,12 +83,17 @@ class PerceptionLoop:
 
     def __init__(self, source: DepthSource, process: Callable[[Frame], dict[str, Any]] | None = None,
                  on_result: Callable[[dict[str, Any]], None] | None = None,
-                 status: Callable[[str], None] | None = None, status_interval_s: float = 1.0) -> None:
+                 status: Callable[[str], None] | None = None, status_interval_s: float = 1.0,
+                 on_stall: Callable[[float], None] | None = None, stall_after_s: float = 1.0) -> None:
         self.source = source
         self.process = process or (lambda frame: {})
         self.on_result = on_result or (lambda result: None)
         self.status = status or log.info
         self.status_interval_s = status_interval_s
+        self.on_stall = on_stall or (lambda idle_s: None)
+        self.stall_after_s = stall_after_s
+        self.last_frame_s = time.monotonic()
+        self.stalled = False
         self.stats = LoopStats()
         self.mailbox = Mailbox()
         self._stop = threading.Event()
@@ -129,9 +134,14 @@ class PerceptionLoop:
                     self.stats.last_error = item.message
                     log.warning("frame %d: %s", item.frame_number, item.message)
                 elif item is not None:
+                    self.last_frame_s, self.stalled = now, False
                     self._handle(item, now)
                     if max_frames is not None and self.stats.frames >= max_frames:
                         break
+                if not self.stalled and now - self.last_frame_s > self.stall_after_s:
+                    self.stalled = True           # once per stall: flags go invalid, the camera is suspect
+                    log.warning("no frame for %.0f ms", (now - self.last_frame_s) * 1000.0)
+                    self.on_stall(now - self.last_frame_s)
                 if self.status_interval_s > 0 and now >= next_status:
                     self.status(self.status_line())
                     next_status = now + self.status_interval_s
@@ -162,7 +172,8 @@ class PerceptionLoop:
                  f"dropped={s.dropped}", f"errors={s.frame_errors}"]
         last = getattr(self, "last_result", None)
         if last:
-            parts += [f"{k}={v}" for k, v in last.items() if k in ("found", "accepted", "reason", "latency_ms")]
+            shown = ("found", "accepted", "tracked", "reason", "latency_ms")
+            parts += [f"{k}={v}" for k, v in last.items() if k in shown]
         if s.last_error:
             parts.append(f"last_error={s.last_error!r}")
         return "status " + " ".join(parts)

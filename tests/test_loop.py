@@ -74,3 +74,23 @@ def test_corrupt_frames_and_stage_exceptions_are_counted_and_the_loop_goes_on(tm
     assert loop.stats.frame_errors == 3
     assert "stage blew up" in loop.stats.last_error or "000003.png" in loop.stats.last_error
     assert "frames=4" in loop.status_line()
+
+
+def test_a_stalled_source_is_reported_once_per_stall(tmp_path: Path) -> None:
+    src = FolderSource(_recording(tmp_path / "rec", 3))
+    src.open()
+    read = src.read
+    calls = {"n": 0}
+
+    def stalling() -> Frame | None:
+        calls["n"] += 1
+        if calls["n"] == 2:
+            time.sleep(0.5)   # the camera hangs for 500 ms
+        return read()
+
+    src.read = stalling  # type: ignore[method-assign]
+    stalls: list[float] = []
+    loop = PerceptionLoop(src, status_interval_s=0, on_stall=stalls.append, stall_after_s=0.2)
+    loop.run()
+    assert len(stalls) == 1 and stalls[0] > 0.2
+    assert loop.stats.frames + loop.mailbox.dropped == 3
