@@ -7,7 +7,7 @@ VENV   := .venv
 STAMP  := $(VENV)/.installed-stamp
 CONFIG ?= configs/demo.toml
 
-.PHONY: run test lint bench deps clean
+.PHONY: run test lint bench deps deb clean
 
 $(STAMP): pyproject.toml packaging/system-deps.sh
 	bash packaging/system-deps.sh
@@ -32,6 +32,10 @@ test: $(STAMP)
 
 bench: $(STAMP)
 	$(VENV)/bin/python -m benchmarks $(BENCH_ARGS)
+
+# dist/palletd_<version>_<arch>.deb: the app in its own venv under /opt/palletd (packaging/build-deb.sh).
+deb: $(STAMP)
+	BUILD_PYTHON=$(CURDIR)/$(VENV)/bin/python bash packaging/build-deb.sh dist
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache .ruff_cache
