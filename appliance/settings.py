@@ -108,6 +108,7 @@ class ModbusSettings:
     host: str = setting("127.0.0.1")
     port: int = setting(5020, 1, 65535)
     unit_id: int = setting(1, 0, 247)
+    stale_ms: float = setting(100.0, 10.0, 10000.0, doc="no new result this long: valid flags clear, stale bit set")
 
 
 @dataclass
@@ -118,6 +119,7 @@ class CanSettings:
     bitrate: int = setting(500000, 10000, 1000000)
     period_ms: float = setting(20.0, 1.0, 1000.0)
     base_id: int = setting(0x300, 0, 0x7FF)
+    stale_ms: float = setting(100.0, 10.0, 10000.0, doc="no new result this long: valid flags clear, stale bit set")
 
 
 @dataclass

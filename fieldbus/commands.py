@@ -1,0 +1,153 @@
+"""What the PLC asks for: validated :class:`Commands`, held in a :class:`CommandBox`.
+
+Modbus writes and CAN command frames arrive on their own threads; both go
+through :meth:`CommandBox.apply`, which checks every value against the range
+in :data:`fieldbus.schema.COMMANDS` and applies a write all or nothing. A
+refused write changes nothing, so a PLC bug or a corrupt frame can never put
+the estimator into a state nobody asked for. The loop reads
+:meth:`CommandBox.latest` once per frame, the same way publishers read the
+SnapshotBox.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass, replace
+
+from appliance.settings import TargetSettings
+from fieldbus.schema import COMMANDS_BY_NAME, ODOMETRY_COMMANDS, TYPE_RANGES
+
+
+@dataclass(frozen=True)
+class Commands:
+    """The current PLC commands, immutable; a new object per accepted write.
+
+    ``reset_count`` counts reset requests (0 → 1 edges of the reset command
+    on either bus); the loop resets when it differs from the value it saw
+    last, so a reset can never be lost or applied twice. ``odometry_s`` is
+    the monotonic time of the last odometry write (0 = never), so the tracker
+    can ignore odometry the PLC stopped sending.
+    """
+
+    enabled: bool = True
+    pallet_type: int = 0
+    target_rule: str = "forward"
+    target_index: int = 0
+    expected_distance_mm: float = 2000.0
+    expected_lateral_mm: float = 0.0
+    tolerance_mm: float = 300.0
+    speed_mm_s: float = 0.0
+    yaw_rate_deg_s: float = 0.0
+    reset_count: int = 0
+    odometry_s: float = 0.0
+    updated_s: float = 0.0
+
+    @classmethod
+    def from_settings(cls, target: TargetSettings, pallet_type: int = 0) -> Commands:
+        """Start-up commands from the config, until the PLC writes its own."""
+        return cls(pallet_type=pallet_type, target_rule=target.rule, target_index=target.index,
+                   expected_distance_mm=target.expected_distance_mm,
+                   expected_lateral_mm=target.expected_lateral_mm, tolerance_mm=target.tolerance_mm)
+
+    def raw(self, name: str) -> int:
+        """The Modbus raw value of one command (what a holding-register read returns)."""
+        cmd = COMMANDS_BY_NAME[name]
+        value = getattr(self, name)
+        if cmd.choices:
+            return cmd.choices.index(value)
+        lo, hi = TYPE_RANGES[cmd.type]
+        return min(max(round(float(value) / cmd.scale), lo), hi)
+
+
+_BOOLEAN = frozenset({"enabled"})
+_INTEGER = frozenset({"pallet_type", "target_index"})
+
+
+class CommandRefusedError(ValueError):
+    """A write that names an unknown command or a value outside its range."""
+
+
+class CommandBox:
+    """Thread-safe holder of the latest :class:`Commands`, fed by both buses.
+
+    ``pallet_types`` narrows the schema's pallet_type range to the types the
+    config actually defines, so an index the loop could not resolve is
+    refused at the bus instead of failing later.
+    """
+
+    def __init__(self, initial: Commands | None = None, *, pallet_types: int | None = None) -> None:
+        self._lock = threading.Lock()
+        self._cmds = initial or Commands()
+        self._limits: dict[str, tuple[int, int]] = {}
+        for name, cmd in COMMANDS_BY_NAME.items():
+            self._limits[name] = (round(cmd.lo / cmd.scale), round(cmd.hi / cmd.scale))
+        if pallet_types is not None:
+            lo, hi = self._limits["pallet_type"]
+            self._limits["pallet_type"] = (lo, min(hi, max(lo, pallet_types - 1)))
+        self._reset_level: dict[str, int] = {}
+        self.accepted = 0
+        self.refused = 0
+        self.last_refusal = ""
+
+    def latest(self) -> Commands:
+        with self._lock:
+            return self._cmds
+
+    def limits(self, name: str) -> tuple[int, int]:
+        """Allowed raw (Modbus unit) range of one command, after narrowing."""
+        return self._limits[name]
+
+    def reset_level(self, source: str) -> int:
+        """The reset value ``source`` wrote last (0 before any write); read back on Modbus."""
+        with self._lock:
+            return self._reset_level.get(source, 0)
+
+    def check(self, raw: Mapping[str, int]) -> None:
+        """Raise :class:`CommandRefusedError` naming the first value that is unknown or out of range."""
+        for name, value in raw.items():
+            if name not in self._limits:
+                raise CommandRefusedError(f"unknown command {name!r}")
+            lo, hi = self._limits[name]
+            if not (isinstance(value, int) and lo <= value <= hi):
+                cmd = COMMANDS_BY_NAME[name]
+                raise CommandRefusedError(f"{name}={value * cmd.scale:g}{cmd.unit} outside "
+                                     f"{lo * cmd.scale:g}..{hi * cmd.scale:g}{cmd.unit}")
+
+    def apply(self, source: str, raw: Mapping[str, int], now_s: float | None = None) -> Commands:
+        """Validate and apply one write from ``source`` ("modbus", "can"); all values or none.
+
+        ``raw`` holds Modbus raw units (signed where the type is signed).
+        Returns the new Commands; raises :class:`CommandRefusedError` (counted,
+        previous values kept) when any value is out of range.
+        """
+        now = time.monotonic() if now_s is None else now_s
+        with self._lock:
+            try:
+                self.check(raw)
+            except CommandRefusedError as exc:
+                self.refused += 1
+                self.last_refusal = f"{source}: {exc}"
+                raise
+            changes: dict[str, object] = {}
+            for name, value in raw.items():
+                cmd = COMMANDS_BY_NAME[name]
+                if name == "reset":
+                    if value and not self._reset_level.get(source, 0):
+                        changes["reset_count"] = self._cmds.reset_count + 1
+                    self._reset_level[source] = value
+                elif cmd.choices:
+                    changes[name] = cmd.choices[value]
+                elif name in _BOOLEAN:
+                    changes[name] = bool(value)
+                elif name in _INTEGER:
+                    changes[name] = int(value)
+                else:
+                    changes[name] = float(value * cmd.scale)
+            if any(name in raw for name in ODOMETRY_COMMANDS):
+                changes["odometry_s"] = now
+            self._cmds = replace(self._cmds, updated_s=now, **changes)
+            self.accepted += 1
+            return self._cmds
+

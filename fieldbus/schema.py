@@ -1,0 +1,338 @@
+"""The one description of everything palletd exchanges with a PLC.
+
+Every published value and every command is listed here exactly once, with
+its unit, its scale, its Modbus register and its CAN signal. The encoders,
+the Modbus server, the CAN publisher, the DBC file and the register table in
+``docs/fieldbus.md`` are all computed from these tables, so a PLC engineer's
+map cannot disagree with what goes on the wire. Changing a row here and
+running ``palletd fieldbus-map`` is the only way to change the interface; a
+test fails while the committed DBC or markdown still shows the old one.
+
+Conventions (written out for PLC engineers in docs/fieldbus.md):
+
+- physical value = raw integer × ``scale``; units as docs/frames.md (mm, °, ms);
+- Modbus addresses are 0-based PDU addresses; 32-bit values occupy two
+  registers, high word first; published values are input registers (FC4),
+  commands holding registers (FC3/FC6/FC16);
+- CAN signals are Intel (little-endian) byte order, start bit counted from
+  bit 0 of byte 0, classic 8-byte frames with 11-bit identifiers
+  ``can.base_id + offset``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from appliance.settings import TARGET_RULES
+
+#: Bumped whenever a register, signal, scale or range changes meaning.
+SCHEMA_VERSION = 1
+
+#: Raw ranges of the Modbus register types.
+TYPE_RANGES: dict[str, tuple[int, int]] = {
+    "uint16": (0, 0xFFFF),
+    "int16": (-0x8000, 0x7FFF),
+    "uint32": (0, 0xFFFF_FFFF),
+    "int32": (-0x8000_0000, 0x7FFF_FFFF),
+}
+#: 16-bit registers per type.
+TYPE_WORDS: dict[str, int] = {"uint16": 1, "int16": 1, "uint32": 2, "int32": 2}
+
+DEFAULT_CAN_BASE_ID = 0x300
+DEFAULT_CAN_PERIOD_MS = 20
+DEFAULT_STALE_MS = 100.0
+
+#: Every CAN frame carries an AUTOSAR-E2E-style header in its first 12 bits:
+#: the CRC-8 in byte 0 and a 4-bit rolling counter in the low nibble of
+#: byte 1. Transmitted frames also carry the low 4 bits of ``sequence`` in the
+#: high nibble of byte 1 (the "frame tag"), so a PLC can tell that a pose and
+#: an angles frame describe the same camera frame.
+CAN_CRC_START, CAN_CRC_LENGTH = 0, 8
+CAN_COUNTER_START, CAN_COUNTER_LENGTH = 8, 4
+CAN_TAG_START, CAN_TAG_LENGTH = 12, 4
+CAN_DLC = 8
+
+
+@dataclass(frozen=True)
+class CanMessage:
+    """One classic CAN frame: identifier ``base_id + offset``, always 8 bytes."""
+
+    key: str
+    name: str  # DBC message name
+    offset: int
+    direction: str  # "tx": palletd → PLC, cyclic; "rx": PLC → palletd
+    data_id: int  # E2E data ID, hashed into the CRC so a frame on the wrong ID fails the check
+    doc: str
+
+
+@dataclass(frozen=True)
+class CanSignal:
+    """Placement of one value in a CAN frame (Intel byte order)."""
+
+    message: str  # CanMessage.key
+    name: str  # DBC signal name, unique in the whole DBC
+    start: int
+    length: int
+    signed: bool
+    scale: float  # physical per raw unit on CAN (may be coarser than on Modbus: 8 bytes are few)
+
+
+@dataclass(frozen=True)
+class Published:
+    """A value palletd publishes, taken from :class:`appliance.snapshot.Snapshot`.
+
+    ``registers`` lists the first input register of each copy; ``sequence``
+    appears twice, at both ends of the block, so a client can prove that one
+    block read came from one frame. ``wrap`` values (counters, time stamps)
+    wrap modulo the type's range; all others saturate at its limits.
+    """
+
+    name: str
+    attr: str  # Snapshot attribute ("" = computed by the encoder: the status word)
+    unit: str
+    scale: float  # physical per raw unit on Modbus
+    type: str
+    registers: tuple[int, ...]
+    can: CanSignal | None
+    doc: str
+    wrap: bool = False
+
+
+@dataclass(frozen=True)
+class StatusBit:
+    """One bit of the status word (input register 1, CAN status byte 2)."""
+
+    name: str
+    bit: int
+    doc: str
+
+
+@dataclass(frozen=True)
+class Command:
+    """A value the PLC writes; ``lo``..``hi`` is the allowed physical range (inclusive).
+
+    A write outside the range, or of a value that is not a whole number of
+    ``scale`` steps, is refused whole (Modbus exception 3, CAN frame counted
+    and dropped) and the previous value stays in force. ``choices`` names the
+    raw values 0, 1, ... of an enumerated command.
+    """
+
+    name: str  # attribute of fieldbus.commands.Commands ("reset" is special: rising edge)
+    unit: str
+    scale: float
+    type: str
+    register: int
+    lo: float
+    hi: float
+    can: CanSignal
+    doc: str
+    choices: tuple[str, ...] | None = None
+
+
+CAN_MESSAGES: tuple[CanMessage, ...] = (
+    CanMessage("status", "PALLETD_Status", 0x00, "tx", 0x0A50,
+               "Status bits, sequence, result age, pallets seen, frames per second."),
+    CanMessage("pose", "PALLETD_Pose", 0x01, "tx", 0x0A51,
+               "Reference point of the target pallet in the vehicle frame (x forward, y left, z up)."),
+    CanMessage("angles", "PALLETD_Angles", 0x02, "tx", 0x0A52, "Yaw, α and β of the target pallet."),
+    CanMessage("measure", "PALLETD_Measure", 0x03, "tx", 0x0A53, "Distance, quality Q, processing latency."),
+    CanMessage("pocket_left", "PALLETD_PocketLeft", 0x04, "tx", 0x0A54,
+               "Centre of the left fork pocket in the vehicle frame."),
+    CanMessage("pocket_right", "PALLETD_PocketRight", 0x05, "tx", 0x0A55,
+               "Centre of the right fork pocket in the vehicle frame."),
+    CanMessage("command", "PLC_Command", 0x10, "rx", 0x0A60,
+               "Enable, reset, pallet type and target selection rule."),
+    CanMessage("target", "PLC_TargetHints", 0x11, "rx", 0x0A61,
+               "Hints for the 'expected' target rule: expected distance, lateral offset, tolerance."),
+    CanMessage("odometry", "PLC_Odometry", 0x12, "rx", 0x0A62,
+               "Vehicle speed and yaw rate, for the tracker's prediction."),
+)
+MESSAGES_BY_KEY: dict[str, CanMessage] = {m.key: m for m in CAN_MESSAGES}
+
+
+STATUS_BITS: tuple[StatusBit, ...] = (
+    StatusBit("pallet_found", 0, "at least one pallet accepted in this frame"),
+    StatusBit("pose_valid", 1, "x, y, z, yaw, distance and the pockets describe the target pallet"),
+    StatusBit("tracked_valid", 2, "the pose comes from a confirmed track (possibly predicted, see result_age)"),
+    StatusBit("alpha_valid", 3, "α passed the outlier check"),
+    StatusBit("beta_valid", 4, "β passed the outlier check"),
+    StatusBit("camera_ok", 5, "the camera delivers frames"),
+    StatusBit("fault", 6, "the appliance has a fault (see the service log)"),
+    StatusBit("stale", 7, "set by the fieldbus itself: no new frame for longer than stale_ms; "
+                          "bits 0..5 are then cleared whatever the last frame said"),
+)
+
+
+def _sig(message: str, name: str, start: int, length: int, signed: bool, scale: float) -> CanSignal:
+    return CanSignal(message, name, start, length, signed, scale)
+
+
+# Input registers (FC4), 0-based. Register 28 repeats register 0.
+PUBLISHED: tuple[Published, ...] = (
+    Published("sequence", "sequence", "", 1, "uint16", (0, 28),
+              _sig("status", "status_sequence", 32, 16, False, 1),
+              "frame result counter, +1 per processed frame (mod 65536); on Modbus at both ends of the block",
+              wrap=True),
+    Published("status", "", "bits", 1, "uint16", (1,), _sig("status", "status_bits", 16, 8, False, 1),
+              "status word, bits below"),
+    Published("result_age", "result_age", "frames", 1, "uint16", (2,),
+              _sig("status", "status_result_age", 24, 8, False, 1),
+              "frames since the last accepted measurement; 0 = measured in this frame, saturates at 255"),
+    Published("pallets_seen", "pallets_seen", "", 1, "uint16", (3,),
+              _sig("status", "status_pallets_seen", 48, 8, False, 1), "pallets accepted in this frame"),
+    Published("timestamp", "timestamp_ms", "ms", 1, "uint32", (4,), None,
+              "capture time stamp of the frame (source clock, wraps mod 2³²); Modbus only", wrap=True),
+    Published("x", "x_mm", "mm", 0.1, "int32", (6,), _sig("pose", "pose_x", 16, 16, True, 1),
+              "reference point, forward of the fork centre"),
+    Published("y", "y_mm", "mm", 0.1, "int32", (8,), _sig("pose", "pose_y", 32, 16, True, 1),
+              "reference point, left of the fork centre"),
+    Published("z", "z_mm", "mm", 0.1, "int32", (10,), _sig("pose", "pose_z", 48, 16, True, 1),
+              "reference point, above the floor"),
+    Published("yaw", "yaw_deg", "deg", 0.01, "int16", (12,), _sig("angles", "angles_yaw", 16, 16, True, 0.01),
+              "heading of the pallet's depth axis in the vehicle frame, counter-clockwise seen from above; "
+              "0 = face square to the vehicle"),
+    Published("alpha", "alpha_deg", "deg", 0.01, "int16", (13,),
+              _sig("angles", "angles_alpha", 32, 16, True, 0.01),
+              "α: angle at the fork centre from the forward axis to the reference point; "
+              "0 = centred, negative = pallet to the right"),
+    Published("beta", "beta_deg", "deg", 0.01, "int16", (14,), _sig("angles", "angles_beta", 48, 16, True, 0.01),
+              "β: angle at the reference point between the line back to the fork centre and the "
+              "line to the pallet's right end; 90 = centred and square"),
+    Published("quality", "quality", "", 0.01, "uint16", (15,),
+              _sig("measure", "measure_quality", 32, 16, False, 0.01),
+              "fit quality Q = 10 r / rmse of the accepted pallet"),
+    Published("distance", "distance_mm", "mm", 0.1, "uint32", (16,),
+              _sig("measure", "measure_distance", 16, 16, False, 1),
+              "fork centre to reference point, in the floor plane"),
+    Published("left_pocket_x", "left_pocket_x_mm", "mm", 0.1, "int32", (18,),
+              _sig("pocket_left", "pocket_left_x", 16, 16, True, 1), "left fork pocket centre, forward"),
+    Published("left_pocket_y", "left_pocket_y_mm", "mm", 0.1, "int32", (20,),
+              _sig("pocket_left", "pocket_left_y", 32, 16, True, 1), "left fork pocket centre, left"),
+    Published("right_pocket_x", "right_pocket_x_mm", "mm", 0.1, "int32", (22,),
+              _sig("pocket_right", "pocket_right_x", 16, 16, True, 1), "right fork pocket centre, forward"),
+    Published("right_pocket_y", "right_pocket_y_mm", "mm", 0.1, "int32", (24,),
+              _sig("pocket_right", "pocket_right_y", 32, 16, True, 1), "right fork pocket centre, left"),
+    Published("latency", "latency_ms", "ms", 0.1, "uint16", (26,),
+              _sig("measure", "measure_latency", 48, 16, False, 0.1),
+              "capture to result, this frame"),
+    Published("fps", "fps", "1/s", 0.01, "uint16", (27,), _sig("status", "status_fps", 56, 8, False, 0.5),
+              "processed frames per second (recent average)"),
+)
+PUBLISHED_BY_NAME: dict[str, Published] = {p.name: p for p in PUBLISHED}
+
+# Holding registers (FC3 read, FC6/FC16 write), 0-based.
+COMMANDS: tuple[Command, ...] = (
+    Command("enabled", "", 1, "uint16", 0, 0, 1, _sig("command", "command_enable", 16, 1, False, 1),
+            "1 = estimate, 0 = idle (published valid flags stay cleared)"),
+    Command("reset", "", 1, "uint16", 1, 0, 1, _sig("command", "command_reset", 17, 1, False, 1),
+            "a 0 → 1 change drops the track and the α/β history; write 0 again before the next reset"),
+    Command("pallet_type", "", 1, "uint16", 2, 0, 15, _sig("command", "command_pallet_type", 24, 8, False, 1),
+            "index into the configured pallet types (0 = [pallet] type); "
+            "indices beyond the configured types are refused"),
+    Command("target_rule", "", 1, "uint16", 3, 0, len(TARGET_RULES) - 1,
+            _sig("command", "command_target_rule", 32, 8, False, 1),
+            "which pallet is the target when several are seen", choices=TARGET_RULES),
+    Command("target_index", "", 1, "uint16", 4, 0, 9, _sig("command", "command_target_index", 40, 8, False, 1),
+            "for rule 'index': the n-th pallet from the left"),
+    Command("expected_distance_mm", "mm", 1, "uint16", 5, 0, 10000,
+            _sig("target", "target_expected_distance", 16, 16, False, 1),
+            "for rule 'expected': expected distance to the pallet"),
+    Command("expected_lateral_mm", "mm", 1, "int16", 6, -5000, 5000,
+            _sig("target", "target_expected_lateral", 32, 16, True, 1),
+            "for rule 'expected': expected lateral offset, positive = left"),
+    Command("tolerance_mm", "mm", 1, "uint16", 7, 1, 5000,
+            _sig("target", "target_tolerance", 48, 16, False, 1),
+            "for rule 'expected': accepted deviation from the expected position"),
+    Command("speed_mm_s", "mm/s", 1, "int16", 8, -5000, 5000,
+            _sig("odometry", "odometry_speed", 16, 16, True, 1),
+            "vehicle speed along x, positive = forward"),
+    Command("yaw_rate_deg_s", "deg/s", 0.01, "int16", 9, -180, 180,
+            _sig("odometry", "odometry_yaw_rate", 32, 16, True, 0.01),
+            "vehicle yaw rate, positive = turning left"),
+)
+COMMANDS_BY_NAME: dict[str, Command] = {c.name: c for c in COMMANDS}
+#: Commands that make up the odometry input; a write of any of them stamps Commands.odometry_s.
+ODOMETRY_COMMANDS = ("speed_mm_s", "yaw_rate_deg_s")
+
+
+def check_base_id(base_id: int) -> None:
+    """Raise ValueError when ``base_id + offset`` of some message does not fit an 11-bit identifier."""
+    top = base_id + max(m.offset for m in CAN_MESSAGES)
+    if base_id < 0 or top > 0x7FF:
+        raise ValueError(f"can.base_id 0x{base_id:X}: identifiers up to 0x{top:X} exceed 11 bits "
+                         f"(at most 0x{0x7FF - max(m.offset for m in CAN_MESSAGES):X})")
+
+
+def input_register_count() -> int:
+    """Registers in the published block (addresses 0 .. count-1)."""
+    return max(r + TYPE_WORDS[p.type] for p in PUBLISHED for r in p.registers)
+
+
+def holding_register_count() -> int:
+    """Registers in the command block (addresses 0 .. count-1)."""
+    return max(c.register + TYPE_WORDS[c.type] for c in COMMANDS)
+
+
+def signals_of(message: str) -> list[tuple[str, CanSignal]]:
+    """(schema name, signal) of every value in one CAN message, by start bit."""
+    rows = [(p.name, p.can) for p in PUBLISHED if p.can and p.can.message == message]
+    rows += [(c.name, c.can) for c in COMMANDS if c.can.message == message]
+    return sorted(rows, key=lambda row: row[1].start)
+
+
+def check_schema() -> None:
+    """Raise ValueError if two values share a register or a CAN bit, or a value does not fit.
+
+    Run by the tests and at import of the encoders, because an overlap would
+    silently corrupt a neighbouring value on the wire.
+    """
+    used: dict[int, str] = {}
+    for p in PUBLISHED:
+        if p.type not in TYPE_RANGES:
+            raise ValueError(f"{p.name}: unknown type {p.type}")
+        for reg in p.registers:
+            for r in range(reg, reg + TYPE_WORDS[p.type]):
+                if r in used:
+                    raise ValueError(f"input register {r}: {p.name} overlaps {used[r]}")
+                used[r] = p.name
+    if sorted(used) != list(range(input_register_count())):
+        raise ValueError("input registers must be contiguous from 0")
+    if PUBLISHED_BY_NAME["sequence"].registers != (0, input_register_count() - 1):
+        raise ValueError("sequence must be the first and the last input register")
+    held: dict[int, str] = {}
+    for c in COMMANDS:
+        if TYPE_WORDS[c.type] != 1:
+            raise ValueError(f"{c.name}: commands are single registers, so FC6 can write each one whole")
+        if c.register in held:
+            raise ValueError(f"holding register {c.register}: {c.name} overlaps {held[c.register]}")
+        held[c.register] = c.name
+        lo, hi = TYPE_RANGES[c.type]
+        if not (lo <= round(c.lo / c.scale) <= round(c.hi / c.scale) <= hi):
+            raise ValueError(f"{c.name}: range {c.lo}..{c.hi} does not fit {c.type} at scale {c.scale}")
+        s = c.can
+        slo, shi = (-(1 << (s.length - 1)), (1 << (s.length - 1)) - 1) if s.signed else (0, (1 << s.length) - 1)
+        if not (slo <= round(c.lo / s.scale) <= round(c.hi / s.scale) <= shi):
+            raise ValueError(f"{c.name}: range {c.lo}..{c.hi} does not fit CAN signal {s.name}")
+    for m in CAN_MESSAGES:
+        bits: dict[int, str] = {}
+        header = [("crc", CAN_CRC_START, CAN_CRC_LENGTH), ("counter", CAN_COUNTER_START, CAN_COUNTER_LENGTH)]
+        if m.direction == "tx":
+            header.append(("frame_tag", CAN_TAG_START, CAN_TAG_LENGTH))
+        rows = [(n, st, ln) for n, st, ln in header] + [(n, s.start, s.length) for n, s in signals_of(m.key)]
+        for name, start, length in rows:
+            if start + length > CAN_DLC * 8:
+                raise ValueError(f"{m.name}.{name} runs past the frame")
+            for b in range(start, start + length):
+                if b in bits:
+                    raise ValueError(f"{m.name} bit {b}: {name} overlaps {bits[b]}")
+                bits[b] = name
+    if len({m.offset for m in CAN_MESSAGES}) != len(CAN_MESSAGES):
+        raise ValueError("two CAN messages share an identifier offset")
+    if len({m.data_id for m in CAN_MESSAGES}) != len(CAN_MESSAGES):
+        raise ValueError("two CAN messages share an E2E data ID")
+    names = [s.name for m in CAN_MESSAGES for _, s in signals_of(m.key)]
+    if len(set(names)) != len(names):
+        raise ValueError("CAN signal names must be unique in the DBC")
+
+
+check_schema()
