@@ -1,11 +1,14 @@
-"""Benchmark of the estimator: per-stage and whole-frame times on simulated 848×480 D415 frames.
+"""Benchmark of the estimator: per-stage and whole-frame times on simulated D415 frames.
 
-Whole pipeline including the PNG decode a recording needs, on one core (run it
-under ``taskset -c 0`` to pin it). Stage names follow thesis Table 4.4; the
-thesis' Python/Open3D implementation needed 301.7 ms per frame, the issue's
-target is a median of 11 ms.
+Whole pipeline including the PNG decode a recording needs, on one core: OpenCV
+is limited to one thread here, and the process should be pinned to one CPU
+(``taskset -c 0``; the live D415 delivers raw frames, so the decode is an upper
+bound). Stage names follow thesis Table 4.4 (plus the face-plane fit, which the
+thesis did not have); the thesis' Python/Open3D implementation needed
+301.7 ms per frame, the issue's target is a median of 11 ms and a p99 of 33 ms
+at 848×480. Prints a markdown table.
 
-    .venv/bin/python benchmarks/bench_estimator.py [--short] [--scenario floor] [--frames 60]
+    taskset -c 0 .venv/bin/python benchmarks/bench_estimator.py [--short] [--scenario floor] [--frames 60]
 """
 
 from __future__ import annotations
@@ -28,24 +31,18 @@ from drivers.base import Frame
 from drivers.simulator import SimulatedD415
 
 STAGES = ("Decode", "Level", "Rectangle detection", "Pocket / face best fit", "Rough pose estimation", "Cropping",
-          "PCD conversion", "ICP", "Quality")
+          "PCD conversion", "Face plane fit", "ICP", "Quality")
+THESIS_TOTAL_MS = 301.7
 
 
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--short", action="store_true", help="10 frames, for a quick check")
-    ap.add_argument("--scenario", default="floor")
-    ap.add_argument("--seed", type=int, default=2024)
-    ap.add_argument("--frames", type=int, default=60)
-    args = ap.parse_args(argv)
-    n = 10 if args.short else args.frames
-    with SimulatedD415(args.scenario, seed=args.seed, n_frames=n) as src:
+def bench(scenario: str, seed: int, n: int, width: int, height: int) -> tuple[dict[str, list[float]], list[float], int]:
+    with SimulatedD415(scenario, seed=seed, n_frames=n, width=width, height=height) as src:
         frames = list(src)
     pngs = [cv2.imencode(".png", f.depth)[1].tobytes() for f in frames]
-    est = Estimator(pallet=builtin("epal-long" if args.scenario == "long" else "epal"))
+    est = Estimator(pallet=builtin("epal-long" if scenario == "long" else "epal"))
     est.estimate(frames[0])  # warm caches (template, factor maps, kiss-icp)
     per_stage: dict[str, list[float]] = defaultdict(list)
-    totals = []
+    totals: list[float] = []
     accepted = 0
     for f, png in zip(frames, pngs, strict=True):
         t0 = time.perf_counter()
@@ -57,15 +54,35 @@ def main(argv: list[str] | None = None) -> int:
         for k in STAGES[1:]:
             per_stage[k].append(m.timings_ms.get(k, 0.0))
         accepted += m.accepted
-    print(f"estimator benchmark: {n} frames of {args.scenario!r} seed {args.seed}, 848x480, "
-          f"{os.cpu_count()} CPUs visible, accepted {accepted}/{n}")
-    print(f"{'stage':26s} {'mean ms':>8s} {'median ms':>10s}")
+    return per_stage, totals, accepted
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--short", action="store_true", help="10 frames, for a quick check")
+    ap.add_argument("--scenario", default="floor")
+    ap.add_argument("--seed", type=int, default=2024)
+    ap.add_argument("--frames", type=int, default=60)
+    ap.add_argument("--width", type=int, default=848)
+    ap.add_argument("--height", type=int, default=480)
+    args = ap.parse_args(argv)
+    cv2.setNumThreads(1)
+    n = 10 if args.short else args.frames
+    per_stage, totals, accepted = bench(args.scenario, args.seed, n, args.width, args.height)
+    pinned = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    print(f"estimator benchmark: {n} frames of {args.scenario!r} seed {args.seed}, {args.width}x{args.height}, "
+          f"{pinned} CPU(s) usable, OpenCV 1 thread, accepted {accepted}/{n}\n")
+    print("| stage (thesis Table 4.4) | mean ms | median ms | p99 ms |")
+    print("|---|---:|---:|---:|")
     for k in STAGES:
         v = per_stage[k]
-        print(f"{k:26s} {np.mean(v):8.2f} {np.median(v):10.2f}")
-    p95 = np.percentile(totals, 95)
-    print(f"{'Total (frame)':26s} {np.mean(totals):8.2f} {np.median(totals):10.2f}   p95 {p95:.2f}")
-    print("thesis Table 4.4 total: 301.70 ms; target: median <= 11 ms")
+        print(f"| {k} | {np.mean(v):.2f} | {np.median(v):.2f} | {np.percentile(v, 99):.2f} |")
+    print(f"| **Total (frame)** | **{np.mean(totals):.2f}** | **{np.median(totals):.2f}** | "
+          f"**{np.percentile(totals, 99):.2f}** |")
+    est_only = np.array(totals) - np.array(per_stage["Decode"])
+    print(f"| Total without decode | {est_only.mean():.2f} | {np.median(est_only):.2f} | "
+          f"{np.percentile(est_only, 99):.2f} |")
+    print(f"\nthesis Table 4.4 total: {THESIS_TOTAL_MS:.1f} ms; target: median <= 11 ms, p99 <= 33 ms (848x480)")
     return 0
 
 

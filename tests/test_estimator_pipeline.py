@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from appliance.estimator import Estimator
-from appliance.geometry import Mount, d415_intrinsics
+from appliance.geometry import CameraPose, Mount, d415_intrinsics
 from appliance.pallet_types import custom
 from drivers.base import Frame
 
@@ -111,3 +111,46 @@ def test_real_tof_plastic_pallet_does_not_crash_and_pockets_are_plausible():
         if m.found and m.target is not None:
             for pocket in (m.target.pair.left, m.target.pair.right):
                 assert abs(pocket.width_mm - 340.0) <= 50.0
+
+
+def test_ground_truth_target_follows_the_forward_rule_the_estimator_uses():
+    """Rack scenes: the ground-truth target is the wholly visible pallet nearest the forward axis (level x)."""
+    from appliance.geometry import camera_to_level_pose
+    from appliance.settings import TargetSettings
+    from drivers.simulator.scenarios import ScenarioPlayer, target_pallet
+    player = ScenarioPlayer("rack", 4, INTR, 30.0)
+    moved = 0
+    for i in range(30):
+        shot = player.shot(i)
+        chosen = target_pallet(shot.scene, shot.mount, INTR)
+        gt = simulator.SimulatedD415("rack", seed=4).frame(i).ground_truth if i < 3 else None
+        if gt is not None:
+            t = next(p for p in gt["pallets"] if p["target"])
+            lv = camera_to_level_pose(CameraPose(t["x_mm"], t["y_mm"], t["z_mm"], t["yaw_deg"]), shot.mount)
+            assert lv.x_mm == pytest.approx(chosen.pose.x_mm, abs=0.01)
+        assert TargetSettings().rule == "forward"
+        visible = [p for p in shot.scene.pallets if abs(p.pose.x_mm) < abs(chosen.pose.x_mm)]
+        moved += not chosen.target
+        # Anything nearer the axis than the chosen pallet is not wholly in the image.
+        from drivers.simulator.scenarios import _face_in_image
+        assert not any(_face_in_image(p, shot.mount, INTR) for p in visible)
+    assert moved < 30
+
+
+def test_inspect_writes_a_readable_overlay(tmp_path):
+    import cv2
+    rec = tmp_path / "rec"
+    simulator.write_recording("floor", 2, 9, rec)
+    out = tmp_path / "overlay.png"
+    subprocess.run([sys.executable, "-m", "appliance.cli", "inspect", str(rec), "--frame", "1", "--out", str(out)],
+                   cwd=ROOT, capture_output=True, text=True, timeout=120, check=True)
+    img = cv2.imread(str(out))
+    assert img is not None and img.shape[1] == 848 and img.shape[0] > 480 + 100   # picture + text panel
+
+
+def test_inspect_of_a_missing_frame_says_so(tmp_path):
+    rec = tmp_path / "rec"
+    simulator.write_recording("floor", 1, 9, rec)
+    r = subprocess.run([sys.executable, "-m", "appliance.cli", "inspect", str(rec), "--frame", "5", "--out",
+                        str(tmp_path / "x.png")], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 1 and "no frame 5" in r.stderr

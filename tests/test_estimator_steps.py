@@ -187,3 +187,83 @@ def test_select_rules_and_merge():
     dup = [*poses, PalletPose(110, 0, 2520, 0)]
     merged = select.merge(dup, lambda p: p, lambda p: p.z_mm)
     assert len(merged) == 3 and math.isclose(merged[1].z_mm, 2000)
+
+
+def test_face_plane_fit_recovers_yaw_and_distance_from_face_points():
+    """Noisy points on the face rectangles of a pallet at 2 m and 7° yaw; the fit starts 3° and 30 mm off."""
+    from appliance.estimator import face_plane
+    pt = epal()
+    truth = PalletPose(150.0, 300.0, 2000.0, 7.0)
+    rng = np.random.default_rng(5)
+    grid = np.stack(np.meshgrid(np.arange(-400, 400, 4.0), np.arange(-94, 50, 4.0)), -1).reshape(-1, 2)
+    dist, gx0, gy0 = face_plane.face_grid(pt)
+    on = dist[((grid[:, 1] - gy0) // face_plane.GRID_MM).astype(int), ((grid[:, 0] - gx0) // face_plane.GRID_MM)
+              .astype(int)] > 0
+    local = np.column_stack([grid[on], rng.normal(0.0, 8.0, on.sum())])
+    behind = np.column_stack([rng.uniform(-300, 300, 400), rng.uniform(-50, 50, 400), rng.uniform(80, 600, 400)])
+    cloud = np.vstack([local, behind]) @ truth.rotation().T + truth.translation()
+    start = PalletPose(truth.x_mm, truth.y_mm, truth.z_mm - 30.0, truth.yaw_deg + 3.0)
+    fitted, n, sigma = face_plane.fit_face_plane(pt, start, cloud, pixel_mm=3.0)
+    assert n > 1000 and sigma == pytest.approx(8.0, rel=0.3)
+    assert fitted.yaw_deg == pytest.approx(truth.yaw_deg, abs=0.3)
+    assert fitted.z_mm == pytest.approx(truth.z_mm, abs=3.0)
+    # The fit moves the reference point along the face normal only: the truth lies on the fitted plane.
+    normal = fitted.rotation() @ np.array([0.0, 0.0, 1.0])
+    assert abs((truth.translation() - fitted.translation()) @ normal) < 3.0 and fitted.y_mm == truth.y_mm
+
+
+def test_face_plane_fit_without_enough_face_points_keeps_the_pose():
+    from appliance.estimator import face_plane
+    pose = PalletPose(0.0, 0.0, 2000.0, 4.0)
+    fitted, n, sigma = face_plane.fit_face_plane(epal(), pose, np.tile([0.0, 0.0, 2000.0], (10, 1)))
+    assert fitted == pose and n < face_plane.MIN_POINTS and sigma == math.inf
+
+
+def test_face_grid_joins_boards_and_blocks_and_leaves_the_pockets_out():
+    from appliance.estimator import face_plane
+    dist, gx0, gy0 = face_plane.face_grid(epal())
+
+    def inside(x, y, margin=5.0):
+        return dist[int((y - gy0) // face_plane.GRID_MM), int((x - gx0) // face_plane.GRID_MM)] > margin
+    assert inside(0.0, -80.0, 10.0)           # deck + cross board strip, 44 mm high across the face
+    assert inside(-350.0, 0.0, 10.0)          # a leg (block above its bottom board)
+    assert not inside(186.25, 0.0, 0.0)       # the right pocket
+    assert not inside(0.0, -95.0, 0.0)        # above the deck
+
+
+@pytest.mark.parametrize("yaw", [-15.0, 15.0])
+def test_pockets_at_15_degrees_yaw_are_expected_narrower_and_pass(yaw):
+    """Seen at yaw the nearer block's side wall hides L·tan|yaw| of the opening: the gate allows for it."""
+    s, pt = EstimatorSettings(), epal()
+    hidden = 145.0 * math.tan(math.radians(abs(yaw)))
+    seen = 227.5 - hidden - 6.0 - 20.0          # what the pixels gave, ~20 mm short of the expectation
+    p = pockets.Pocket(rect=None, corners=np.zeros((4, 3)), width_mm=seen, height_mm=95.0, bottom_y_mm=50.0,
+                       top_y_mm=-50.0, centre=np.array([0.0, 0.0, 2000.0]), yaw_deg=yaw)
+    expected = pockets.expected_width_mm(p, pt, s.slice_depth_mm, 2000.0 / INTR.fx)
+    assert expected == pytest.approx(227.5 - hidden - 2 * 2000.0 / INTR.fx, abs=0.01)
+    assert pockets.fits(p, pt, s.pocket_tolerance_mm, expected)
+    assert not pockets.fits(p, pt, s.pocket_tolerance_mm)   # the yaw-blind gate of the first cut missed it
+    assert pockets.wall_depth_mm(pt) == pytest.approx(145.0)
+
+
+def test_measure_reports_the_face_yaw_of_a_slanted_wall():
+    """A wall at 10° yaw with two pocket holes: the side points give the face's yaw."""
+    yaw = math.radians(10.0)
+    u = np.arange(INTR.width)
+    rx = (u - INTR.cx) / INTR.fx
+    # Plane through (0, 0, 2000) with normal (sin, 0, cos): z = 2000 / (cos + sin·rx)
+    z = 2000.0 / (math.cos(yaw) + math.sin(yaw) * rx)
+    depth = np.tile(z.astype(np.float32), (INTR.height, 1))
+    for cx in (-186.25, 186.25):
+        x0, x1 = cx - 113.75, cx + 113.75
+        for v in range(round(INTR.cy - 50 * INTR.fy / 2000), round(INTR.cy + 50 * INTR.fy / 2000)):
+            xs = rx * depth[v]
+            along = xs * math.cos(yaw) - (depth[v] - 2000.0) * math.sin(yaw)
+            depth[v, (along > x0) & (along < x1)] = 6000.0
+    view = view_of(depth)
+    mask = slicing.slice_mask(view.z, 1750.0, 500.0)
+    holes = rectangles.find_rectangles(mask, 5, 5, 200, 100, holes_only=True)
+    ms = [pockets.measure(h, mask, view) for h in holes]
+    assert len(ms) == 2 and all(m is not None for m in ms)
+    for m in ms:
+        assert m.yaw_deg == pytest.approx(10.0, abs=1.5)

@@ -1,7 +1,11 @@
 """The pallet pose estimator: the flowchart of thesis figure 3.1, one module per step.
 
     level → slicing → rectangles → pockets (→ face + floor closing) → rough_pose
-          → crop → template + refine (kiss-icp) → quality → select
+          → crop → face_plane → template + refine (kiss-icp) → face_plane → quality → select
+
+The face-plane fit (yaw and distance from the dense front-face points) runs
+before ICP, so kiss-icp starts within a voxel, and after it, for the final
+yaw and distance.
 
 :meth:`Estimator.estimate` below is that chain; each step is a small function
 in the module named after it. It never raises for a bad frame: the result
@@ -20,7 +24,18 @@ from typing import Any
 
 import numpy as np
 
-from appliance.estimator import crop, face, pockets, quality, rectangles, refine, rough_pose, select, slicing
+from appliance.estimator import (
+    crop,
+    face,
+    face_plane,
+    pockets,
+    quality,
+    rectangles,
+    refine,
+    rough_pose,
+    select,
+    slicing,
+)
 from appliance.estimator.level import FLOOR_MARGIN_MM, LevelView, level_frame, sanitize_depth
 from appliance.estimator.measurement import Candidate, Measurement
 from appliance.estimator.template import build_template
@@ -52,11 +67,16 @@ class Estimator:
         #: use a frame's own mount before the configured one (a recording knows how it was taken)
         self.frame_mount_first = True
         self.template = build_template(self.pallet)
+        self.icp_template = build_template(self.pallet, refine.TEMPLATE_SPACING_MM)
+        self.icp_schedule = refine.schedule(list(self.settings.icp_voxel_schedule_mm))
         self.starts = slicing.slice_starts(self.settings)
         problem = slicing.check_overlap(self.settings, self.pallet)
         if problem:
             log.warning("estimator: %s", problem)
         self.timings: dict[str, float] = defaultdict(float)
+        #: set to a list to collect (slice near edge z0, all hole and solid rectangles) per searched slice
+        #: (``palletd inspect`` draws them); None in normal operation
+        self.record: list[tuple[float, list[rectangles.Rect]]] | None = None
 
     def estimate(self, frame: Any) -> Measurement:
         """The whole chain for one frame; never raises for bad input."""
@@ -102,7 +122,10 @@ class Estimator:
         with self._stage("Rectangle detection"):
             mask = slicing.slice_mask(view.z, z0, s.slice_depth_mm)
             lim = pockets.pixel_limits(view, pt, s, z0)
-            holes = rectangles.find_rectangles(mask, *lim, holes_only=True)
+            borders = rectangles.contours(mask)
+            holes = rectangles.find_rectangles(mask, *lim, holes_only=True, borders=borders)
+        if self.record is not None:
+            self.record.append((z0, holes))
         with self._stage("Pocket / face best fit"):
             pairs = pockets.best_pairs(holes, mask, view, pt, s, z0)
         if pairs:
@@ -121,7 +144,7 @@ class Estimator:
             far, near = z0 + s.slice_depth_mm, max(z0, 200.0)
             solids = rectangles.find_rectangles(
                 mask, pt.face_width_mm * 0.7 * f / far, pt.height_mm * 0.7 * f / far,
-                pt.face_width_mm * 1.3 * f / near, pt.height_mm * 1.3 * f / near, solid_fill=0.45)
+                pt.face_width_mm * 1.3 * f / near, pt.height_mm * 1.3 * f / near, solid_fill=0.45, borders=borders)
             found = face.find_face([r for r in solids if not r.hole], mask, view, pt)
             if found is None:
                 return []
@@ -138,10 +161,17 @@ class Estimator:
             cloud = crop.crop_cloud(view, box, rough, self.pallet)
         if len(cloud) < MIN_CLOUD_POINTS:
             return Candidate(pair, rough, rough, quality.Quality(0.0, math.inf, 0.0), "sparse_cloud", box)
+        with self._stage("Face plane fit"):
+            pixel_mm = rough.z_mm / view.intrinsics.fx
+            start, _, _ = face_plane.fit_face_plane(self.pallet, rough, face_plane.face_cloud(view, rough, self.pallet),
+                                                    pixel_mm)
         with self._stage("ICP"):
-            visible = quality.facing_mask(self.template, rough)
-            pose = refine.refine(self.template.points[visible], cloud, rough, list(s.icp_voxel_schedule_mm),
+            visible = quality.facing_mask(self.icp_template, start)
+            pose = refine.refine(self.icp_template.points[visible], cloud, start, self.icp_schedule,
                                  s.icp_max_iterations)
+        with self._stage("Face plane fit"):
+            pose, _, _ = face_plane.fit_face_plane(self.pallet, pose, face_plane.face_cloud(view, pose, self.pallet),
+                                                   pixel_mm)
         with self._stage("Quality"):
             q = quality.measure_quality(quality.visible_template(self.template, pose), view, s.inlier_distance_mm)
             reason = quality.gate(pose, rough, q, view, self.pallet, s)

@@ -41,9 +41,14 @@ def close_floor_contacts(mask: np.ndarray, contact: np.ndarray, max_gap_px: int,
     edges, where the blanked floor margin cut the legs short.
     """
     legs = cv2.bitwise_and(mask, contact)
-    below = np.zeros_like(legs)
-    below[:-1] = legs[1:]
-    edge = cv2.bitwise_and(legs, cv2.bitwise_not(below))
+    # Only the rows where legs touch the floor matter: a slice's floor line is a narrow band of the image.
+    _, r0, _, rh = cv2.boundingRect(legs)
+    if rh == 0:
+        return mask
+    band = legs[r0:r0 + rh]
+    below = np.zeros_like(band)
+    below[:-1] = band[1:]
+    edge = cv2.bitwise_and(band, cv2.bitwise_not(below))
     n, labels, stats, _ = cv2.connectedComponentsWithStats(edge, connectivity=8)
     if n <= 2:
         return mask
@@ -54,8 +59,8 @@ def close_floor_contacts(mask: np.ndarray, contact: np.ndarray, max_gap_px: int,
         bx = int(stats[b, cv2.CC_STAT_LEFT])
         if not 1 < bx - ax <= max_gap_px:
             continue
-        ya = int(np.nonzero(labels[:, ax] == a)[0].max())
-        yb = int(np.nonzero(labels[:, bx] == b)[0].max())
+        ya = r0 + int(np.nonzero(labels[:, ax] == a)[0].max())
+        yb = r0 + int(np.nonzero(labels[:, bx] == b)[0].max())
         quad = np.array([[ax, ya], [bx, yb], [bx, yb + drop_px + 1], [ax, ya + drop_px + 1]], dtype=np.int32)
         cv2.fillConvexPoly(out, quad, 255)
     return out

@@ -47,6 +47,8 @@ class Pocket:
     bottom_y_mm: float
     top_y_mm: float
     centre: np.ndarray
+    #: yaw of the face beside the hole (deg, from the two side points), for the expected visible width
+    yaw_deg: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -146,19 +148,45 @@ def measure(rect: Rect, mask: np.ndarray, view: LevelView) -> Pocket | None:
     top_w = math.hypot(c[1, 0] - c[0, 0], c[1, 2] - c[0, 2])
     bot_w = math.hypot(c[2, 0] - c[3, 0], c[2, 2] - c[3, 2])
     height = ((c[3, 1] - c[0, 1]) + (c[2, 1] - c[1, 1])) / 2.0
+    yaw = math.degrees(math.atan2(-along[2], along[0]))
     return Pocket(rect, c, (top_w + bot_w) / 2.0, float(height), float((c[2, 1] + c[3, 1]) / 2.0),
-                  float((c[0, 1] + c[1, 1]) / 2.0), c.mean(axis=0))
+                  float((c[0, 1] + c[1, 1]) / 2.0), c.mean(axis=0), yaw)
 
 
-def fits(p: Pocket, pallet: PalletType, tol: float) -> bool:
-    return abs(p.width_mm - pallet.pocket_width_mm) <= tol and abs(p.height_mm - pallet.pocket_height_mm) <= tol
+def wall_depth_mm(pallet: PalletType) -> float:
+    """How deep the pockets' side walls reach behind the face: the front blocks' (or runners') depth."""
+    depths = [b.hi[2] - b.lo[2] for b in pallet.boxes if abs(b.lo[2]) < 1e-6 and b.part == "block"]
+    return float(np.median(depths)) if depths else 0.0
+
+
+def expected_width_mm(p: Pocket, pallet: PalletType, slice_depth_mm: float, pixel_mm: float) -> float:
+    """The pocket width a hole seen at the face's yaw should measure on the face plane.
+
+    Seen at yaw θ, the side wall of the nearer block hides ``L·tan|θ|`` of the
+    opening (L: the wall's depth, as far as it lies in the slice), and the
+    edge pixels mixed by the sensor take about one pixel on each side.
+    """
+    hidden = min(wall_depth_mm(pallet), slice_depth_mm) * math.tan(math.radians(min(abs(p.yaw_deg), 45.0)))
+    return pallet.pocket_width_mm - hidden - 2.0 * pixel_mm
+
+
+def fits(p: Pocket, pallet: PalletType, tol: float, expected_w: float | None = None) -> bool:
+    w = pallet.pocket_width_mm if expected_w is None else expected_w
+    return abs(p.width_mm - w) <= tol and abs(p.height_mm - pallet.pocket_height_mm) <= tol
 
 
 def best_pairs(holes: list[Rect], mask: np.ndarray, view: LevelView, pallet: PalletType,
                settings: EstimatorSettings, z0: float) -> list[PocketPair]:
     """All disjoint pocket pairs of one slice that pass the gates, best score first."""
     tol = settings.pocket_tolerance_mm
-    pockets = [p for p in (measure(r, mask, view) for r in holes) if p is not None and fits(p, pallet, tol)]
+    pockets, expected = [], []
+    for p in (measure(r, mask, view) for r in holes):
+        if p is None:
+            continue
+        w = expected_width_mm(p, pallet, settings.slice_depth_mm, max(p.centre[2], 1.0) / view.intrinsics.fx)
+        if fits(p, pallet, tol, w):
+            pockets.append(p)
+            expected.append(w)
     scored: list[tuple[float, int, int]] = []
     for i, a in enumerate(pockets):
         for j in range(i + 1, len(pockets)):
@@ -169,8 +197,8 @@ def best_pairs(holes: list[Rect], mask: np.ndarray, view: LevelView, pallet: Pal
             c_diff = abs(dist - pallet.pocket_centre_distance_mm)
             if y_diff >= settings.pocket_y_diff_max_mm or c_diff > tol:
                 continue
-            score = (y_diff + abs(left.width_mm - pallet.pocket_width_mm)
-                     + abs(right.width_mm - pallet.pocket_width_mm)
+            wl, wr = (expected[i], expected[j]) if left is a else (expected[j], expected[i])
+            score = (y_diff + abs(left.width_mm - wl) + abs(right.width_mm - wr)
                      + abs(left.height_mm - pallet.pocket_height_mm)
                      + abs(right.height_mm - pallet.pocket_height_mm) + c_diff)
             scored.append((score, i, j))

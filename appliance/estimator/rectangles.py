@@ -50,21 +50,33 @@ def order_corners(pts: np.ndarray) -> np.ndarray:
     return np.array([pts[np.argmin(s)], pts[np.argmin(d)], pts[np.argmax(s)], pts[np.argmax(d)]])
 
 
+Contours = tuple[tuple[np.ndarray, ...], np.ndarray]
+
+
+def contours(mask: np.ndarray) -> Contours:
+    """Suzuki–Abe borders of a 0/255 mask with their parents (−1 = outer border of a solid)."""
+    found, hierarchy = cv2.findContours(mask, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_SIMPLE)
+    if hierarchy is None:
+        return (), np.zeros(0, dtype=np.int32)
+    return tuple(found), hierarchy[0][:, 3]
+
+
 def find_rectangles(mask: np.ndarray, min_w: float, min_h: float, max_w: float, max_h: float,
-                    holes_only: bool = False, solid_fill: float = MIN_FILL) -> list[Rect]:
+                    holes_only: bool = False, solid_fill: float = MIN_FILL,
+                    borders: Contours | None = None) -> list[Rect]:
     """Rectangles (holes and solids) of a 0/255 mask within the given pixel size limits.
 
-    A hole's border runs over the solid pixels around it, half a pixel outside
+    ``borders`` reuses the :func:`contours` of the same mask. A hole's border
+    runs over the solid pixels around it, half a pixel outside
     the hole's edge, so hole rectangles are shrunk by half a pixel per side.
     A pallet face with open pockets fills only ~60 % of its rectangle, so
     solids have their own ``solid_fill`` limit.
     """
-    contours, hierarchy = cv2.findContours(mask, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_SIMPLE)
-    if hierarchy is None:
-        return []
-    parents = hierarchy[0][:, 3]
+    found, parents = borders if borders is not None else contours(mask)
     out: list[Rect] = []
-    for contour, parent in zip(contours, parents, strict=True):
+    for contour, parent in zip(found, parents, strict=True):
+        if len(contour) < 4:        # a simple chain of < 4 points is a speck or a line, never a rectangle
+            continue
         hole = parent != -1
         if holes_only and not hole:
             continue
@@ -81,3 +93,4 @@ def find_rectangles(mask: np.ndarray, min_w: float, min_h: float, max_w: float, 
         if min_w <= rect.width_px <= max_w and min_h <= rect.height_px <= max_h:
             out.append(rect)
     return out
+

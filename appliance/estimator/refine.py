@@ -30,10 +30,24 @@ from kiss_icp.registration import Registration
 from appliance.geometry import PalletPose
 
 #: kiss-icp's own convergence test is on the norm of the se(3) update (mm and rad mixed here)
-CONVERGENCE = 0.05
+CONVERGENCE = 0.5
 #: kiss-icp weighs residuals by th²/(th + r²)²: th is a squared distance (mm²), ~ (voxel/2)²
 KERNEL_FACTOR = 0.25
-MAX_POINTS_PER_VOXEL = 8
+MAX_POINTS_PER_VOXEL = 3
+#: the template registered by ICP is sampled this coarsely (the quality check uses the finer one)
+TEMPLATE_SPACING_MM = 30.0
+#: the face-plane fit runs before ICP and fixes yaw and distance; the stages coarser than 40 mm are not needed,
+#: and finer ones than 20 mm do not beat the D415's own noise (±20 mm a pixel at 3 m) with a 30 mm template
+#: (the face-plane fit after ICP does the fine work): of the default 40/20/10 schedule, 40 and 20 run
+STAGE_RANGE_MM = (20.0, 40.0)
+
+
+def schedule(configured: list[float]) -> list[float]:
+    """The stages of the configured coarse-to-fine voxel sizes that are run (those within ``STAGE_RANGE_MM``;
+    else the one nearest to it)."""
+    lo, hi = STAGE_RANGE_MM
+    kept = [float(v) for v in configured if lo <= v <= hi]
+    return kept or [float(min(configured, key=lambda v: abs(v - (lo + hi) / 2.0)))]
 
 
 @functools.lru_cache(maxsize=4)

@@ -304,12 +304,47 @@ def _in_image(pose: dict[str, float], intr: Intrinsics) -> bool:
     return bool(0 <= u < intr.width and 0 <= v < intr.height)
 
 
+def _face_in_image(p: PlacedPallet, mount: Mount, intr: Intrinsics) -> bool:
+    """Whether the pallet's whole front face (its four corners) lies in front of the camera and in the image."""
+    t = p.ptype
+    half = t.face_width_mm / 2.0
+    top, bottom = t.reference_height_mm - t.height_mm, t.reference_height_mm
+    level_from_camera = mount.level_from_camera()
+    pts = np.array([p.point(x, y, 0.0) for x in (-half, half) for y in (top, bottom)])
+    pts[:, 1] += mount.height_mm                     # ground → level frame
+    cam = pts @ level_from_camera                    # level → camera (row vectors)
+    if np.any(cam[:, 2] <= 0):
+        return False
+    uv = project_points(intr, cam)
+    return bool(np.all((uv[:, 0] >= 0) & (uv[:, 0] < intr.width) & (uv[:, 1] >= 0) & (uv[:, 1] < intr.height)))
+
+
+def target_pallet(scene: Scene, mount: Mount, intr: Intrinsics) -> PlacedPallet | None:
+    """The pallet the product's default target rule (``forward``) should pick: of those whose whole face is in
+    the image, the one whose reference point is nearest the camera's forward axis (smallest |x| in the level
+    frame, which shares the ground frame's x). The scene's own designated pallet when none is wholly in view.
+
+    The scenarios place a designated pallet (the rack's middle slot, the pair's inner one); when the camera's
+    lateral offset puts a neighbour nearer the forward axis, the neighbour is what a forklift driving
+    straight ahead would fork, and what ``forward`` picks, so ground truth marks it.
+    """
+    whole = [p for p in scene.pallets if _face_in_image(p, mount, intr)]
+    if not whole:
+        return next((p for p in scene.pallets if p.target), None)
+    return min(whole, key=lambda p: (abs(p.pose.x_mm), not p.target))
+
+
 def ground_truth(shot: Shot, intr: Intrinsics, scenario: str, timestamp_ms: float) -> dict[str, Any]:
-    """The JSON-able truth of a frame: mount and each pallet whose reference point is in view (target always)."""
+    """The JSON-able truth of a frame: mount and each pallet whose reference point is in view (target always).
+
+    ``target`` marks the pallet of :func:`target_pallet` (the default ``forward`` rule of the estimator).
+    """
+    chosen = target_pallet(shot.scene, shot.mount, intr)
     pallets = []
     for p in shot.scene.pallets:
         pose = p.camera_pose(shot.mount)
-        if p.target or _in_image(pose, intr):
-            pallets.append({"type": p.ptype.name, **{k: round(v, 3) for k, v in pose.items()}, "target": p.target})
+        is_target = p is chosen
+        if is_target or _in_image(pose, intr):
+            pallets.append({"type": p.ptype.name, **{k: round(v, 3) for k, v in pose.items()}, "target": is_target})
     pallets.sort(key=lambda g: not g["target"])
     return {"timestamp_ms": timestamp_ms, "scenario": scenario, "mount": shot.mount.to_dict(), "pallets": pallets}

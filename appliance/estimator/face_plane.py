@@ -1,0 +1,150 @@
+"""Step 9b: the face-plane fit — yaw and distance from the front-face points alone.
+
+The pallet's front face (block ends, board ends, deck board ends) is one plane
+in the pallet frame, z = 0. A sparse template registered point-to-point leaves
+its yaw noisy (ICP pulls on the edges and on the pockets' side walls as much as
+on the face), but a least-squares line through the hundreds to thousands of
+measured face points, in the ground plane of the level frame (pitch and roll
+are zero there, so only yaw and distance are free), averages the D415's depth
+noise down: at 3 m each pixel is ±20 mm, the fit of ~2000 of them well under a
+degree.
+
+Points are taken from the face rectangles of the pallet type (the front faces
+of its boxes, from :mod:`appliance.pallet_types`) shrunk by a margin, so pocket
+openings, silhouette edges with their flying pixels and goods overhanging the
+deck stay out. The fit is iterated with a band that shrinks to three robust
+standard deviations around the current line, so the pockets' inner walls and
+what lies behind do not pull it.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+
+import cv2
+import numpy as np
+
+from appliance.estimator.level import LevelView, level_points
+from appliance.geometry import PalletPose, project_points
+from appliance.pallet_types import PalletType
+
+#: face points keep this far from the face's border (mm), plus 1.5 pixels at the range
+MARGIN_MM = 6.0
+GRID_MM = 2.0
+#: the first band around the current plane (mm); later ones follow the residuals
+START_BAND_MM = 60.0
+MIN_BAND_MM = 12.0
+ITERATIONS = 3
+#: fewer face points than this leave the pose as it was
+MIN_POINTS = 60
+
+
+@functools.lru_cache(maxsize=8)
+def face_rects(pallet: PalletType) -> np.ndarray:
+    """(N, 4) rectangles x0, x1, y0, y1 (pallet frame, mm) of the box faces lying in the front plane z = 0."""
+    out = [(b.lo[0], b.hi[0], b.lo[1], b.hi[1]) for b in pallet.boxes if abs(b.lo[2]) < 1e-6]
+    return np.array(out, dtype=np.float64).reshape(-1, 4)
+
+
+@functools.lru_cache(maxsize=8)
+def face_grid(pallet: PalletType) -> tuple[np.ndarray, float, float]:
+    """The union of the face rectangles on a GRID_MM grid: (distance to the face's border in mm, x0, y0).
+
+    Adjacent boxes (a board above a block) are one surface of the face; the
+    distance map lets any margin be applied by one comparison.
+    """
+    rects = face_rects(pallet)
+    x0, y0 = float(rects[:, 0].min()) - GRID_MM, float(rects[:, 2].min()) - GRID_MM
+    nx = math.ceil((rects[:, 1].max() - x0) / GRID_MM) + 2
+    ny = math.ceil((rects[:, 3].max() - y0) / GRID_MM) + 2
+    grid = np.zeros((ny, nx), np.uint8)
+    for a, b, c, d in rects:
+        i0, i1 = round((c - y0) / GRID_MM), round((d - y0) / GRID_MM)
+        j0, j1 = round((a - x0) / GRID_MM), round((b - x0) / GRID_MM)
+        grid[i0:i1, j0:j1] = 1
+    dist = cv2.distanceTransform(grid, cv2.DIST_L2, 3) * np.float32(GRID_MM)
+    return dist, x0, y0
+
+
+def face_points(pallet: PalletType, pose: PalletPose, cloud: np.ndarray, margin_mm: float,
+                band_mm: float) -> tuple[np.ndarray, np.ndarray]:
+    """Pallet-frame points of the cloud on the face (at least ``margin_mm`` inside it) within ``band_mm`` of
+    the plane, and their mask over the cloud."""
+    c, s = math.cos(math.radians(pose.yaw_deg)), math.sin(math.radians(pose.yaw_deg))
+    d = cloud - pose.translation()
+    # q = Rᵀ d with R = rot_y(yaw): q_x = c·d_x − s·d_z, q_z = s·d_x + c·d_z
+    qx = c * d[:, 0] - s * d[:, 2]
+    qz = s * d[:, 0] + c * d[:, 2]
+    qy = d[:, 1]
+    dist, gx0, gy0 = face_grid(pallet)
+    j = np.floor((qx - gx0) / GRID_MM).astype(np.int64)
+    i = np.floor((qy - gy0) / GRID_MM).astype(np.int64)
+    ok = (np.abs(qz) < band_mm) & (i >= 0) & (i < dist.shape[0]) & (j >= 0) & (j < dist.shape[1])
+    keep = np.zeros(len(cloud), dtype=bool)
+    keep[ok] = dist[i[ok], j[ok]] > margin_mm
+    return np.column_stack([qx[keep], qy[keep], qz[keep]]), keep
+
+
+def fit_face_plane(pallet: PalletType, pose: PalletPose, cloud: np.ndarray,
+                   pixel_mm: float = 0.0) -> tuple[PalletPose, int, float]:
+    """The pose with yaw and face distance from a robust line fit of the face points; (pose, points used, σ mm).
+
+    ``pixel_mm`` (a pixel's size at the pallet's range) widens the margin so the
+    silhouette edges' mixed pixels stay out. The reference point keeps its
+    position along the face and its height.
+    """
+    margin = MARGIN_MM + 1.5 * pixel_mm
+    band = START_BAND_MM
+    current = pose
+    n, sigma = 0, math.inf
+    for _ in range(ITERATIONS):
+        q, _ = face_points(pallet, current, cloud, margin, band)
+        n = len(q)
+        if n < MIN_POINTS or np.ptp(q[:, 0]) < pallet.face_width_mm * 0.3:
+            return pose, n, math.inf
+        a = np.column_stack([np.ones(n), q[:, 0]])
+        (alpha, beta), *_ = np.linalg.lstsq(a, q[:, 2], rcond=None)
+        res = q[:, 2] - alpha - beta * q[:, 0]
+        sigma = float(1.4826 * np.median(np.abs(res - np.median(res))))
+        band = max(MIN_BAND_MM, 3.0 * sigma)
+        yaw = math.radians(current.yaw_deg)
+        c, s = math.cos(yaw), math.sin(yaw)
+        # The face z = α + β·x in the pallet frame: turn by −atan β, move the reference point onto it.
+        t = current.translation() + np.array([s * alpha, 0.0, c * alpha])
+        current = PalletPose(float(t[0]), float(t[1]), float(t[2]), current.yaw_deg - math.degrees(math.atan(beta)))
+    return current, n, sigma
+
+
+#: the dense face cloud is capped near this many points (stride grows for near pallets)
+MAX_FACE_POINTS = 12000
+
+
+def face_cloud(view: LevelView, pose: PalletPose, pallet: PalletType) -> np.ndarray:
+    """Level-frame points (N×3, mm) of the full-resolution pixels around the face's image at ``pose``.
+
+    Unlike the ICP cloud (strided over the whole ROI) this keeps every pixel of
+    the face up to ``MAX_FACE_POINTS``: the plane fit's precision grows with
+    the square root of their number.
+    """
+    rects = face_rects(pallet)
+    half = pallet.face_width_mm / 2.0 + 20.0
+    y0, y1 = float(rects[:, 2].min()) - 20.0, float(rects[:, 3].max()) + 20.0
+    corners = np.array([[x, y, 0.0] for x in (-half, half) for y in (y0, y1)])
+    level = corners @ pose.rotation().T + pose.translation()
+    cam = level @ view.level_from_camera          # level → camera (row vectors: p·R = Rᵀp)
+    if np.any(cam[:, 2] <= 1.0):
+        return np.zeros((0, 3))
+    intr = view.intrinsics
+    uv = project_points(intr, cam)
+    u0, u1 = max(int(uv[:, 0].min()), 0), min(math.ceil(uv[:, 0].max()) + 1, intr.width)
+    v0, v1 = max(int(uv[:, 1].min()), 0), min(math.ceil(uv[:, 1].max()) + 1, intr.height)
+    if u1 <= u0 or v1 <= v0:
+        return np.zeros((0, 3))
+    stride = max(1, math.ceil(math.sqrt((u1 - u0) * (v1 - v0) / MAX_FACE_POINTS)))
+    sub = view.depth[v0:v1:stride, u0:u1:stride]
+    vv, uu = np.nonzero(sub > 0)
+    if vv.size == 0:
+        return np.zeros((0, 3))
+    uv_full = np.stack([uu * stride + u0, vv * stride + v0], axis=-1)
+    return level_points(view, uv_full, sub[vv, uu])
