@@ -84,7 +84,8 @@ class PerceptionLoop:
     def __init__(self, source: DepthSource, process: Callable[[Frame], dict[str, Any]] | None = None,
                  on_result: Callable[[dict[str, Any]], None] | None = None,
                  status: Callable[[str], None] | None = None, status_interval_s: float = 1.0,
-                 on_stall: Callable[[float], None] | None = None, stall_after_s: float = 1.0) -> None:
+                 on_stall: Callable[[float], None] | None = None, stall_after_s: float = 1.0,
+                 on_tick: Callable[[], None] | None = None) -> None:
         self.source = source
         self.process = process or (lambda frame: {})
         self.on_result = on_result or (lambda result: None)
@@ -92,6 +93,7 @@ class PerceptionLoop:
         self.status_interval_s = status_interval_s
         self.on_stall = on_stall or (lambda idle_s: None)
         self.stall_after_s = stall_after_s
+        self.on_tick = on_tick or (lambda: None)
         self.last_frame_s = time.monotonic()
         self.stalled = False
         self.stats = LoopStats()
@@ -142,6 +144,7 @@ class PerceptionLoop:
                     self.stalled = True           # once per stall: flags go invalid, the camera is suspect
                     log.warning("no frame for %.0f ms", (now - self.last_frame_s) * 1000.0)
                     self.on_stall(now - self.last_frame_s)
+                self.on_tick()
                 if self.status_interval_s > 0 and now >= next_status:
                     self.status(self.status_line())
                     next_status = now + self.status_interval_s
@@ -172,7 +175,7 @@ class PerceptionLoop:
                  f"dropped={s.dropped}", f"errors={s.frame_errors}"]
         last = getattr(self, "last_result", None)
         if last:
-            shown = ("found", "accepted", "tracked", "reason", "latency_ms")
+            shown = ("found", "accepted", "tracked", "distance_mm", "alpha_deg", "beta_deg", "reason", "latency_ms")
             parts += [f"{k}={v}" for k, v in last.items() if k in shown]
         if s.last_error:
             parts.append(f"last_error={s.last_error!r}")

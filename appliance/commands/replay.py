@@ -114,32 +114,55 @@ def measurements(est: Estimator, path: str, limit: int | None = None) -> Iterato
 
 
 def error_line(item: Any) -> dict[str, Any]:
+    """The JSON line of a frame the source could not deliver: nothing found, nothing tracked, flags invalid."""
     return {"frame": item.frame_number, "timestamp_ms": None, "found": False, "accepted": False, "pallet": None,
-            "quality": None, "pallets_seen": 0, "candidates": [], "reason": "frame_error", "latency_ms": 0.0}
+            "quality": None, "pallets_seen": 0, "candidates": [], "reason": "frame_error", "latency_ms": 0.0,
+            "error": item.message, "tracked": None, "vehicle": None,
+            "flags": {"pallet_found": False, "pose_valid": False, "tracked_valid": False, "alpha_valid": False,
+                      "beta_valid": False}}
+
+
+def build_pipeline(args: argparse.Namespace) -> Any:
+    """The appliance's own chain (estimate → track → flags), configured from the command line."""
+    from dataclasses import replace
+
+    from appliance.pipeline import Pipeline
+    settings, _ = load_settings(args)
+    if args.pallet_type:
+        settings = replace(settings, pallet=replace(settings.pallet, type=args.pallet_type))
+    return Pipeline(settings, pallet_type(settings, None))
 
 
 def run(args: argparse.Namespace) -> int:
     from appliance.config import ConfigError
-    from drivers.base import SourceError
+    from drivers.base import FrameError, SourceError
     try:
-        est = build_estimator(args)
+        pipeline = build_pipeline(args)
     except (ConfigError, KeyError, ValueError) as exc:
         print(f"palletd replay: {exc}", file=sys.stderr)
         return 2
     out: TextIO = open(args.output, "w") if args.output else sys.stdout  # noqa: SIM115
-    n = found = accepted = 0
+    n = found = accepted = tracked = 0
     try:
-        for item, m in measurements(est, args.recording, args.limit):
-            obj = error_line(item) if m is None else m.to_dict()
-            out.write(json.dumps(obj) + "\n")
-            n += 1
-            found += bool(obj["found"])
-            accepted += bool(obj["accepted"])
+        with open_source(args.recording) as src:
+            for item in src:
+                if args.limit is not None and n >= args.limit:
+                    break
+                if isinstance(item, FrameError):
+                    log.warning("frame %d: %s", item.frame_number, item.message)
+                    obj = error_line(item)
+                else:
+                    obj = pipeline.process(item).record()
+                out.write(json.dumps(obj) + "\n")
+                n += 1
+                found += bool(obj["found"])
+                accepted += bool(obj["accepted"])
+                tracked += obj.get("tracked") is not None
     except SourceError as exc:
         print(f"palletd replay: {exc}", file=sys.stderr)
         return 1
     finally:
         if out is not sys.stdout:
             out.close()
-    print(f"palletd replay: {n} frames, found {found}, accepted {accepted}", file=sys.stderr)
+    print(f"palletd replay: {n} frames, found {found}, accepted {accepted}, tracked {tracked}", file=sys.stderr)
     return 0

@@ -1,0 +1,150 @@
+"""The appliance as systemd runs it: one loop, fieldbus servers beside it.
+
+:class:`Appliance` wires the parts together — source → pipeline → snapshot
+box → Modbus/CAN — applies the PLC's commands between frames, tells systemd
+how it is doing, and shuts down in the order a PLC needs: valid flags
+cleared on the buses first, then the buses closed.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import replace
+from typing import Any
+
+from appliance.config import resolve_pallet_type
+from appliance.loop import PerceptionLoop
+from appliance.pallet_types import BUILTIN
+from appliance.pipeline import Pipeline
+from appliance.service import ServiceNotifier, format_status
+from appliance.settings import Settings, TargetSettings
+from appliance.snapshot import Snapshot, SnapshotBox
+from appliance.tracking import Odometry
+from drivers.base import DepthSource, Frame
+from fieldbus.commands import CommandBox, Commands
+
+log = logging.getLogger("palletd.appliance")
+
+#: odometry older than this is not used in the prediction
+ODOMETRY_FRESH_S = 0.5
+#: how long the buses keep serving the cleared flags before they close on shutdown
+SHUTDOWN_FLUSH_S = 0.1
+
+EXIT_OK = 0
+EXIT_CONFIG = 2          # systemd: RestartPreventExitStatus=2, a bad config is not retried
+EXIT_SOURCE = 3
+EXIT_FIELDBUS = 4        # port taken / bus unavailable: retried by systemd
+
+
+def pallet_type_names(settings: Settings) -> list[str]:
+    """The pallet types a PLC can select by index: built-ins first, then the config's custom ones."""
+    return [*BUILTIN, *sorted(settings.pallet.custom)]
+
+
+class Appliance:
+    """Owns the loop, the pipeline, the snapshot box, the command box and the publishers."""
+
+    def __init__(self, settings: Settings, source: DepthSource, notifier: ServiceNotifier | None = None) -> None:
+        self.settings = settings
+        self.source = source
+        self.notifier = notifier or ServiceNotifier()
+        self.types = pallet_type_names(settings)
+        self.pipeline = Pipeline(settings, resolve_pallet_type(settings.pallet))
+        self.box = SnapshotBox()
+        type_index = self.types.index(settings.pallet.type)
+        self.commands = CommandBox(Commands.from_settings(settings.target, type_index), pallet_types=len(self.types))
+        self._applied = self.commands.latest()
+        self.publishers: list[Any] = []
+        self.loop = PerceptionLoop(source, process=self._process, status=self._status,
+                                   status_interval_s=settings.service.status_interval_s, on_stall=self._stalled,
+                                   stall_after_s=settings.source.frame_timeout_ms / 1000.0, on_tick=self._tick)
+        self._ready_sent = False
+
+    # --- life cycle -------------------------------------------------------------------------------
+    def start_fieldbus(self) -> None:
+        """Start the enabled servers; raises OSError when a port is taken or a bus cannot be had."""
+        if self.settings.modbus.enabled:
+            from fieldbus.modbus import ModbusPublisher
+            pub = ModbusPublisher(self.settings.modbus, self.box, self.commands)
+            pub.start()
+            self.publishers.append(pub)
+        if self.settings.can.enabled:
+            from fieldbus.can import CanPublisher
+            can_pub = CanPublisher(self.settings.can, self.box, self.commands)
+            can_pub.start()
+            self.publishers.append(can_pub)
+
+    def run(self, max_frames: int | None = None) -> Any:
+        return self.loop.run(max_frames=max_frames)
+
+    def shutdown(self, reason: str = "stopping") -> None:
+        """Clear the valid flags on the buses, give them a moment to serve that, then close."""
+        self.notifier.stopping(format_status("stopping", reason=reason))
+        self.box.publish(self.box.latest().invalidated(reason))
+        self.loop.stop()
+        time.sleep(SHUTDOWN_FLUSH_S)
+        for pub in self.publishers:
+            pub.stop()
+        self.publishers.clear()
+
+    # --- per frame --------------------------------------------------------------------------------
+    def _process(self, frame: Frame) -> dict[str, Any]:
+        self._apply_commands()
+        self.pipeline.fps = self.loop.stats.fps()
+        if not self._applied.enabled:
+            snap = Snapshot(camera_ok=True, sequence=self.box.latest().sequence + 1, frame=frame.frame_number,
+                            timestamp_ms=frame.timestamp_ms, fps=self.pipeline.fps, reason="disabled")
+            self.box.publish(snap)
+            self.notifier.frame_processed()
+            return {"reason": "disabled"}
+        result = self.pipeline.process(frame)
+        self.box.publish(result.snapshot)
+        self.notifier.frame_processed()
+        if not self._ready_sent and (not self.publishers or all(p.running for p in self.publishers)):
+            self.notifier.ready(format_status("running", self.pipeline.fps))
+            self._ready_sent = True
+        m, s = result.measurement, result.snapshot
+        out: dict[str, Any] = {"found": m.found, "accepted": m.accepted, "tracked": s.tracked_valid,
+                               "reason": m.reason, "latency_ms": round(m.latency_ms, 1)}
+        if s.tracked_valid:
+            out.update(distance_mm=round(s.distance_mm), alpha_deg=round(s.alpha_deg, 2),
+                       beta_deg=round(s.beta_deg, 2))
+        return out
+
+    def _apply_commands(self) -> None:
+        """Act on what the PLC changed since the last frame (reset, type, target hints, odometry)."""
+        new, old = self.commands.latest(), self._applied
+        if new is not old:
+            if new.reset_count != old.reset_count:
+                log.info("reset requested by the PLC")
+                self.pipeline.reset()
+            if new.pallet_type != old.pallet_type:
+                name = self.types[new.pallet_type]
+                log.info("pallet type %s selected by the PLC", name)
+                pallet = replace(self.settings.pallet, type=name)
+                self.pipeline = Pipeline(replace(self.settings, pallet=pallet), resolve_pallet_type(pallet))
+            hints = (new.target_rule, new.target_index, new.expected_distance_mm, new.expected_lateral_mm,
+                     new.tolerance_mm)
+            if hints != (old.target_rule, old.target_index, old.expected_distance_mm, old.expected_lateral_mm,
+                         old.tolerance_mm):
+                self.pipeline.set_target(TargetSettings(
+                    rule=new.target_rule, index=new.target_index, expected_distance_mm=new.expected_distance_mm,
+                    expected_lateral_mm=new.expected_lateral_mm, tolerance_mm=new.tolerance_mm))
+            self._applied = new
+        fresh = new.odometry_s > 0 and time.monotonic() - new.odometry_s <= ODOMETRY_FRESH_S
+        self.pipeline.set_odometry(Odometry(new.speed_mm_s, new.yaw_rate_deg_s) if fresh else None)
+
+    def _stalled(self, idle_s: float) -> None:
+        reason = f"no frame for {idle_s * 1000:.0f} ms"
+        self.box.publish(self.box.latest().invalidated(reason, camera_ok=False))
+        self.notifier.status(format_status("camera lost", self.loop.stats.fps(), reason))
+
+    def _tick(self) -> None:
+        self.notifier.tick()
+
+    def _status(self, line: str) -> None:
+        print(line, flush=True)
+        snap = self.box.latest()
+        self.notifier.status(format_status("running" if snap.camera_ok else "camera lost",
+                                           self.loop.stats.fps(), snap.reason))

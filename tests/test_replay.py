@@ -1,0 +1,59 @@
+"""``palletd replay`` goes through the appliance's own pipeline: tracked pose, vehicle frame, flags."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from drivers.simulator import write_recording
+
+PALLETD = [sys.executable, "-m", "appliance.cli"]
+
+
+@pytest.fixture(scope="module")
+def still(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("rec") / "still"
+    write_recording("still", 12, 21, out)
+    return out
+
+
+def _replay(rec: Path, *extra: str) -> tuple[list[dict], str]:
+    proc = subprocess.run([*PALLETD, "replay", str(rec), *extra], capture_output=True, text=True, timeout=120,
+                          check=True)
+    return [json.loads(line) for line in proc.stdout.splitlines()], proc.stderr
+
+
+def test_every_line_has_the_tracked_vehicle_and_flag_fields(still: Path) -> None:
+    lines, _ = _replay(still)
+    assert [o["frame"] for o in lines] == list(range(12))
+    for o in lines:
+        assert set(o) >= {"frame", "timestamp_ms", "found", "accepted", "pallet", "quality", "pallets_seen",
+                          "reason", "latency_ms", "tracked", "vehicle", "flags"}
+        assert [o["flags"]["sequence"] for o in lines][:3] == [1, 2, 3]
+    last = lines[-1]
+    assert last["flags"]["tracked_valid"] and last["tracked"] is not None
+    assert set(last["vehicle"]) == {"x_mm", "y_mm", "z_mm", "yaw_deg", "alpha_deg", "beta_deg", "distance_mm"}
+    # the tracked pose is the measured one smoothed, in the same (camera) frame
+    assert last["tracked"]["z_mm"] == pytest.approx(last["pallet"]["z_mm"], abs=15.0)
+    assert lines[0]["tracked"] is None  # not confirmed after one measurement
+
+
+def test_a_corrupt_frame_is_one_invalid_line_and_replay_goes_on(still: Path, tmp_path: Path) -> None:
+    import shutil
+    rec = tmp_path / "still"
+    shutil.copytree(still, rec)
+    (rec / "depth" / "000005.png").write_bytes(b"\x89PNG\r\n\x1a\n truncated")
+    cv2.imwrite(str(rec / "depth" / "000006.png"), np.zeros((10, 10), np.uint16))
+    lines, err = _replay(rec)
+    assert len(lines) == 12
+    assert lines[5]["reason"] == "frame_error" and "000005.png" in lines[5]["error"]
+    assert "does not match intrinsics" in lines[6]["error"]
+    assert not lines[5]["flags"]["tracked_valid"]
+    assert lines[11]["found"]
+    assert "000005.png" in err
