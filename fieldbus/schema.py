@@ -151,9 +151,10 @@ MESSAGES_BY_KEY: dict[str, CanMessage] = {m.key: m for m in CAN_MESSAGES}
 
 
 STATUS_BITS: tuple[StatusBit, ...] = (
-    StatusBit("pallet_found", 0, "at least one pallet accepted in this frame"),
-    StatusBit("pose_valid", 1, "x, y, z, yaw, distance and the pockets describe the target pallet"),
-    StatusBit("tracked_valid", 2, "the pose comes from a confirmed track (possibly predicted, see result_age)"),
+    StatusBit("pallet_found", 0, "fork pockets of a pallet found in this frame"),
+    StatusBit("pose_valid", 1, "a measurement passed the quality gate in this frame"),
+    StatusBit("tracked_valid", 2, "x, y, z, yaw, α, β, distance and the pockets come from a confirmed, fresh "
+                                 "track of the target (possibly predicted, see result_age); all 0 otherwise"),
     StatusBit("alpha_valid", 3, "α passed the outlier check"),
     StatusBit("beta_valid", 4, "β passed the outlier check"),
     StatusBit("camera_ok", 5, "the camera delivers frames"),
