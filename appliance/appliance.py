@@ -31,6 +31,9 @@ ODOMETRY_FRESH_S = 0.5
 #: how long the buses keep serving the cleared flags before they close on shutdown
 SHUTDOWN_FLUSH_S = 0.1
 
+#: sources a failure is recovered from by reopening (a recording that ends just ends)
+RECONNECTING_SOURCES = ("d415", "simulator")
+
 EXIT_OK = 0
 EXIT_CONFIG = 2          # systemd: RestartPreventExitStatus=2, a bad config is not retried
 EXIT_SOURCE = 3
@@ -58,7 +61,8 @@ class Appliance:
         self.publishers: list[Any] = []
         self.loop = PerceptionLoop(source, process=self._process, status=self._status,
                                    status_interval_s=settings.service.status_interval_s, on_stall=self._stalled,
-                                   stall_after_s=settings.source.frame_timeout_ms / 1000.0, on_tick=self._tick)
+                                   stall_after_s=settings.source.frame_timeout_ms / 1000.0, on_tick=self._tick,
+                                   reconnect=settings.source.kind in RECONNECTING_SOURCES)
         self._ready_sent = False
 
     # --- life cycle -------------------------------------------------------------------------------

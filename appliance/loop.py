@@ -16,9 +16,12 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-from drivers.base import DepthSource, Frame, FrameError, SourceError, StopReason
+from drivers.base import DepthSource, Frame, FrameError, StopKind, StopReason
 
 log = logging.getLogger("palletd.loop")
+
+RECONNECT_FIRST_S = 0.5
+RECONNECT_MAX_S = 5.0
 
 
 class Mailbox:
@@ -57,6 +60,7 @@ class LoopStats:
 
     frames: int = 0
     frame_errors: int = 0
+    reconnects: int = 0
     dropped: int = 0
     last_error: str = ""
     started_s: float = field(default_factory=time.monotonic)
@@ -85,7 +89,7 @@ class PerceptionLoop:
                  on_result: Callable[[dict[str, Any]], None] | None = None,
                  status: Callable[[str], None] | None = None, status_interval_s: float = 1.0,
                  on_stall: Callable[[float], None] | None = None, stall_after_s: float = 1.0,
-                 on_tick: Callable[[], None] | None = None) -> None:
+                 on_tick: Callable[[], None] | None = None, reconnect: bool = False) -> None:
         self.source = source
         self.process = process or (lambda frame: {})
         self.on_result = on_result or (lambda result: None)
@@ -94,6 +98,7 @@ class PerceptionLoop:
         self.on_stall = on_stall or (lambda idle_s: None)
         self.stall_after_s = stall_after_s
         self.on_tick = on_tick or (lambda: None)
+        self.reconnect = reconnect
         self.last_frame_s = time.monotonic()
         self.stalled = False
         self.stats = LoopStats()
@@ -107,18 +112,57 @@ class PerceptionLoop:
         self.mailbox.close()
 
     def _capture_loop(self) -> None:
+        """Read the source; on a failure reconnect with backoff when ``reconnect`` is on.
+
+        A recording that ends (END_OF_STREAM) ends the loop; a camera that
+        fails (SourceError, any exception, or a stop with kind ERROR) is closed
+        and opened again after 0.5, 1, 2, 4, 5, 5 ... s, while the processing
+        side reports the stall and the flags stay invalid.
+        """
+        backoff_s = RECONNECT_FIRST_S
         try:
             while not self._stop.is_set():
-                item = self.source.read()
-                if item is None:
+                try:
+                    item = self.source.read()
+                except Exception as exc:  # a driver must never take the appliance down
+                    self._source_failed(f"{type(exc).__name__}: {exc}")
+                    item = None
+                else:
+                    if item is None and self.source.stop_reason is not None:
+                        if self.source.stop_reason.kind is not StopKind.ERROR:
+                            break
+                        self._source_failed(str(self.source.stop_reason))
+                if item is not None:
+                    self.mailbox.put(item)
+                    backoff_s = RECONNECT_FIRST_S
+                    continue
+                if not self.reconnect:
                     break
-                self.mailbox.put(item)
-        except SourceError as exc:
-            self.stats.last_error = str(exc)
-            log.error("source failed: %s", exc)
+                if self._stop.wait(backoff_s):
+                    break
+                backoff_s = min(backoff_s * 2, RECONNECT_MAX_S)
+                self._reopen()
         finally:
             self.stop_reason = self.source.stop_reason
             self.mailbox.close()
+
+    def _source_failed(self, message: str) -> None:
+        self.stats.last_error = message
+        log.error("source %s failed: %s", self.source.name, message)
+
+    def _reopen(self) -> None:
+        self.stats.reconnects += 1
+        try:
+            self.source.close()
+        except Exception as exc:
+            log.warning("closing %s failed: %s", self.source.name, exc)
+        self.source.stop_reason = None
+        try:
+            self.source.open()
+            log.info("source %s reopened", self.source.name)
+        except Exception as exc:  # SourceError or a driver bug: try again after the next backoff
+            self._source_failed(f"reopen: {exc}")
+            self.source.stop_reason = StopReason(StopKind.ERROR, str(exc))
 
     def run(self, max_frames: int | None = None) -> StopReason | None:
         """Process frames; returns why it stopped (None when stopped by ``stop``)."""
@@ -173,6 +217,8 @@ class PerceptionLoop:
         s = self.stats
         parts = [f"source={self.source.name}", f"frames={s.frames}", f"fps={s.fps():.1f}",
                  f"dropped={s.dropped}", f"errors={s.frame_errors}"]
+        if s.reconnects:
+            parts.append(f"reconnects={s.reconnects}")
         last = getattr(self, "last_result", None)
         if last:
             shown = ("found", "accepted", "tracked", "distance_mm", "alpha_deg", "beta_deg", "reason", "latency_ms")

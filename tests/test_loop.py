@@ -94,3 +94,50 @@ def test_a_stalled_source_is_reported_once_per_stall(tmp_path: Path) -> None:
     loop.run()
     assert len(stalls) == 1 and stalls[0] > 0.2
     assert loop.stats.frames + loop.mailbox.dropped == 3
+
+
+class FlakySource(FolderSource):
+    """A recording whose 'cable' fails: read() raises once, then open() fails once, then all is well."""
+
+    def __init__(self, path: Path) -> None:
+        super().__init__(path, loop=True)
+        self.reads = 0
+        self.opens = 0
+
+    def open(self) -> None:
+        self.opens += 1
+        if self.opens == 2:
+            from drivers.base import SourceError
+            raise SourceError("no RealSense device connected")
+        super().open()
+
+    def read(self) -> Frame | None:
+        self.reads += 1
+        if self.reads == 5:
+            raise RuntimeError("USB transfer failed")
+        return super().read()
+
+
+def test_a_failing_source_is_reopened_with_backoff_and_frames_flow_again(tmp_path: Path, monkeypatch) -> None:
+    import appliance.loop as loop_mod
+    monkeypatch.setattr(loop_mod, "RECONNECT_FIRST_S", 0.05)
+    src = FlakySource(_recording(tmp_path / "rec", 3))
+    src.open()
+    stalls: list[float] = []
+    loop = PerceptionLoop(src, status_interval_s=0, reconnect=True, on_stall=stalls.append, stall_after_s=0.04)
+    loop.run(max_frames=12)
+    assert loop.stats.frames == 12
+    assert loop.stats.reconnects == 2        # the failed reopen was retried
+    assert src.opens == 3
+    assert "no RealSense device connected" in loop.stats.last_error or "USB" in loop.stats.last_error
+    assert stalls, "the gap while reconnecting is reported as a stall"
+    assert "reconnects=2" in loop.status_line()
+
+
+def test_without_reconnect_a_failing_source_ends_the_loop(tmp_path: Path) -> None:
+    src = FlakySource(_recording(tmp_path / "rec", 3))
+    src.open()
+    loop = PerceptionLoop(src, status_interval_s=0)
+    loop.run()
+    assert loop.stats.frames + loop.mailbox.dropped == 4
+    assert "USB transfer failed" in loop.stats.last_error

@@ -26,7 +26,7 @@ def run(args: argparse.Namespace) -> int:
     from appliance.appliance import EXIT_CONFIG, EXIT_FIELDBUS, EXIT_OK, EXIT_SOURCE, Appliance
     from appliance.config import ConfigError, default_settings, load_config
     from appliance.service import install_shutdown_handlers, setup_logging
-    from drivers.base import SourceError
+    from drivers.base import SourceError, StopKind
     from drivers.factory import source_from_settings
 
     try:
@@ -61,4 +61,6 @@ def run(args: argparse.Namespace) -> int:
         source.close()
     print(app.loop.status_line(), flush=True)
     log.info("stopped: %s", reason or "by request")
+    if reason is not None and reason.kind is StopKind.ERROR and not signals.requested.is_set():
+        return EXIT_SOURCE          # let systemd restart us
     return EXIT_OK
