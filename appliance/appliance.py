@@ -9,6 +9,7 @@ cleared on the buses first, then the buses closed.
 from __future__ import annotations
 
 import logging
+import threading
 import time
 from dataclasses import replace
 from typing import Any
@@ -64,6 +65,9 @@ class Appliance:
                                    stall_after_s=settings.source.frame_timeout_ms / 1000.0, on_tick=self._tick,
                                    reconnect=settings.source.kind in RECONNECTING_SOURCES)
         self._ready_sent = False
+        # shutdown vs. the loop: once closing, no frame may publish a valid snapshot again
+        self._publish_lock = threading.Lock()
+        self._closing = False
 
     # --- life cycle -------------------------------------------------------------------------------
     def start_fieldbus(self) -> None:
@@ -85,8 +89,10 @@ class Appliance:
     def shutdown(self, reason: str = "stopping") -> None:
         """Clear the valid flags on the buses, give them a moment to serve that, then close."""
         self.notifier.stopping(format_status("stopping", reason=reason))
-        self.box.publish(self.box.latest().invalidated(reason))
         self.loop.stop()
+        with self._publish_lock:
+            self._closing = True
+            self.box.publish(self.box.latest().invalidated(reason))
         time.sleep(SHUTDOWN_FLUSH_S)
         for pub in self.publishers:
             pub.stop()
@@ -99,11 +105,11 @@ class Appliance:
         if not self._applied.enabled:
             snap = Snapshot(camera_ok=True, sequence=self.box.latest().sequence + 1, frame=frame.frame_number,
                             timestamp_ms=frame.timestamp_ms, fps=self.pipeline.fps, reason="disabled")
-            self.box.publish(snap)
+            self._publish(snap)
             self.notifier.frame_processed()
             return {"reason": "disabled"}
         result = self.pipeline.process(frame)
-        self.box.publish(result.snapshot)
+        self._publish(result.snapshot)
         self.notifier.frame_processed()
         if not self._ready_sent and (not self.publishers or all(p.running for p in self.publishers)):
             self.notifier.ready(format_status("running", self.pipeline.fps))
@@ -115,6 +121,11 @@ class Appliance:
             out.update(distance_mm=round(s.distance_mm), alpha_deg=round(s.alpha_deg, 2),
                        beta_deg=round(s.beta_deg, 2))
         return out
+
+    def _publish(self, snap: Snapshot) -> None:
+        with self._publish_lock:
+            if not self._closing:
+                self.box.publish(snap)
 
     def _apply_commands(self) -> None:
         """Act on what the PLC changed since the last frame (reset, type, target hints, odometry)."""
@@ -141,7 +152,7 @@ class Appliance:
 
     def _stalled(self, idle_s: float) -> None:
         reason = f"no frame for {idle_s * 1000:.0f} ms"
-        self.box.publish(self.box.latest().invalidated(reason, camera_ok=False))
+        self._publish(self.box.latest().invalidated(reason, camera_ok=False))
         self.notifier.status(format_status("camera lost", self.loop.stats.fps(), reason))
 
     def _tick(self) -> None:
