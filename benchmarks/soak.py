@@ -118,9 +118,9 @@ def soak(frames: int, fps: float = 30.0, scenario: str = "approach") -> dict[str
     marks.setdefault("rss_start_mb", rss_mb())
     marks.setdefault("fds_start", open_fds())
     rss_end, fds_end = rss_mb(), open_fds()
+    clients.close()          # before the servers close, so no client read fails at shutdown
     app.shutdown("soak over")
     source.close()
-    clients.close()
     s = app.loop.stats
     return {
         "frames_requested": frames, "frames_processed": s.frames, "frames_dropped": s.dropped,
