@@ -30,7 +30,8 @@ from appliance.pallet_types import builtin
 from drivers.base import Frame
 from drivers.simulator import SimulatedD415
 
-STAGES = ("Decode", "Level", "Rectangle detection", "Pocket / face best fit", "Rough pose estimation", "Cropping",
+STAGES = ("Decode", "Level", "Rectangle detection", "Pocket / face best fit", "Front view match",
+          "Rough pose estimation", "Cropping",
           "PCD conversion", "Face plane fit", "ICP", "Quality")
 THESIS_TOTAL_MS = 301.7
 

@@ -267,3 +267,70 @@ def test_measure_reports_the_face_yaw_of_a_slanted_wall():
     assert len(ms) == 2 and all(m is not None for m in ms)
     for m in ms:
         assert m.yaw_deg == pytest.approx(10.0, abs=1.5)
+
+
+def yawed_face(pose: PalletPose, pt=None, solid: bool = False) -> np.ndarray:
+    """Camera depth (mm) of a level camera seeing only a pallet type's front face at a level-frame pose (face
+    rectangles of :mod:`appliance.estimator.face_plane`; ``solid`` fills the pockets), far wall behind."""
+    from appliance.estimator import face_plane
+    pt = pt or epal()
+    u, v = np.meshgrid(np.arange(INTR.width, dtype=np.float64), np.arange(INTR.height, dtype=np.float64))
+    ray = np.stack([(u - INTR.cx) / INTR.fx, (v - INTR.cy) / INTR.fy, np.ones_like(u)], -1)
+    normal = pose.rotation() @ np.array([0.0, 0.0, 1.0])
+    t = (pose.translation() @ normal) / (ray @ normal)
+    q = (ray * t[..., None] - pose.translation()) @ pose.rotation()        # pallet-frame points on the face plane
+    rects = face_plane.face_rects(pt)
+    if solid:
+        rects = np.array([[rects[:, 0].min(), rects[:, 1].max(), rects[:, 2].min(), rects[:, 3].max()]])
+    on = np.zeros(u.shape, bool)
+    for a, b, c, d in rects:
+        on |= (q[..., 0] >= a) & (q[..., 0] < b) & (q[..., 1] >= c) & (q[..., 1] < d)
+    return np.where(on, t, 6000.0).astype(np.float32)
+
+
+@pytest.mark.parametrize("yaw", [-14.0, 3.0, 14.0])
+def test_front_view_finds_a_yawed_face_and_measures_its_pockets(yaw):
+    from appliance.estimator import front_view
+    s, pt = EstimatorSettings(), epal()
+    truth = PalletPose(120.0, 250.0, 2300.0, yaw)
+    view = view_of(yawed_face(truth))
+    found = []
+    seen: list = []
+    for z0 in (2000.0, 2100.0, 2200.0):
+        mask = slicing.slice_mask(view.z, z0, s.slice_depth_mm)
+        boxes = front_view.face_boxes(rectangles.contours(mask), view, z0, pt, s)
+        found += front_view.find_pallets(view, mask, z0, pt, s, boxes, seen)
+    assert found
+    pose = rough_pose.rough_pose(min(found, key=lambda p: p.score))
+    assert math.dist((pose.x_mm, pose.y_mm, pose.z_mm), (truth.x_mm, truth.y_mm, truth.z_mm)) < 20.0
+    assert pose.yaw_deg == pytest.approx(yaw, abs=1.5)
+    for p in (found[0].left, found[0].right):
+        assert abs(p.width_mm - pt.pocket_width_mm) <= 40.0 and abs(p.height_mm - pt.pocket_height_mm) <= 40.0
+
+
+def test_front_view_does_not_take_a_solid_face_for_a_pallet():
+    from appliance.estimator import front_view
+    s, pt = EstimatorSettings(), epal()
+    view = view_of(yawed_face(PalletPose(0.0, 250.0, 2300.0, 8.0), solid=True))
+    for z0 in (2000.0, 2100.0, 2200.0):
+        mask = slicing.slice_mask(view.z, z0, s.slice_depth_mm)
+        boxes = front_view.face_boxes(rectangles.contours(mask), view, z0, pt, s)
+        assert boxes and not front_view.find_pallets(view, mask, z0, pt, s, boxes)
+
+
+def test_floor_estimate_recovers_the_mount_of_a_camera_looking_at_a_floor():
+    from appliance.estimator.level import estimate_floor
+    truth = Mount(650.0, -4.0, 0.8)
+    u, v = np.meshgrid(np.arange(INTR.width, dtype=np.float64), np.arange(INTR.height, dtype=np.float64))
+    ray = np.stack([(u - INTR.cx) / INTR.fx, (v - INTR.cy) / INTR.fy, np.ones_like(u)], -1)
+    down = ray @ truth.level_from_camera().T
+    with np.errstate(divide="ignore"):
+        depth = np.where(down[..., 1] > 0.05, truth.height_mm / down[..., 1], 0.0)
+    depth[depth > 8000.0] = 0.0
+    depth += np.random.default_rng(2).normal(0.0, 3.0, depth.shape) * (depth > 0)
+    m = estimate_floor(depth.astype(np.float32), INTR)
+    assert m is not None
+    assert m.height_mm == pytest.approx(truth.height_mm, abs=10.0)
+    assert m.pitch_deg == pytest.approx(truth.pitch_deg, abs=0.3)
+    assert m.roll_deg == pytest.approx(truth.roll_deg, abs=0.3)
+    assert estimate_floor(np.zeros_like(depth, dtype=np.float32), INTR) is None

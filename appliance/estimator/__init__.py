@@ -1,7 +1,13 @@
 """The pallet pose estimator: the flowchart of thesis figure 3.1, one module per step.
 
-    level → slicing → rectangles → pockets (→ face + floor closing) → rough_pose
+    level (→ floor estimate without a mount) → slicing → rectangles → pockets (→ face + floor closing)
+          (→ front_view when no slice held a pocket pair) → rough_pose
           → crop → face_plane → template + refine (kiss-icp) → face_plane → quality → select
+
+The front-view match (:mod:`~appliance.estimator.front_view`) resamples the
+image onto a candidate face's vertical plane, where pockets are axis-aligned
+rectangles of known size at any yaw, and correlates the pallet's face pattern
+there; it runs only in frames where no slice gave rectangular pockets.
 
 The face-plane fit (yaw and distance from the dense front-face points) runs
 before ICP, so kiss-icp starts within a voxel, and after it, for the final
@@ -28,6 +34,7 @@ from appliance.estimator import (
     crop,
     face,
     face_plane,
+    front_view,
     pockets,
     quality,
     rectangles,
@@ -36,7 +43,7 @@ from appliance.estimator import (
     select,
     slicing,
 )
-from appliance.estimator.level import FLOOR_MARGIN_MM, LevelView, level_frame, sanitize_depth
+from appliance.estimator.level import FLOOR_MARGIN_MM, LevelView, estimate_floor, level_frame, sanitize_depth
 from appliance.estimator.measurement import Candidate, Measurement
 from appliance.estimator.template import build_template
 from appliance.geometry import Mount
@@ -97,10 +104,28 @@ class Estimator:
             depth = sanitize_depth(frame.depth, frame.depth_scale_m)
             if np.count_nonzero(depth) < MIN_VALID_FRACTION * depth.size:
                 return self._result(frame, t0, "no_depth", mount)
-            view = level_frame(depth, frame.intrinsics, mount, floor_known=self._floor_known(frame))
+            floor_known = self._floor_known(frame)
+            if not floor_known:
+                # No mount: level with the floor seen in the image, when there is one (the level frame and the
+                # floor blanking need it; without it the floor fills every slice).
+                found_floor = estimate_floor(depth, frame.intrinsics)
+                if found_floor is not None:
+                    mount, floor_known = found_floor, True
+            view = level_frame(depth, frame.intrinsics, mount, floor_known=floor_known)
         pairs = []
-        for z0 in slicing.occupied_slices(view.z, self.starts, self.settings.slice_depth_mm, self._min_pixels(view)):
+        self._slices: dict[float, tuple[np.ndarray, rectangles.Contours]] = {}
+        occupied = slicing.occupied_slices(view.z, self.starts, self.settings.slice_depth_mm, self._min_pixels(view))
+        for z0 in occupied:
             pairs += self._pockets_in_slice(view, z0)
+        if not pairs:
+            # No slice held rectangular pockets (yawed faces, floor-cut or blob-bitten holes): look for whole faces
+            # in rectified front views instead.
+            with self._stage("Front view match"):
+                seen: list = []
+                for z0 in occupied:
+                    mask, borders = self._slices[z0]
+                    boxes = front_view.face_boxes(borders, view, z0, self.pallet, self.settings)
+                    pairs += front_view.find_pallets(view, mask, z0, self.pallet, self.settings, boxes, seen)
         if not pairs:
             return self._result(frame, t0, "no_pockets", mount)
         with self._stage("Rough pose estimation"):
@@ -123,6 +148,7 @@ class Estimator:
             mask = slicing.slice_mask(view.z, z0, s.slice_depth_mm)
             lim = pockets.pixel_limits(view, pt, s, z0)
             borders = rectangles.contours(mask)
+            self._slices[z0] = (mask, borders)
             holes = rectangles.find_rectangles(mask, *lim, holes_only=True, borders=borders)
         if self.record is not None:
             self.record.append((z0, holes))

@@ -5,7 +5,7 @@ sides, 50 px above and below at 848 px width, Table A.1), scaled with the
 stream width. Only its pixels are deprojected — the thesis spent 22 ms turning
 the whole frame into a cloud. Two cuts the thesis did not make keep the cloud
 small and about the pallet: points far in front of or behind the face are
-dropped, and the floor (when the mount height is known); the pixel stride
+dropped, as are points above the deck top (a load) and the floor (when the mount height is known); the pixel stride
 grows when the ROI is large (a near pallet) so the cloud stays near
 ``MAX_POINTS``.
 """
@@ -26,6 +26,8 @@ from appliance.settings import EstimatorSettings
 MAX_POINTS = 6000
 #: keep points from this far in front of the face ...
 FRONT_MM = 250.0
+#: ... and no higher than this above the deck top (goods on the pallet would pull the registration up)
+ABOVE_DECK_MM = 25.0
 
 
 def roi(pair: PocketPair, view: LevelView, settings: EstimatorSettings) -> tuple[int, int, int, int]:
@@ -60,6 +62,7 @@ def crop_cloud(view: LevelView, box: tuple[int, int, int, int], pose: PalletPose
     normal = np.array([math.sin(yaw), 0.0, math.cos(yaw)])
     along = (pts - pose.translation()) @ normal
     keep = (along > -FRONT_MM) & (along < pallet.length_mm * 0.25 + 100.0)
+    keep &= pts[:, 1] > pose.y_mm + pallet.y_of_height(pallet.height_mm) - ABOVE_DECK_MM
     if view.floor_y_mm is not None:
         keep &= pts[:, 1] < view.floor_y_mm - FLOOR_MARGIN_MM / 2.0
     return pts[keep]

@@ -15,6 +15,7 @@ the full-resolution depth.
 from __future__ import annotations
 
 import functools
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -103,3 +104,63 @@ def level_points(view: LevelView, uv_full: np.ndarray, depth_mm: np.ndarray) -> 
     d = np.asarray(depth_mm, dtype=np.float64).reshape(-1)
     cam = np.stack([(uv[:, 0] - intr.cx) / intr.fx * d, (uv[:, 1] - intr.cy) / intr.fy * d, d], axis=-1)
     return cam @ view.level_from_camera.T
+
+
+#: floor search (no mount given): the lower image part holding the floor, and the RANSAC parameters
+FLOOR_ROWS_FRACTION = 0.45
+FLOOR_SAMPLE_POINTS = 1500
+FLOOR_ITERATIONS = 80
+FLOOR_INLIER_MM = 15.0
+FLOOR_INLIER_PER_M = 10.0
+#: the floor's normal lies within this of the camera's −y axis (a camera tilted further is not a forklift's)
+FLOOR_MAX_TILT_DEG = 35.0
+#: the floor must hold this fraction of the sampled points
+FLOOR_MIN_INLIERS = 0.25
+
+
+def estimate_floor(depth_mm: np.ndarray, intr: Intrinsics, seed: int = 0) -> Mount | None:
+    """The camera mount (height, pitch, roll) from the floor seen in the lower image part, or None.
+
+    For recordings without a mount: a RANSAC plane through the camera points of
+    the lower rows, its normal within ``FLOOR_MAX_TILT_DEG`` of the camera's up
+    axis, refined by least squares on its inliers (tolerance 15 mm + 1 %).
+    """
+    h = depth_mm.shape[0]
+    r0 = int(h * (1.0 - FLOOR_ROWS_FRACTION))
+    sub = depth_mm[r0:]
+    vv, uu = np.nonzero(sub > 0)
+    if vv.size < 100:
+        return None
+    rng = np.random.default_rng(seed)
+    pick = rng.choice(vv.size, size=min(FLOOR_SAMPLE_POINTS, vv.size), replace=False)
+    z = sub[vv[pick], uu[pick]].astype(np.float64)
+    pts = np.stack([(uu[pick] - intr.cx) / intr.fx * z, (vv[pick] + r0 - intr.cy) / intr.fy * z, z], axis=-1)
+    tol = FLOOR_INLIER_MM + FLOOR_INLIER_PER_M * z / 1000.0
+    tri = rng.integers(0, len(pts), size=(FLOOR_ITERATIONS, 3))
+    a, b, c = pts[tri[:, 0]], pts[tri[:, 1]], pts[tri[:, 2]]
+    n = np.cross(b - a, c - a)
+    norm = np.linalg.norm(n, axis=1)
+    ok = norm > 1e-6
+    n[ok] /= norm[ok, None]
+    n[n[:, 1] > 0] *= -1.0                       # up = towards camera −y
+    ok &= -n[:, 1] > np.cos(np.radians(FLOOR_MAX_TILT_DEG))
+    if not ok.any():
+        return None
+    n, a = n[ok], a[ok]
+    dist = np.abs(pts @ n.T - np.einsum("ij,ij->i", n, a)[None, :])   # (points, hypotheses)
+    counts = (dist < tol[:, None]).sum(axis=0)
+    k = int(np.argmax(counts))
+    inl = dist[:, k] < tol
+    if inl.sum() < FLOOR_MIN_INLIERS * len(pts):
+        return None
+    q = pts[inl]
+    centre = q.mean(axis=0)
+    _, _, vt = np.linalg.svd(q - centre, full_matrices=False)
+    up = vt[2] if vt[2][1] < 0 else -vt[2]
+    height = float(-(up @ centre))               # camera above the floor: the floor lies at up·p = −height
+    if height <= 0:
+        return None
+    down = -up
+    pitch = math.degrees(math.asin(float(np.clip(-down[2], -1.0, 1.0))))
+    roll = math.degrees(math.atan2(float(down[0]), float(down[1])))
+    return Mount(height, pitch, roll)

@@ -1,0 +1,346 @@
+"""Step 4b: pallet faces in a rectified front view, when the pocket holes are not rectangles.
+
+At yaw beyond ~10°, with the floor blanked under open pockets or a dropout
+blob on a pocket's edge, the holes of a slice come out as triangles and
+slivers that no rectangle fit accepts. Here the face is found without holes:
+
+1. every large solid component of the slice is a face candidate; its points'
+   yaw and distance come from the sharpest peak of their distance along the
+   normal over a fan of yaws, refined by a least-squares line;
+2. the image is resampled onto that vertical plane (u along the face, v down,
+   ``GRID_MM`` per cell) by the plane-induced homography, each cell classed as
+   +1 on the plane, −1 behind it (seen through a pocket: floor, hall), 0 in
+   front of it or without data — at any yaw a pocket is then an axis-aligned
+   rectangle of its true size, open or floor-closed alike;
+3. the face pattern of the pallet type (+1 on the boxes' front faces, −1 in the
+   pocket openings, 0 elsewhere: load above, floor or beam below, neighbours
+   beside) is correlated over the rectified view; peaks above
+   ``MIN_MATCH`` are pallets, and their pockets' corners on the plane feed the
+   rough pose exactly like measured holes.
+
+A solid box of a pallet's size scores ~0.2 (its "pockets" are on the plane),
+a pallet 0.83–1.0 (0.95 typical); clutter and empty rack bays reach ~0.67.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+
+import cv2
+import numpy as np
+
+from appliance.estimator.face_plane import face_rects
+from appliance.estimator.level import LevelView
+from appliance.estimator.pockets import Pocket, PocketPair
+from appliance.estimator.rectangles import Rect, order_corners
+from appliance.pallet_types import PalletType
+from appliance.settings import EstimatorSettings
+
+#: rectified cell size (mm)
+GRID_MM = 10.0
+#: template cells keep this far inside the face's and the pockets' borders (mm; mixed pixels, side walls)
+FACE_INSET_MM = 8.0
+POCKET_INSET_MM = 18.0
+#: a correlation peak above this (of a perfect 1.0) is a pallet face
+MIN_MATCH = 0.78
+#: "on the plane" band (mm): BAND_MM + BAND_PER_M2 · z² (depth noise grows with z²)
+BAND_MM = 30.0
+BAND_PER_M2 = 4.0
+#: yaw fan of the plane search (deg) beyond the configured limit, and its step
+YAW_EXTRA_DEG = 3.0
+YAW_STEP_DEG = 1.5
+#: the plane search bins distances along the normal this finely (mm)
+HIST_BIN_MM = 15.0
+#: components and points considered per slice
+MAX_COMPONENTS = 3
+MAX_POINTS = 1500
+MAX_PEAKS = 3
+#: a rectified view larger than this (cells) is a wall, not a face
+MAX_CELLS = 100_000
+
+
+@functools.lru_cache(maxsize=8)
+def face_template(pallet: PalletType, grid_mm: float = GRID_MM) -> tuple[np.ndarray, float, float]:
+    """(template, x_lo, y_lo): +1 face cells, −1 pocket cells, 0 elsewhere, normalised so a perfect match is 1."""
+    rects = face_rects(pallet)
+    x_lo, x_hi = float(rects[:, 0].min()), float(rects[:, 1].max())
+    y_lo, y_hi = float(rects[:, 2].min()), float(rects[:, 3].max())
+    nx, ny = math.ceil((x_hi - x_lo) / grid_mm), math.ceil((y_hi - y_lo) / grid_mm)
+    xc = x_lo + (np.arange(nx) + 0.5) * grid_mm
+    yc = y_lo + (np.arange(ny) + 0.5) * grid_mm
+    X, Y = np.meshgrid(xc, yc)
+    t = np.zeros((ny, nx), np.float32)
+    for a, b, c, d in rects:
+        i = FACE_INSET_MM
+        t[(a + i < X) & (b - i > X) & (c + i < Y) & (d - i > Y)] = 1.0
+    w, h = pallet.pocket_width_mm, pallet.pocket_height_mm
+    for cx in pallet.pocket_centres_x_mm:
+        i = POCKET_INSET_MM
+        t[(cx - w / 2 + i < X) & (cx + w / 2 - i > X) & (-h / 2 + i < Y) & (h / 2 - i > Y)] = -1.0
+    t /= np.float32(np.abs(t).sum())
+    return t, x_lo, y_lo
+
+
+def _band_mm(z_mm: float) -> float:
+    return BAND_MM + BAND_PER_M2 * (z_mm / 1000.0) ** 2
+
+
+def _work_rays(view: LevelView, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Level-frame ray directions (camera depth 1) of working pixels, N×3."""
+    intr = view.intrinsics
+    s = view.step
+    cam = np.stack([(u * s - intr.cx) / intr.fx, (v * s - intr.cy) / intr.fy, np.ones_like(u, dtype=np.float64)],
+                   axis=-1)
+    return cam @ view.level_from_camera.T
+
+
+def plane_hypotheses(x: np.ndarray, z: np.ndarray, max_yaw_deg: float) -> list[tuple[float, float]]:
+    """(yaw deg, distance along the normal mm) of the dominant vertical planes of ground-plane points.
+
+    The normal of a face at yaw θ is (sin θ, 0, cos θ); a face's points pile up
+    at one distance along it when θ is right. Up to two peaks 80 mm apart (a
+    load's face in front of or behind the pallet's) are returned, best first.
+    """
+    lim = max_yaw_deg + YAW_EXTRA_DEG
+    yaws = np.radians(np.arange(-lim, lim + 1e-6, YAW_STEP_DEG))
+    n = np.outer(np.sin(yaws), x) + np.outer(np.cos(yaws), z)          # (yaws, points)
+    lo = n.min()
+    idx = ((n - lo) / HIST_BIN_MM).astype(np.int64)
+    nb = int(idx.max()) + 3
+    best = (-1.0, 0, None)
+    for k in range(len(yaws)):
+        h = np.bincount(idx[k], minlength=nb).astype(np.float64)
+        h3 = h[:-2] + h[1:-1] + h[2:]
+        j = int(np.argmax(h3))
+        if h3[j] > best[0]:
+            best = (h3[j], k, h3)
+    _, k, h3 = best
+    out = []
+    order = np.argsort(h3)[::-1]
+    for j in order[:40]:
+        if h3[j] < 0.35 * h3[order[0]]:
+            break
+        off = lo + (j + 1.5) * HIST_BIN_MM
+        if all(abs(off - o) > 80.0 for _, o in out):
+            out.append((float(yaws[k]), off))
+        if len(out) == 2:
+            break
+    refined = []
+    for yaw, off in out:
+        refined.append(_refine_line(x, z, yaw, off))
+    return [(math.degrees(y), o) for y, o in refined]
+
+
+def _refine_line(x: np.ndarray, z: np.ndarray, yaw: float, off: float) -> tuple[float, float]:
+    """Least-squares refinement of a plane (yaw rad, offset mm) on its points within a shrinking band."""
+    band = 3.0 * HIST_BIN_MM
+    for _ in range(2):
+        c, s = math.cos(yaw), math.sin(yaw)
+        a = c * x - s * z                     # along the face
+        n = s * x + c * z                     # along the normal
+        sel = np.abs(n - off) < band
+        if sel.sum() < 30 or np.ptp(a[sel]) < 100.0:
+            break
+        A = np.column_stack([np.ones(int(sel.sum())), a[sel]])
+        (alpha, beta), *_ = np.linalg.lstsq(A, n[sel], rcond=None)
+        # n = α + β·a: turn the frame by atan β so that the fitted line has n constant.
+        yaw_new = yaw - math.atan(beta)
+        # A point on the line (a=mean, n=α+β·mean) expressed in the new frame's normal distance.
+        am = float(a[sel].mean())
+        px, pz = c * am + s * (alpha + beta * am), -s * am + c * (alpha + beta * am)
+        yaw, off = yaw_new, math.sin(yaw_new) * px + math.cos(yaw_new) * pz
+        band = max(2.0 * HIST_BIN_MM, band * 0.7)
+    return yaw, off
+
+
+def _homography(view: LevelView, yaw: float, off: float, a0: float, b0: float, g: float) -> np.ndarray:
+    """Rectified cell (col, row) → working pixel, for the plane at (yaw rad, off) with origin (a0, b0)."""
+    intr = view.intrinsics
+    s = view.step
+    k = np.array([[intr.fx / s, 0.0, intr.cx / s], [0.0, intr.fy / s, intr.cy / s], [0.0, 0.0, 1.0]])
+    eu = np.array([math.cos(yaw), 0.0, -math.sin(yaw)])
+    ev = np.array([0.0, 1.0, 0.0])
+    o = off * np.array([math.sin(yaw), 0.0, math.cos(yaw)])
+    m = np.column_stack([eu * g, ev * g, o + (a0 + 0.5 * g) * eu + (b0 + 0.5 * g) * ev])
+    return k @ view.level_from_camera.T @ m
+
+
+def rectified(view: LevelView, yaw: float, off: float, a0: float, b0: float, nx: int, ny: int,
+              g: float = GRID_MM) -> np.ndarray:
+    """The class image (+1 on the plane, −1 behind, 0 in front / no data) resampled onto the plane grid.
+
+    The depth image is warped onto the grid (nearest pixel); a cell's plane point has camera depth t (the
+    homography's third row), and a pixel of depth d on the same ray lies off·(d/t − 1) behind the plane.
+    """
+    h = _homography(view, yaw, off, a0, b0, g)
+    d = cv2.warpPerspective(view.depth_work, h, (nx, ny), flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP,
+                            borderMode=cv2.BORDER_CONSTANT, borderValue=0.0)
+    jj = np.arange(nx, dtype=np.float32)[None, :]
+    ii = np.arange(ny, dtype=np.float32)[:, None]
+    t = np.float32(h[2, 0]) * jj + np.float32(h[2, 1]) * ii + np.float32(h[2, 2])
+    behind = d * (np.float32(off) / np.maximum(t, np.float32(1.0))) - np.float32(off)
+    band = np.float32(_band_mm(off))
+    cls = (behind > band).astype(np.float32)
+    cls *= np.float32(-1.0)
+    cls[np.abs(behind) <= band] = 1.0
+    cls[(d <= 0) | (t <= 1.0)] = 0.0
+    return cls
+
+
+def measure_opening(img: np.ndarray, cx: float, cy: float, pallet: PalletType) -> tuple[float, float]:
+    """Width and height (mm) of the opening seen behind the plane around a pocket centre (cx, cy: mm from the
+    rectified view's origin): the runs of columns / rows, through the centre, where most cells are behind."""
+    g = GRID_MM
+    w, h = pallet.pocket_width_mm, pallet.pocket_height_mm
+    j0, j1 = max(int((cx - w) / g), 0), min(math.ceil((cx + w) / g), img.shape[1])
+    # An opening to the floor ends at the pallet's underside (below it the floor or a beam is seen, or nothing).
+    i0, i1 = max(int((cy - h) / g), 0), min(math.ceil((cy + (h / 2 if pallet.open_bottom else h)) / g), img.shape[0])
+    ic, jc = int(cy / g), int(cx / g)
+    if not (i0 <= ic < i1 and j0 <= jc < j1):
+        return w, h
+    core_r = slice(max(int((cy - h / 4) / g), i0), min(math.ceil((cy + h / 4) / g), i1))
+    core_c = slice(max(int((cx - w / 4) / g), j0), min(math.ceil((cx + w / 4) / g), j1))
+    cols = (img[core_r, j0:j1] < 0).mean(axis=0) > 0.5
+    rows = (img[i0:i1, core_c] < 0).mean(axis=1) > 0.5
+
+    def run(mask: np.ndarray, centre: int) -> float:
+        if not mask[centre]:
+            return 0.0
+        a = b = centre
+        while a > 0 and mask[a - 1]:
+            a -= 1
+        while b < len(mask) - 1 and mask[b + 1]:
+            b += 1
+        return (b - a + 1) * g
+
+    return run(cols, jc - j0), run(rows, ic - i0)
+
+
+def _pocket(view: LevelView, yaw: float, off: float, cx: float, ref_b: float, pallet: PalletType,
+            measured: tuple[float, float] | None = None) -> Pocket:
+    """A pocket of the template placed on the plane: level corners TL, TR, BR, BL and its working-pixel rect;
+    its sizes are the ``measured`` ones (width, height mm) where given."""
+    eu = np.array([math.cos(yaw), 0.0, -math.sin(yaw)])
+    o = off * np.array([math.sin(yaw), 0.0, math.cos(yaw)])
+    w, h = pallet.pocket_width_mm, pallet.pocket_height_mm
+    ab = [(cx - w / 2, ref_b - h / 2), (cx + w / 2, ref_b - h / 2), (cx + w / 2, ref_b + h / 2),
+          (cx - w / 2, ref_b + h / 2)]
+    c = np.array([o + a * eu + np.array([0.0, b, 0.0]) for a, b in ab])
+    cam = c @ view.level_from_camera
+    intr = view.intrinsics
+    uv = np.stack([cam[:, 0] / cam[:, 2] * intr.fx + intr.cx, cam[:, 1] / cam[:, 2] * intr.fy + intr.cy], axis=-1)
+    rect = Rect(order_corners(uv / view.step), True)
+    mw, mh = measured if measured is not None else (w, h)
+    return Pocket(rect, c, mw, mh, float(ref_b + h / 2), float(ref_b - h / 2), c.mean(axis=0), math.degrees(yaw))
+
+
+def face_boxes(borders: tuple, view: LevelView, z0: float, pallet: PalletType,
+               settings: EstimatorSettings) -> list[tuple[int, int, int, int]]:
+    """Bounding boxes (x, y, w, h, working px) of the slice's solids large enough to hold a pallet face, largest
+    first, from the slice's Suzuki–Abe borders (outer borders have parent −1)."""
+    f = view.intrinsics.fx / view.step
+    far = z0 + settings.slice_depth_mm
+    min_w = pallet.face_width_mm * math.cos(math.radians(settings.max_yaw_deg)) * 0.6 * f / far
+    min_h = pallet.height_mm * 0.6 * f / far
+    found, parents = borders
+    out = []
+    for contour, parent in zip(found, parents, strict=True):
+        if parent != -1 or len(contour) < 4:
+            continue
+        x, y, w, h = cv2.boundingRect(contour)
+        if w >= min_w and h >= min_h:
+            out.append((cv2.contourArea(contour), (x, y, w, h)))
+    out.sort(key=lambda t: -t[0])
+    return [b for _, b in out[:MAX_COMPONENTS]]
+
+
+def _same_box(a: tuple[int, int, int, int], b: tuple[int, int, int, int]) -> bool:
+    ix = max(0, min(a[0] + a[2], b[0] + b[2]) - max(a[0], b[0]))
+    iy = max(0, min(a[1] + a[3], b[1] + b[3]) - max(a[1], b[1]))
+    inter = ix * iy
+    return inter > 0.8 * (a[2] * a[3] + b[2] * b[3] - inter)
+
+
+def find_pallets(view: LevelView, mask: np.ndarray, z0: float, pallet: PalletType,
+                 settings: EstimatorSettings, boxes: list[tuple[int, int, int, int]],
+                 seen: list | None = None) -> list[PocketPair]:
+    """Pocket pairs of the pallet faces found by template matching in rectified front views of one slice.
+
+    ``boxes`` are the slice's face-sized solids (:func:`face_boxes`). ``seen`` collects what was searched
+    already in this frame (solid boxes and planes), so the overlapping slices do not search one face again.
+    """
+    seen = [] if seen is None else seen
+    tmpl, tx_lo, ty_lo = face_template(pallet)
+    th, tw = tmpl.shape
+    out: list[PocketPair] = []
+    for box in boxes:
+        x0, y0, w, h = box
+        count = cv2.countNonZero(mask[y0:y0 + h, x0:x0 + w])
+        # The same solid in the next slice (same box, about the same pixels) needs no second search.
+        if any(len(s) == 2 and _same_box(box, s[0]) and abs(count - s[1]) < 0.05 * s[1] for s in seen):
+            continue
+        seen.append((box, count))
+        vv, uu = np.nonzero(mask[y0:y0 + h, x0:x0 + w])
+        step = max(1, math.ceil(len(vv) / MAX_POINTS))
+        vv, uu = vv[::step] + y0, uu[::step] + x0
+        d = view.depth_work[vv, uu].astype(np.float64)
+        ok = d > 0
+        if ok.sum() < 50:
+            continue
+        pts = _work_rays(view, uu[ok].astype(np.float64), vv[ok].astype(np.float64)) * d[ok, None]
+        for yaw_deg, off in plane_hypotheses(pts[:, 0], pts[:, 2], settings.max_yaw_deg):
+            yaw = math.radians(yaw_deg)
+            c, s = math.cos(yaw), math.sin(yaw)
+            a = c * pts[:, 0] - s * pts[:, 2]
+            nrm = s * pts[:, 0] + c * pts[:, 2]
+            on = np.abs(nrm - off) < _band_mm(off)
+            if on.sum() < 30:
+                continue
+            a_on, b_on = a[on], pts[on, 1]
+            # The view reaches a face's width and height beyond the plane's points: the slice may hold only
+            # part of the face (a yawed face's far end, the deck without the blocks).
+            a0 = float(np.percentile(a_on, 1)) - pallet.face_width_mm * 0.5
+            a1 = float(np.percentile(a_on, 99)) + pallet.face_width_mm * 0.5
+            b0 = float(b_on.min()) - pallet.height_mm
+            b1 = float(b_on.max()) + pallet.height_mm
+            nx, ny = math.ceil((a1 - a0) / GRID_MM), math.ceil((b1 - b0) / GRID_MM)
+            if nx < tw or ny < th or nx * ny > MAX_CELLS:
+                continue
+            if any(len(p) == 6 and abs(yaw_deg - p[0]) < 2.0 and abs(off - p[1]) < 40.0
+                   and a0 >= p[2] and a1 <= p[3] and b0 >= p[4] and b1 <= p[5] for p in seen):
+                continue
+            seen.append((yaw_deg, off, a0, a1, b0, b1))
+            img = rectified(view, yaw, off, a0, b0, nx, ny)
+            score = cv2.matchTemplate(img, tmpl, cv2.TM_CCORR)
+            for _ in range(MAX_PEAKS):
+                _, best, _, (j, k) = cv2.minMaxLoc(score)
+                if best < MIN_MATCH:
+                    break
+                # sub-cell peak by parabola fits along both axes
+                dj = _parabola(score, k, j, 0)
+                dk = _parabola(score, k, j, 1)
+                ref_a = a0 + (j + dj) * GRID_MM - tx_lo
+                ref_b = b0 + (k + dk) * GRID_MM - ty_lo
+                left, right = (_pocket(view, yaw, off, ref_a + cx, ref_b, pallet,
+                                       measure_opening(img, ref_a + cx - a0, ref_b - b0, pallet))
+                               for cx in sorted(pallet.pocket_centres_x_mm))
+                out.append(PocketPair(left, right, 100.0 * (1.0 - best), z0))
+                rj = math.ceil(pallet.face_width_mm * 0.6 / GRID_MM)
+                rk = math.ceil(pallet.height_mm / GRID_MM)
+                score[max(k - rk, 0):k + rk + 1, max(j - rj, 0):j + rj + 1] = -1.0
+    return out
+
+
+def _parabola(score: np.ndarray, k: int, j: int, axis: int) -> float:
+    """Sub-cell offset of a peak along one axis (0 = columns) from its neighbours; 0 at the border."""
+    if axis == 0:
+        if j <= 0 or j >= score.shape[1] - 1:
+            return 0.0
+        lo, mid, hi = score[k, j - 1], score[k, j], score[k, j + 1]
+    else:
+        if k <= 0 or k >= score.shape[0] - 1:
+            return 0.0
+        lo, mid, hi = score[k - 1, j], score[k, j], score[k + 1, j]
+    den = lo - 2 * mid + hi
+    return float(np.clip(0.5 * (lo - hi) / den, -0.5, 0.5)) if den < 0 else 0.0
