@@ -89,8 +89,8 @@ class EstimatorSettings:
 @dataclass
 class TargetSettings:
     rule: str = setting("forward", choices=TARGET_RULES)
-    expected_lateral_mm: float = setting(0.0, -5000.0, 5000.0)
-    expected_distance_mm: float = setting(2000.0, 0.0, 10000.0)
+    expected_lateral_mm: float = setting(0.0, -5000.0, 5000.0, doc="rule 'expected': offset, positive = left")
+    expected_distance_mm: float = setting(2000.0, 0.0, 10000.0, doc="rule 'expected': distance ahead")
     tolerance_mm: float = setting(300.0, 1.0, 5000.0)
     index: int = setting(0, 0, 9)
 

@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from filterpy.kalman import KalmanFilter
 
+from appliance import target_rule
 from appliance.settings import TargetSettings, TrackingSettings
 from appliance.vehicle import VehiclePose
 
@@ -198,22 +199,4 @@ class Tracker:
 
 def select_target(poses: list[VehiclePose], rule: TargetSettings) -> int | None:
     """Index of the pallet the rule picks (vehicle frame: x forward, y left), or None."""
-    if not poses:
-        return None
-    idx = list(range(len(poses)))
-    if rule.rule == "nearest":
-        return min(idx, key=lambda i: math.hypot(poses[i].x_mm, poses[i].y_mm))
-    if rule.rule == "leftmost":
-        return max(idx, key=lambda i: poses[i].y_mm)
-    if rule.rule == "rightmost":
-        return min(idx, key=lambda i: poses[i].y_mm)
-    if rule.rule == "index":
-        order = sorted(idx, key=lambda i: -poses[i].y_mm)   # 0 = leftmost
-        return order[rule.index] if rule.index < len(order) else None
-    if rule.rule == "expected":
-        def miss(i: int) -> float:
-            return math.hypot(poses[i].x_mm - rule.expected_distance_mm, poses[i].y_mm - rule.expected_lateral_mm)
-        best = min(idx, key=miss)
-        return best if miss(best) <= rule.tolerance_mm else None
-    # "forward": nearest to the forward axis, i.e. smallest |α|
-    return min(idx, key=lambda i: abs(math.atan2(poses[i].y_mm, poses[i].x_mm)))
+    return target_rule.choose([(p.x_mm, p.y_mm) for p in poses], rule)

@@ -180,7 +180,8 @@ def test_select_rules_and_merge():
     assert select.choose(poses, TargetSettings(rule="leftmost")) == 0
     assert select.choose(poses, TargetSettings(rule="rightmost")) == 2
     assert select.choose(poses, TargetSettings(rule="index", index=1)) == 1
-    assert select.choose(poses, TargetSettings(rule="expected", expected_lateral_mm=650,
+    # lateral is positive to the left (docs/fieldbus.md): the pallet 700 mm right of the camera is at -700
+    assert select.choose(poses, TargetSettings(rule="expected", expected_lateral_mm=-650,
                                                expected_distance_mm=1600, tolerance_mm=200)) == 2
     assert select.choose(poses, TargetSettings(rule="expected", expected_lateral_mm=0,
                                                expected_distance_mm=4000, tolerance_mm=200)) is None

@@ -14,6 +14,7 @@ import math
 from collections.abc import Callable, Sequence
 from typing import TypeVar
 
+from appliance import target_rule
 from appliance.geometry import PalletPose
 from appliance.settings import TargetSettings
 
@@ -35,21 +36,4 @@ def merge(items: Sequence[T], pose_of: Callable[[T], PalletPose], better: Callab
 
 def choose(poses: Sequence[PalletPose], rule: TargetSettings) -> int | None:
     """Index of the target among accepted level-frame poses under the rule (None: no target)."""
-    if not poses:
-        return None
-    idx = range(len(poses))
-    if rule.rule == "nearest":
-        return min(idx, key=lambda i: math.hypot(poses[i].x_mm, poses[i].z_mm))
-    if rule.rule == "leftmost":
-        return min(idx, key=lambda i: poses[i].x_mm)
-    if rule.rule == "rightmost":
-        return max(idx, key=lambda i: poses[i].x_mm)
-    if rule.rule == "expected":
-        def dist(i: int) -> float:
-            return math.hypot(poses[i].x_mm - rule.expected_lateral_mm, poses[i].z_mm - rule.expected_distance_mm)
-        best = min(idx, key=dist)
-        return best if dist(best) <= rule.tolerance_mm else None
-    if rule.rule == "index":
-        order = sorted(idx, key=lambda i: poses[i].x_mm)
-        return order[rule.index] if rule.index < len(order) else None
-    return min(idx, key=lambda i: abs(poses[i].x_mm))
+    return target_rule.choose([(p.z_mm, -p.x_mm) for p in poses], rule)
