@@ -57,3 +57,18 @@ def test_a_corrupt_frame_is_one_invalid_line_and_replay_goes_on(still: Path, tmp
     assert not lines[5]["flags"]["tracked_valid"]
     assert lines[11]["found"]
     assert "000005.png" in err
+
+
+def test_evaluate_scores_the_tracked_output(still: Path, tmp_path: Path) -> None:
+    proc = subprocess.run([*PALLETD, "evaluate", str(still), "--json"], capture_output=True, text=True,
+                          timeout=120, check=True)
+    m = json.loads(proc.stdout)
+    assert m["tracked_rate"] > 0.5
+    assert m["tracked_position_error_mm"]["p95"] is not None and m["tracked_position_error_mm"]["p95"] < 50
+    assert m["height_error_sd_mm"]["tracked"] is not None
+    assert [b["from_mm"] for b in m["bands"]] == [1000.0, 1700.0, 2400.0]
+    empty = tmp_path / "empty"
+    write_recording("empty", 15, 22, empty)
+    m = json.loads(subprocess.run([*PALLETD, "evaluate", str(empty), "--json"], capture_output=True, text=True,
+                                  timeout=120, check=True).stdout)
+    assert m["frames_empty"] == 15 and m["tracked_on_empty"] == 0 and m["accepts_on_empty"] == 0

@@ -7,7 +7,11 @@ and yaw error percentiles of accepted frames, false accepts (> 50 mm or > 3°,
 the issue's definition), accepts on frames without a pallet, latency
 percentiles. An accepted pose that is right for another pallet in view (not
 the target) counts as ``other_pallet_chosen`` (a selection miss), not as a
-false accept, and stays out of the error percentiles. A table on stdout, or one JSON object with ``--json``.
+false accept, and stays out of the error percentiles. The tracked output is
+scored too: its error percentiles, raw vs tracked per distance band, the
+spread of the height error, confirmed tracks on frames without a pallet.
+Frames go through the same pipeline as ``palletd replay``. A table on
+stdout, or one JSON object with ``--json``.
 """
 
 from __future__ import annotations
@@ -20,10 +24,12 @@ from typing import Any
 
 import numpy as np
 
-from appliance.commands.replay import add_common, build_estimator, error_line, measurements
+from appliance.commands.replay import add_common, replay_lines
 
 FALSE_ACCEPT_MM = 50.0
 FALSE_ACCEPT_DEG = 3.0
+#: distance bands (truth z in the camera frame, mm) for raw vs tracked error
+BANDS_MM = ((1000.0, 1700.0), (1700.0, 2400.0), (2400.0, 3300.0))
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -72,6 +78,7 @@ def score(rows: list[tuple[dict[str, Any], dict[str, Any] | None]]) -> dict[str,
         return round(float(np.percentile(v, q)), 3) if v else None
 
     n = len(with_target)
+    tracked = _tracked_metrics(with_target, empty, pct)
     reasons: dict[str, int] = {}
     for r, _ in rows:
         reasons[r["reason"]] = reasons.get(r["reason"], 0) + 1
@@ -85,6 +92,46 @@ def score(rows: list[tuple[dict[str, Any], dict[str, Any] | None]]) -> dict[str,
         "accepts_on_empty": sum(bool(r["accepted"]) for r in empty),
         "latency_ms": {"p50": pct(lat, 50), "p95": pct(lat, 95), "max": pct(lat, 100)},
         "reasons": dict(sorted(reasons.items())),
+        **tracked,
+    }
+
+
+def _tracked_metrics(with_target: list[tuple[dict[str, Any], dict[str, Any]]], empty: list[dict[str, Any]],
+                     pct: Any) -> dict[str, Any]:
+    """The tracker's output against the truth: error percentiles, per distance band next to the raw
+    measurement's, the spread of the height error, and confirmed tracks on frames without a pallet."""
+    def errors(key: str, lo: float = -math.inf, hi: float = math.inf) -> tuple[list[float], list[float]]:
+        pos, yaw = [], []
+        for r, t in with_target:
+            p = r.get(key)
+            if p and (key != "pallet" or r["accepted"]) and lo <= t["z_mm"] < hi:
+                e, dy = pose_error(p, t)
+                if e <= FALSE_ACCEPT_MM and dy <= FALSE_ACCEPT_DEG:   # selection misses are counted above
+                    pos.append(e)
+                    yaw.append(dy)
+        return pos, yaw
+
+    pos, yaw = errors("tracked")
+    bands = []
+    for lo, hi in BANDS_MM:
+        rp, ry = errors("pallet", lo, hi)
+        tp, ty = errors("tracked", lo, hi)
+        bands.append({"from_mm": lo, "to_mm": hi, "raw_frames": len(rp), "tracked_frames": len(tp),
+                      "raw_position_p95_mm": pct(rp, 95), "tracked_position_p95_mm": pct(tp, 95),
+                      "raw_yaw_p95_deg": pct(ry, 95), "tracked_yaw_p95_deg": pct(ty, 95)})
+
+    def height_sd(key: str) -> float | None:
+        e = [r[key]["y_mm"] - t["y_mm"] for r, t in with_target if r.get(key) and (key != "pallet" or r["accepted"])]
+        return round(float(np.std(e)), 3) if len(e) > 1 else None
+
+    n = len(with_target)
+    return {
+        "tracked_rate": round(sum(r.get("tracked") is not None for r, _ in with_target) / n, 4) if n else None,
+        "tracked_position_error_mm": {"p50": pct(pos, 50), "p95": pct(pos, 95), "max": pct(pos, 100)},
+        "tracked_yaw_error_deg": {"p50": pct(yaw, 50), "p95": pct(yaw, 95), "max": pct(yaw, 100)},
+        "height_error_sd_mm": {"raw": height_sd("pallet"), "tracked": height_sd("tracked")},
+        "tracked_on_empty": sum(r.get("tracked") is not None for r in empty),
+        "bands": bands,
     }
 
 
@@ -106,6 +153,21 @@ def table(m: dict[str, Any]) -> str:
     lines.append(f"{'other pallet chosen as target':30s} {m['other_pallet_chosen']}")
     lines.append(f"{'accepts on empty frames':30s} {m['accepts_on_empty']}")
     lines.append(f"{'reasons':30s} " + ", ".join(f"{k} {v}" for k, v in m["reasons"].items()))
+    lines.append(f"{'tracked rate':30s} {rate(m['tracked_rate'])}")
+    for key, unit in (("tracked_position_error_mm", "mm"), ("tracked_yaw_error_deg", "deg")):
+        d = m[key]
+        lines.append(f"{key.replace('_', ' '):30s} p50 {f(d['p50'])}  p95 {f(d['p95'])}  max {f(d['max'])} {unit}")
+    sd = m["height_error_sd_mm"]
+    lines.append(f"{'height error sd':30s} raw {f(sd['raw'])}  tracked {f(sd['tracked'])} mm")
+    lines.append(f"{'confirmed tracks on empty':30s} {m['tracked_on_empty']}")
+    lines.append("")
+    lines.append("| distance band (mm) | frames raw/tracked | position p95 raw → tracked (mm) "
+                 "| yaw p95 raw → tracked (°) |")
+    lines.append("|---|---|---|---|")
+    for b in m["bands"]:
+        lines.append(f"| {b['from_mm']:.0f}–{b['to_mm']:.0f} | {b['raw_frames']}/{b['tracked_frames']} | "
+                     f"{f(b['raw_position_p95_mm'])} → {f(b['tracked_position_p95_mm'])} | "
+                     f"{f(b['raw_yaw_p95_deg'])} → {f(b['tracked_yaw_p95_deg'])} |")
     return "\n".join(lines)
 
 
@@ -125,11 +187,9 @@ def run(args: argparse.Namespace) -> int:
                         r = json.loads(line)
                         rows.append((r, target_of(gts.get(int(r["frame"])))))
         else:
-            est = build_estimator(args)
             total = getattr(args, "limit", None)
             tty = sys.stderr.isatty()
-            for i, (item, m) in enumerate(measurements(est, args.recording, args.limit)):
-                r = error_line(item) if m is None else m.to_dict()
+            for i, (item, r) in enumerate(replay_lines(args)):
                 rows.append((r, target_of(getattr(item, "ground_truth", None))))
                 if tty and i % 10 == 0:
                     print(f"\revaluate: {i + 1} frames{'' if total is None else f'/{total}'}", end="",

@@ -133,31 +133,40 @@ def build_pipeline(args: argparse.Namespace) -> Any:
     return Pipeline(settings, pallet_type(settings, None))
 
 
+def replay_lines(args: argparse.Namespace) -> Iterator[tuple[Any, dict[str, Any]]]:
+    """(frame or FrameError, its JSON object) for each frame of ``args.recording``, through the pipeline.
+
+    Raises ConfigError/KeyError/ValueError for a bad configuration and
+    SourceError for a recording that cannot be read.
+    """
+    from drivers.base import FrameError
+    pipeline = build_pipeline(args)
+    with open_source(args.recording) as src:
+        for n, item in enumerate(src):
+            if args.limit is not None and n >= args.limit:
+                break
+            if isinstance(item, FrameError):
+                log.warning("frame %d: %s", item.frame_number, item.message)
+                yield item, error_line(item)
+            else:
+                yield item, pipeline.process(item).record()
+
+
 def run(args: argparse.Namespace) -> int:
     from appliance.config import ConfigError
-    from drivers.base import FrameError, SourceError
-    try:
-        pipeline = build_pipeline(args)
-    except (ConfigError, KeyError, ValueError) as exc:
-        print(f"palletd replay: {exc}", file=sys.stderr)
-        return 2
+    from drivers.base import SourceError
     out: TextIO = open(args.output, "w") if args.output else sys.stdout  # noqa: SIM115
     n = found = accepted = tracked = 0
     try:
-        with open_source(args.recording) as src:
-            for item in src:
-                if args.limit is not None and n >= args.limit:
-                    break
-                if isinstance(item, FrameError):
-                    log.warning("frame %d: %s", item.frame_number, item.message)
-                    obj = error_line(item)
-                else:
-                    obj = pipeline.process(item).record()
-                out.write(json.dumps(obj) + "\n")
-                n += 1
-                found += bool(obj["found"])
-                accepted += bool(obj["accepted"])
-                tracked += obj.get("tracked") is not None
+        for _, obj in replay_lines(args):
+            out.write(json.dumps(obj) + "\n")
+            n += 1
+            found += bool(obj["found"])
+            accepted += bool(obj["accepted"])
+            tracked += obj.get("tracked") is not None
+    except (ConfigError, KeyError, ValueError) as exc:
+        print(f"palletd replay: {exc}", file=sys.stderr)
+        return 2
     except SourceError as exc:
         print(f"palletd replay: {exc}", file=sys.stderr)
         return 1
