@@ -10,7 +10,6 @@ from __future__ import annotations
 import json
 import os
 import re
-import shutil
 import signal
 import socket
 import subprocess
@@ -22,10 +21,9 @@ from pathlib import Path
 import pytest
 
 from fieldbus.schema import COMMANDS_BY_NAME, PUBLISHED_BY_NAME, STATUS_BITS
+from tests.mbpoll import UNIT, mbpoll, mbpoll_missing
 
 PALLETD = [sys.executable, "-m", "appliance.cli"]
-UNIT = 1
-mbpoll_missing = pytest.mark.skipif(shutil.which("mbpoll") is None, reason="mbpoll (Debian package) not installed")
 BIT = {b.name: 1 << b.bit for b in STATUS_BITS}
 
 
@@ -99,15 +97,6 @@ def appliance(tmp_path: Path) -> Iterator[tuple[subprocess.Popen, int, Notify, P
         if proc.poll() is None:
             proc.kill()
         proc.wait(10)
-
-
-def mbpoll(port: int, *options: str, write: tuple[int, ...] = ()) -> tuple[int, str, dict[int, int]]:
-    argv = ["mbpoll", "-m", "tcp", "-a", str(UNIT), "-0", "-1", "-o", "5", "-p", str(port), *options, "127.0.0.1"]
-    if write:
-        argv += ["--", *map(str, write)]
-    proc = subprocess.run(argv, capture_output=True, text=True, timeout=60)
-    values = {int(m[1]): int(m[2]) for m in re.finditer(r"^\[(\d+)\]:\s+(-?\d+)", proc.stdout, re.MULTILINE)}
-    return proc.returncode, proc.stdout + proc.stderr, values
 
 
 def read_inputs(port: int) -> dict[int, int]:

@@ -3,11 +3,8 @@
 from __future__ import annotations
 
 import asyncio
-import re
-import shutil
 import socket
 import struct
-import subprocess
 import threading
 import time
 from collections.abc import Iterator
@@ -20,10 +17,9 @@ from appliance.snapshot import Snapshot, SnapshotBox
 from fieldbus.commands import CommandBox
 from fieldbus.encode import decode_input_registers
 from fieldbus.modbus import ModbusPublisher
+from tests.mbpoll import UNIT, mbpoll, mbpoll_missing
 
-UNIT = 1
 N_INPUT = 29
-mbpoll_missing = pytest.mark.skipif(shutil.which("mbpoll") is None, reason="mbpoll (Debian package) not installed")
 
 
 class Running:
@@ -50,16 +46,6 @@ def server() -> Iterator[Running]:
         yield Running(pub)
     finally:
         pub.stop()
-
-
-def mbpoll(port: int, *options: str, write: tuple[int, ...] = ()) -> tuple[int, str, dict[int, int]]:
-    """Run mbpoll once; (exit status, all output, {reference: value})."""
-    argv = ["mbpoll", "-m", "tcp", "-a", str(UNIT), "-0", "-1", "-o", "5", "-p", str(port), *options, "127.0.0.1"]
-    if write:
-        argv += ["--", *map(str, write)]
-    proc = subprocess.run(argv, capture_output=True, text=True, timeout=60)
-    values = {int(m[1]): int(m[2]) for m in re.finditer(r"^\[(\d+)\]:\s+(-?\d+)", proc.stdout, re.MULTILINE)}
-    return proc.returncode, proc.stdout + proc.stderr, values
 
 
 SNAP = Snapshot(sequence=4242, pallet_found=True, pose_valid=True, tracked_valid=True, alpha_valid=True,
