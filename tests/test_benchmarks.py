@@ -1,0 +1,139 @@
+"""``make bench`` smoke test: the short mode runs, prints the tables and writes the JSON (timings never asserted)."""
+
+from __future__ import annotations
+
+import copy
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from appliance.geometry import Mount, d415_intrinsics, deproject_pixels
+from benchmarks import baselines, bench_pipeline, render
+from drivers.base import Frame
+
+REPO = Path(__file__).resolve().parents[1]
+RESOLUTIONS = ("848x480", "1280x720")
+
+
+@pytest.fixture(scope="module")
+def short_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[str, dict]:
+    out = tmp_path_factory.mktemp("bench") / "bench.json"
+    proc = subprocess.run([sys.executable, "-m", "benchmarks", "--short", "--json", str(out)], cwd=REPO,
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    return proc.stdout, json.loads(out.read_text())
+
+
+def test_short_run_prints_the_tables(short_run: tuple[str, dict]) -> None:
+    text, _ = short_run
+    assert "SHORT smoke run" in text
+    assert bench_pipeline.TARGETS_LINE in text
+    assert "| stage (thesis Table 4.4) | thesis mean |" in text
+    for stage in (*bench_pipeline.TABLE_STAGES, "ICP only: full-frame kiss-icp", "ICP only: Open3D point-to-point",
+                  "Total + PNG decode", "Total + .db3 playback fetch"):
+        assert f"| {stage}" in text, stage
+    for res in ("848×480", "1280×720"):
+        assert f"Time per stage at {res}" in text
+    assert "| target | measured | met? |" in text
+    assert "CPU share of one core at 30 fps" in text
+
+
+def test_short_run_json_has_every_number(short_run: tuple[str, dict]) -> None:
+    _, result = short_run
+    assert result["short"] is True
+    for key in ("date", "platform", "cpu_model", "python", "numpy", "opencv", "kiss_icp"):
+        assert result["machine"][key], key
+    assert result["settings"]["frames_per_config"] == bench_pipeline.SHORT["frames"]
+    assert set(result["resolutions"]) == set(RESOLUTIONS)
+    for r in result["resolutions"].values():
+        assert set(r["scenarios"]) == set(bench_pipeline.SCENARIOS)
+        assert r["status"]["palletd"] == "ok" and r["status"]["kiss_full_frame"] == "ok"
+        for group in (*r["scenarios"].values(), r["all"]):
+            p = group["palletd"]
+            assert set(bench_pipeline.STAGES) <= set(p["stages"])
+            for s in (*p["stages"].values(), p["total"], p["total_with_png"]):
+                assert {"mean", "median", "p99"} <= set(s) and s["mean"] is not None
+            assert {"position_p95_mm", "yaw_p95_deg"} <= set(p["accuracy"])
+        assert r["peak_rss_mb"]["palletd"] > 0
+        assert r["realtime"]["cpu_share"] > 0.0 and r["realtime"]["frames"] > 0
+    names = [t["target"] for t in result["targets_result"]]
+    assert len(names) == 6 and all(t["met"] in (True, False, None) for t in result["targets_result"])
+
+
+def test_ratios_are_baseline_over_palletd_on_the_same_frames(short_run: tuple[str, dict]) -> None:
+    _, result = short_run
+    for r in result["resolutions"].values():
+        for mode in ("kiss_full_frame", "open3d"):
+            if r["status"][mode] != "ok":
+                assert mode == "open3d" and r["status"][mode] == "not installed"
+                continue
+            rows = r["per_frame"][mode]
+            pal = r["per_frame"]["palletd"]
+            ran = [(sc, i) for sc, v in rows.items() for i, row in enumerate(v) if "total_ms" in row]
+            assert ran, mode
+            want = np.mean([rows[sc][i]["total_ms"] for sc, i in ran]) / np.mean([pal[sc][i]["total_ms"]
+                                                                                    for sc, i in ran])
+            assert r["all"][mode]["ratio_mean"] == pytest.approx(want)
+            assert r["all"][mode]["ratio_mean"] > 0
+
+
+def test_render_writes_the_performance_page(short_run: tuple[str, dict], tmp_path: Path) -> None:
+    _, result = short_run
+    src = tmp_path / "bench.json"
+    src.write_text(json.dumps(result))
+    out = tmp_path / "performance.md"
+    assert render.main([str(out), "--from", str(src)]) == 0
+    text = out.read_text()
+    assert text.startswith("# Performance")
+    assert "make bench BENCH_ARGS=--short" in text and "python -m benchmarks.render" in text
+    assert result["machine"]["cpu_model"] in text
+    assert render.tables(result, heading=False) in text
+
+
+def test_without_open3d_the_columns_say_not_installed(short_run: tuple[str, dict]) -> None:
+    _, result = short_run
+    r2 = copy.deepcopy(result)
+    for r in r2["resolutions"].values():
+        r["status"]["open3d"] = "not installed"
+        r["peak_rss_mb"]["open3d"] = None
+        for group in (*r["scenarios"].values(), r["all"]):
+            group.pop("open3d", None)
+    r2["targets_result"] = bench_pipeline.judge(r2)
+    text = render.tables(r2)
+    assert "not installed" in text
+    assert "| not measured |" in text
+    assert [t["met"] for t in r2["targets_result"] if "Open3D" in t["target"]] == [None, None]
+
+
+def test_open3d_missing_is_reported_not_raised(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    import cv2
+
+    monkeypatch.setitem(sys.modules, "open3d", None)  # import open3d now raises ImportError
+    assert baselines.open3d_version() is None
+    threads = cv2.getNumThreads()
+    try:
+        out = bench_pipeline.worker("open3d", tmp_path, "848x480", 0.0)
+    finally:
+        cv2.setNumThreads(threads)  # the worker sets one thread, as its own process would
+    assert out["status"] == "not installed"
+
+
+def test_full_cloud_is_every_measured_pixel() -> None:
+    intr = d415_intrinsics(848, 480)
+    depth = np.zeros((480, 848), np.uint16)
+    depth[100:110, 200:220] = 1500
+    depth[300, 400] = 2500
+    frame = Frame(depth, 0.001, intr, 0.0, 0)
+    cloud = baselines.full_cloud(frame, Mount(600.0, 0.0, 0.0))
+    v, u = np.nonzero(depth)
+    assert cloud.shape == (201, 3)
+    np.testing.assert_allclose(cloud, deproject_pixels(intr, u, v, depth[v, u].astype(float)), atol=1e-9)
+
+
+def test_a_stage_palletd_adds_gets_its_own_row() -> None:
+    rows = [{"stages_ms": {"ICP": 1.0, "Front view match": 2.0}}, {"stages_ms": {"ICP": 1.0}}]
+    assert bench_pipeline.stage_names(rows) == [*bench_pipeline.STAGES, "Front view match"]
