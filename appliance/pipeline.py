@@ -104,7 +104,7 @@ class Pipeline:
         state = self.tracker.step(meas.timestamp_ms, obs, self.odometry)
         age = self.age.step(meas.accepted)
         self.sequence += 1
-        target = state.target if state.target is not None and state.target.confirmed else None
+        target = state.target if state.target is not None and state.target.precise else None
         snap_kw: dict[str, Any] = {}
         tracked_camera = vehicle = None
         if target is not None:

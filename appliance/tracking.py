@@ -21,16 +21,25 @@ from appliance import target_rule
 from appliance.settings import TargetSettings, TrackingSettings
 from appliance.vehicle import VehiclePose
 
-# Observation noise after ICP over thousands of points (1σ), per axis, as
-# a + b·(distance/1 m)²: stereo depth error grows with z² (D415, §3.1).
-_NOISE_DEPTH_MM = (1.0, 1.5)      # along the camera's view (vehicle x)
-_NOISE_LATERAL_MM = (0.6, 0.6)    # vehicle y and z
-_NOISE_YAW_DEG = (0.08, 0.08)
+# Measurement noise of an accepted pose (1σ) per axis, as a + b·(distance/1 m)²:
+# stereo depth error grows with z² (D415). Calibrated on the simulator (floor
+# and approach, tuning seeds 100-105: depth σ 0.6 / 1.4 / 3.3 mm, lateral
+# 0.3 / 0.5 / 1.1 mm, yaw 0.1 / 0.3 / 0.8° at 1.4 / 2.0 / 2.9 m) and rounded up.
+_NOISE_DEPTH_MM = (0.3, 0.4)      # along the camera's view (vehicle x)
+_NOISE_LATERAL_MM = (0.2, 0.12)   # vehicle y
+_NOISE_HEIGHT_MM = (0.5, 0.2)     # vehicle z (racks: no floor to rest on)
+_NOISE_YAW_DEG = (0.05, 0.09)
 # Relative motion between vehicle and still pallet: white-noise acceleration.
 # x, y: vehicle accelerating and turning (~0.3 m/s²); z: the floor is flat, a
 # pallet's height changes only by the vehicle's pitching on an uneven floor.
 _ACCEL_MM_S2 = np.array([300.0, 300.0, 10.0])
 _YAW_ACCEL_DEG_S2 = 5.0
+# A confirmed track is reported valid only once the filter is this sure (1σ):
+# twice these is the PLC's need at 2 m (seed 001: 1 cm / 1°). A young track
+# seen from 3 m rests on a few measurements of ~0.8° yaw noise; a PLC should
+# rather wait some frames than steer on that.
+PRECISE_POSITION_SIGMA_MM = 5.0
+PRECISE_YAW_SIGMA_DEG = 0.5
 
 
 @dataclass(frozen=True)
@@ -58,7 +67,7 @@ def measurement_noise(m: Observation, quality_ref: float = 1.0) -> np.ndarray:
     scale = float(np.clip(quality_ref / max(m.quality, 1e-3), 1.0, 10.0))
     sig = np.array([_NOISE_DEPTH_MM[0] + _NOISE_DEPTH_MM[1] * d_m**2,
                     _NOISE_LATERAL_MM[0] + _NOISE_LATERAL_MM[1] * d_m**2,
-                    _NOISE_LATERAL_MM[0] + _NOISE_LATERAL_MM[1] * d_m**2,
+                    _NOISE_HEIGHT_MM[0] + _NOISE_HEIGHT_MM[1] * d_m**2,
                     _NOISE_YAW_DEG[0] + _NOISE_YAW_DEG[1] * d_m**2]) * scale
     return np.diag(sig**2)
 
@@ -120,7 +129,15 @@ class Track:
         return VehiclePose(float(x[0]), float(x[1]), float(x[2]), float(x[3]))
 
     def sigma(self) -> np.ndarray:
+        """1σ of x, y, z (mm) and yaw (deg) from the filter's covariance."""
         return np.sqrt(np.diag(self.kf.P)[:4])
+
+    @property
+    def precise(self) -> bool:
+        """Confirmed and known well enough to steer by (see PRECISE_*)."""
+        sig = self.sigma()
+        return self.confirmed and bool(np.all(sig[:3] <= PRECISE_POSITION_SIGMA_MM)) and \
+            sig[3] <= PRECISE_YAW_SIGMA_DEG
 
 
 @dataclass

@@ -8,15 +8,18 @@ import numpy as np
 import pytest
 
 from appliance.settings import TargetSettings, TrackingSettings
-from appliance.tracking import Observation, Odometry, Tracker, select_target
+from appliance.tracking import Observation, Odometry, Tracker, measurement_noise, select_target
 from appliance.vehicle import VehiclePose
 
 DT_MS = 1000.0 / 30.0
 
 
-def _noisy(rng: np.random.Generator, x: float, y: float, z: float, yaw: float, sig: float = 3.0) -> Observation:
-    n = rng.normal(0.0, 1.0, 4)
-    return Observation(VehiclePose(x + sig * n[0], y + sig * n[1], z + sig * n[2], yaw + 0.1 * sig * n[3]), 1.0)
+def _noisy(rng: np.random.Generator, x: float, y: float, z: float, yaw: float, scale: float = 1.0) -> Observation:
+    """A measurement with the noise the tracker's own model expects at that distance (times ``scale``)."""
+    truth = Observation(VehiclePose(x, y, z, yaw), 1.0)
+    sig = np.sqrt(np.diag(measurement_noise(truth))) * scale
+    n = rng.normal(0.0, 1.0, 4) * sig
+    return Observation(VehiclePose(x + n[0], y + n[1], z + n[2], yaw + n[3]), 1.0)
 
 
 def test_still_pallet_is_smoothed_well_below_the_raw_noise() -> None:
@@ -30,8 +33,8 @@ def test_still_pallet_is_smoothed_well_below_the_raw_noise() -> None:
         if k >= 30:
             tracked.append(st.target.kf.x[:4].copy())
     raw_sd, tr_sd = np.std(raw[30:], axis=0), np.std(tracked, axis=0)
-    assert tr_sd[2] < 0.3 * raw_sd[2]           # height: the floor is flat
-    assert tr_sd[1] < 0.6 * raw_sd[1]           # lateral: the vehicle may turn
+    assert tr_sd[2] < 0.4 * raw_sd[2]           # height: the floor is flat
+    assert tr_sd[1] < 0.85 * raw_sd[1]          # lateral: the vehicle may turn (300 mm/s² allowed)
     assert np.mean(tracked, axis=0)[:3] == pytest.approx([2000.0, 50.0, 61.0], abs=1.0)
 
 
@@ -72,7 +75,7 @@ def test_an_outlier_is_gated_and_does_not_move_the_track() -> None:
     rng = np.random.default_rng(5)
     tr = Tracker(TrackingSettings(), TargetSettings())
     for k in range(30):
-        st = tr.step(k * DT_MS, [_noisy(rng, 2000.0, 0.0, 61.0, 0.0, sig=1.0)])
+        st = tr.step(k * DT_MS, [_noisy(rng, 2000.0, 0.0, 61.0, 0.0)])
     before = st.target.pose()
     st = tr.step(30 * DT_MS, [Observation(VehiclePose(2150.0, 80.0, 61.0, 6.0), 1.0)])
     assert not st.updated_target
@@ -98,15 +101,15 @@ def test_a_neighbour_never_replaces_the_target() -> None:
     rng = np.random.default_rng(6)
     tr = Tracker(TrackingSettings(drop_after_ms=400.0), TargetSettings(rule="forward"))
     for k in range(20):
-        st = tr.step(k * DT_MS, [_noisy(rng, 2000.0, 40.0, 61.0, 0.0, 1.0), _noisy(rng, 2000.0, 900.0, 61.0, 0.0, 1.0)])
+        st = tr.step(k * DT_MS, [_noisy(rng, 2000.0, 40.0, 61.0, 0.0), _noisy(rng, 2000.0, 900.0, 61.0, 0.0)])
     target_id = st.target.id
     assert abs(st.target.pose().y_mm - 40.0) < 5.0
     # the target is occluded for 200 ms, only the neighbour is measured
     for k in range(20, 26):
-        st = tr.step(k * DT_MS, [_noisy(rng, 2000.0, 900.0, 61.0, 0.0, 1.0)])
+        st = tr.step(k * DT_MS, [_noisy(rng, 2000.0, 900.0, 61.0, 0.0)])
         assert st.target is not None and st.target.id == target_id
     # the neighbour moves close to where the target was: association keeps them apart
-    st = tr.step(26 * DT_MS, [_noisy(rng, 2000.0, 41.0, 61.0, 0.0, 1.0), _noisy(rng, 2000.0, 900.0, 61.0, 0.0, 1.0)])
+    st = tr.step(26 * DT_MS, [_noisy(rng, 2000.0, 41.0, 61.0, 0.0), _noisy(rng, 2000.0, 900.0, 61.0, 0.0)])
     assert st.target.id == target_id and st.updated_target
 
 
