@@ -103,7 +103,8 @@ class Appliance:
         self._apply_commands()
         self.pipeline.fps = self.loop.stats.fps()
         if not self._applied.enabled:
-            snap = Snapshot(camera_ok=True, sequence=self.box.latest().sequence + 1, frame=frame.frame_number,
+            self.pipeline.sequence += 1          # one counter for every published result, enabled or not
+            snap = Snapshot(camera_ok=True, sequence=self.pipeline.sequence, frame=frame.frame_number,
                             timestamp_ms=frame.timestamp_ms, fps=self.pipeline.fps, reason="disabled")
             self._publish(snap)
             self.notifier.frame_processed()
@@ -138,7 +139,9 @@ class Appliance:
                 name = self.types[new.pallet_type]
                 log.info("pallet type %s selected by the PLC", name)
                 pallet = replace(self.settings.pallet, type=name)
+                sequence = self.pipeline.sequence
                 self.pipeline = Pipeline(replace(self.settings, pallet=pallet), resolve_pallet_type(pallet))
+                self.pipeline.sequence = sequence   # the PLC's sequence never goes back
             hints = (new.target_rule, new.target_index, new.expected_distance_mm, new.expected_lateral_mm,
                      new.tolerance_mm)
             if hints != (old.target_rule, old.target_index, old.expected_distance_mm, old.expected_lateral_mm,

@@ -1,0 +1,34 @@
+"""PLC commands applied between frames: enable/disable, reset, pallet type — the sequence never goes back."""
+
+from __future__ import annotations
+
+from appliance.appliance import Appliance
+from appliance.service import ServiceNotifier
+from appliance.settings import Settings
+from drivers.simulator import SimulatedD415
+
+
+def test_commands_take_effect_and_the_sequence_only_grows() -> None:
+    src = SimulatedD415(scenario="still", seed=8, n_frames=40)
+    src.open()
+    app = Appliance(Settings(), src, notifier=ServiceNotifier(environ={}))
+    seqs, tracked = [], []
+    for i, frame in enumerate(src):
+        if i == 10:
+            app.commands.apply("modbus", {"enabled": 0})
+        if i == 14:
+            app.commands.apply("modbus", {"enabled": 1})
+        if i == 25:
+            app.commands.apply("modbus", {"reset": 1})
+        if i == 30:
+            app.commands.apply("modbus", {"pallet_type": app.types.index("epal-long")})
+        app._process(frame)
+        snap = app.box.latest()
+        seqs.append(snap.sequence)
+        tracked.append(snap.tracked_valid)
+    assert seqs == list(range(1, 41))
+    assert tracked[9] and not any(tracked[10:14])           # disabled: nothing valid
+    assert app.box.latest().reason != "disabled"
+    assert any(tracked[14:25])                              # enabled again: the track comes back
+    assert not tracked[25]                                  # reset: the track starts over
+    assert app.pipeline.pallet.name == "epal-long"
