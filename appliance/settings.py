@@ -84,6 +84,11 @@ class EstimatorSettings:
     icp_max_iterations: int = setting(30, 1, 500)
     inlier_distance_mm: float = setting(15.0, 1.0, 200.0, doc="correspondence distance for r and rmse")
     max_candidates: int = setting(10, 1, 10)
+    face_alignment: bool = setting(True, doc="height and lateral position from the face's edges after ICP")
+    side_face_yaw: bool = setting(True, doc="combine the face's yaw with the visible side face's direction")
+    floor_snap_mm: float = setting(30.0, 0.0, 200.0,
+                                   doc="a pallet underside this close to the floor stands on it (height from the "
+                                       "mount); 0 = off, e.g. for an uncalibrated mount height")
 
 
 @dataclass

@@ -32,7 +32,7 @@ from drivers.simulator import SimulatedD415
 
 STAGES = ("Decode", "Level", "Rectangle detection", "Pocket / face best fit", "Front view match",
           "Rough pose estimation", "Cropping",
-          "PCD conversion", "Face plane fit", "ICP", "Quality")
+          "PCD conversion", "Face plane fit", "ICP", "Side face yaw", "Face alignment", "Quality")
 THESIS_TOTAL_MS = 301.7
 
 

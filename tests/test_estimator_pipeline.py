@@ -154,3 +154,87 @@ def test_inspect_of_a_missing_frame_says_so(tmp_path):
     r = subprocess.run([sys.executable, "-m", "appliance.cli", "inspect", str(rec), "--frame", "5", "--out",
                         str(tmp_path / "x.png")], cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert r.returncode == 1 and "no frame 5" in r.stderr
+
+
+def _level_truth(frame):
+    from appliance.geometry import camera_to_level_pose
+    t = _truth(frame.ground_truth)
+    return camera_to_level_pose(CameraPose(t["x_mm"], t["y_mm"], t["z_mm"], t["yaw_deg"]), frame.mount)
+
+
+@pytest.mark.parametrize("scenario, seeds", [("floor", (11, 12, 13)), ("rack", (11, 12, 13)), ("long", (11, 12))])
+def test_noise_free_renders_give_the_height_within_a_millimetre(scenario, seeds):
+    """Without sensor noise the height (level y) of every accepted pallet is within 1 mm of the truth (the
+    per-run height bias of the ICP-only chain was ±6 mm); lateral position within 2 mm."""
+    from appliance.pallet_types import builtin
+    est = Estimator(pallet=builtin("epal-long" if scenario == "long" else "epal"))
+    checked = 0
+    for seed in seeds:
+        with simulator.SimulatedD415(scenario, seed=seed, n_frames=3, noise=False) as src:
+            for f in src:
+                m = est.estimate(f)
+                if not m.accepted:
+                    continue
+                t, p = _level_truth(f), m.target.pose
+                assert abs(p.y_mm - t.y_mm) < 1.0, (seed, f.frame_number, p, t)
+                assert abs(p.x_mm - t.x_mm) < 2.0, (seed, f.frame_number, p, t)
+                checked += 1
+    assert checked >= 2 * len(seeds)
+
+
+def test_noise_free_height_without_the_floor_prior_is_within_a_millimetre():
+    """The edges alone (floor snap off, as in a rack) put a floor pallet within 1 mm of its true height."""
+    from appliance.settings import EstimatorSettings
+    est = Estimator(EstimatorSettings(floor_snap_mm=0.0))
+    checked = 0
+    with simulator.SimulatedD415("floor", seed=21, n_frames=4, noise=False) as src:
+        for f in src:
+            m = est.estimate(f)
+            if m.accepted:
+                assert abs(m.target.pose.y_mm - _level_truth(f).y_mm) < 1.0
+                checked += 1
+    assert checked >= 3
+
+
+def test_face_alignment_pulls_a_shifted_pose_back_and_the_floor_prior_snaps_only_near_the_floor():
+    from appliance.estimator import face_align
+    from appliance.estimator.level import level_frame, sanitize_depth
+    from appliance.geometry import PalletPose
+    from appliance.pallet_types import epal
+    f = simulator.SimulatedD415("floor", seed=31, n_frames=1, noise=False).frame(0)
+    view = level_frame(sanitize_depth(f.depth, f.depth_scale_m), f.intrinsics, f.mount, floor_known=True)
+    t = _level_truth(f)
+    off = PalletPose(t.x_mm + 7.0 * math.cos(math.radians(t.yaw_deg)), t.y_mm - 6.0,
+                     t.z_mm - 7.0 * math.sin(math.radians(t.yaw_deg)), t.yaw_deg)
+    pose, used = face_align.align(view, off, epal(), sigma_mm=1.0)
+    assert used > 100
+    assert abs(pose.y_mm - t.y_mm) < 1.0 and math.hypot(pose.x_mm - t.x_mm, pose.z_mm - t.z_mm) < 1.0
+    snapped = face_align.floor_prior(view, off, epal())
+    assert snapped.y_mm == pytest.approx(f.mount.height_mm - 50.0)
+    lifted = PalletPose(t.x_mm, t.y_mm - 300.0, t.z_mm, t.yaw_deg)       # 30 cm up: a rack level, not the floor
+    assert face_align.floor_prior(view, lifted, epal()) == lifted
+    assert face_align.floor_prior(view, off, epal(), snap_mm=0.0) == off
+
+
+def test_side_face_yaw_of_noise_free_frames_matches_the_truth():
+    """Off-axis pallets show a side: its direction gives the yaw correction (zero at the true pose) and the
+    combination with the face's yaw keeps a true pose true."""
+    from appliance.estimator import side_face
+    from appliance.estimator.level import level_frame, sanitize_depth
+    from appliance.geometry import PalletPose
+    from appliance.pallet_types import epal
+    seen = 0
+    with simulator.SimulatedD415("floor", seed=150, n_frames=8, noise=False) as src:
+        for f in src:
+            view = level_frame(sanitize_depth(f.depth, f.depth_scale_m), f.intrinsics, f.mount, floor_known=True)
+            t = _level_truth(f)
+            side = side_face.side_yaw(view, t, epal())
+            if side is None:
+                continue
+            seen += 1
+            assert abs(side[0]) < 0.2 and side[2] >= side_face.MIN_POINTS
+            off = PalletPose(t.x_mm, t.y_mm, t.z_mm, t.yaw_deg + 0.8)
+            corr = side_face.side_yaw(view, off, epal())
+            assert corr is not None and abs(corr[0] + 0.8) < 0.25
+            assert side_face.combine(view, t, epal(), 2000, 10.0).yaw_deg == pytest.approx(t.yaw_deg, abs=0.2)
+    assert seen >= 3

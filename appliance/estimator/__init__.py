@@ -2,7 +2,8 @@
 
     level (→ floor estimate without a mount) → slicing → rectangles → pockets (→ face + floor closing)
           (→ front_view when no slice held a pocket pair) → rough_pose
-          → crop → face_plane → template + refine (kiss-icp) → face_plane → quality → select
+          → crop → face_plane → template + refine (kiss-icp) → face_plane → face_align → side_face → quality
+          → select
 
 The front-view match (:mod:`~appliance.estimator.front_view`) resamples the
 image onto a candidate face's vertical plane, where pockets are axis-aligned
@@ -11,7 +12,10 @@ there; it runs only in frames where no slice gave rectangular pockets.
 
 The face-plane fit (yaw and distance from the dense front-face points) runs
 before ICP, so kiss-icp starts within a voxel, and after it, for the final
-yaw and distance.
+yaw and distance. The face alignment (:mod:`~appliance.estimator.face_align`)
+then sets height and lateral position from the face's edges in the image, and
+from the floor for a pallet standing on it; last, the visible side face, when
+there is one, sharpens the yaw (:mod:`~appliance.estimator.side_face`).
 
 :meth:`Estimator.estimate` below is that chain; each step is a small function
 in the module named after it. It never raises for a bad frame: the result
@@ -33,6 +37,7 @@ import numpy as np
 from appliance.estimator import (
     crop,
     face,
+    face_align,
     face_plane,
     front_view,
     pockets,
@@ -41,6 +46,7 @@ from appliance.estimator import (
     refine,
     rough_pose,
     select,
+    side_face,
     slicing,
 )
 from appliance.estimator.level import FLOOR_MARGIN_MM, LevelView, estimate_floor, level_frame, sanitize_depth
@@ -160,11 +166,13 @@ class Estimator:
             with self._stage("Rectangle detection"):
                 drop = round(FLOOR_MARGIN_MM * view.intrinsics.fy / view.step / max(z0 + s.slice_depth_mm / 2, 1.0))
                 closed = face.close_floor_contacts(mask, view.contact, math.ceil(lim[2]), drop)
-                holes = rectangles.find_rectangles(closed, *lim, holes_only=True)
-            with self._stage("Pocket / face best fit"):
-                pairs = pockets.best_pairs(holes, closed, view, pt, s, z0)
-            if pairs:
-                return pairs
+                # Nothing joined (no legs on the floor in this slice): the same mask, the same holes.
+                holes = rectangles.find_rectangles(closed, *lim, holes_only=True) if closed is not mask else []
+            if holes:
+                with self._stage("Pocket / face best fit"):
+                    pairs = pockets.best_pairs(holes, closed, view, pt, s, z0)
+                if pairs:
+                    return pairs
         with self._stage("Pocket / face best fit"):
             f = view.intrinsics.fx / view.step
             far, near = z0 + s.slice_depth_mm, max(z0, 200.0)
@@ -196,8 +204,15 @@ class Estimator:
             pose = refine.refine(self.icp_template.points[visible], cloud, start, self.icp_schedule,
                                  s.icp_max_iterations)
         with self._stage("Face plane fit"):
-            pose, _, _ = face_plane.fit_face_plane(self.pallet, pose, face_plane.face_cloud(view, pose, self.pallet),
-                                                   pixel_mm)
+            pose, n_face, sigma = face_plane.fit_face_plane(self.pallet, pose,
+                                                            face_plane.face_cloud(view, pose, self.pallet), pixel_mm)
+        with self._stage("Face alignment"):
+            if s.face_alignment:
+                pose, _ = face_align.align(view, pose, self.pallet, sigma)
+            pose = face_align.floor_prior(view, pose, self.pallet, s.floor_snap_mm)
+        with self._stage("Side face yaw"):
+            if s.side_face_yaw:
+                pose = side_face.combine(view, pose, self.pallet, n_face, sigma)
         with self._stage("Quality"):
             q = quality.measure_quality(quality.visible_template(self.template, pose), view, s.inlier_distance_mm)
             reason = quality.gate(pose, rough, q, view, self.pallet, s)

@@ -53,7 +53,7 @@ def close_floor_contacts(mask: np.ndarray, contact: np.ndarray, max_gap_px: int,
     if n <= 2:
         return mask
     order = 1 + np.argsort(stats[1:, cv2.CC_STAT_LEFT])
-    out = mask.copy()
+    out = None
     for a, b in itertools.pairwise(order):
         ax = int(stats[a, cv2.CC_STAT_LEFT] + stats[a, cv2.CC_STAT_WIDTH] - 1)
         bx = int(stats[b, cv2.CC_STAT_LEFT])
@@ -62,8 +62,10 @@ def close_floor_contacts(mask: np.ndarray, contact: np.ndarray, max_gap_px: int,
         ya = r0 + int(np.nonzero(labels[:, ax] == a)[0].max())
         yb = r0 + int(np.nonzero(labels[:, bx] == b)[0].max())
         quad = np.array([[ax, ya], [bx, yb], [bx, yb + drop_px + 1], [ax, ya + drop_px + 1]], dtype=np.int32)
+        if out is None:
+            out = mask.copy()
         cv2.fillConvexPoly(out, quad, 255)
-    return out
+    return mask if out is None else out
 
 
 def find_face(solids: list[Rect], mask: np.ndarray, view: LevelView, pallet: PalletType) -> Rect | None:

@@ -98,15 +98,24 @@ def fit_face_plane(pallet: PalletType, pose: PalletPose, cloud: np.ndarray,
     band = START_BAND_MM
     current = pose
     n, sigma = 0, math.inf
-    for _ in range(ITERATIONS):
+    for it in range(ITERATIONS):
         q, _ = face_points(pallet, current, cloud, margin, band)
+        if it == 0:
+            # Later bands are narrower and the pose moves by millimetres: only the points near this band matter.
+            cloud = cloud[np.abs((cloud - current.translation()) @ _normal(current)) < band + PREFILTER_MM]
         n = len(q)
         if n < MIN_POINTS or np.ptp(q[:, 0]) < pallet.face_width_mm * 0.3:
             return pose, n, math.inf
-        a = np.column_stack([np.ones(n), q[:, 0]])
-        (alpha, beta), *_ = np.linalg.lstsq(a, q[:, 2], rcond=None)
-        res = q[:, 2] - alpha - beta * q[:, 0]
-        sigma = float(1.4826 * np.median(np.abs(res - np.median(res))))
+        x, z = q[:, 0], q[:, 2]
+        sx, sz = float(x.sum()), float(z.sum())
+        sxx, sxz = float(x @ x), float(x @ z)
+        det = n * sxx - sx * sx
+        if det <= 1e-9:
+            return pose, n, math.inf
+        beta = (n * sxz - sx * sz) / det
+        alpha = (sz - beta * sx) / n
+        res = z - alpha - beta * x
+        sigma = 1.4826 * _median(np.abs(res - _median(res)))
         band = max(MIN_BAND_MM, 3.0 * sigma)
         yaw = math.radians(current.yaw_deg)
         c, s = math.cos(yaw), math.sin(yaw)
@@ -114,6 +123,24 @@ def fit_face_plane(pallet: PalletType, pose: PalletPose, cloud: np.ndarray,
         t = current.translation() + np.array([s * alpha, 0.0, c * alpha])
         current = PalletPose(float(t[0]), float(t[1]), float(t[2]), current.yaw_deg - math.degrees(math.atan(beta)))
     return current, n, sigma
+
+
+#: after the first iteration only points within its band plus this (mm) are kept
+PREFILTER_MM = 25.0
+
+
+def _normal(pose: PalletPose) -> np.ndarray:
+    yaw = math.radians(pose.yaw_deg)
+    return np.array([math.sin(yaw), 0.0, math.cos(yaw)])
+
+
+def _median(v: np.ndarray) -> float:
+    """``np.median`` by partial sorting."""
+    k = v.size // 2
+    if v.size % 2:
+        return float(np.partition(v, k)[k])
+    part = np.partition(v, (k - 1, k))
+    return float(part[k - 1] + part[k]) / 2.0
 
 
 #: the dense face cloud is capped near this many points (stride grows for near pallets)

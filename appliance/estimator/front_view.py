@@ -33,7 +33,7 @@ import numpy as np
 from appliance.estimator.face_plane import face_rects
 from appliance.estimator.level import LevelView
 from appliance.estimator.pockets import Pocket, PocketPair
-from appliance.estimator.rectangles import Rect, order_corners
+from appliance.estimator.rectangles import Rect, bounding_sizes, order_corners
 from appliance.pallet_types import PalletType
 from appliance.settings import EstimatorSettings
 
@@ -245,12 +245,13 @@ def face_boxes(borders: tuple, view: LevelView, z0: float, pallet: PalletType,
     min_h = pallet.height_mm * 0.6 * f / far
     found, parents = borders
     out = []
-    for contour, parent in zip(found, parents, strict=True):
-        if parent != -1 or len(contour) < 4:
-            continue
+    if not found:
+        return out
+    lens, ws, hs = bounding_sizes(found)
+    for k in np.flatnonzero((parents == -1) & (lens >= 4) & (ws >= min_w) & (hs >= min_h)):
+        contour = found[k]
         x, y, w, h = cv2.boundingRect(contour)
-        if w >= min_w and h >= min_h:
-            out.append((cv2.contourArea(contour), (x, y, w, h)))
+        out.append((cv2.contourArea(contour), (x, y, w, h)))
     out.sort(key=lambda t: -t[0])
     return [b for _, b in out[:MAX_COMPONENTS]]
 

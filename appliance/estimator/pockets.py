@@ -18,6 +18,7 @@ row of pallets at one depth is seen whole.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -115,9 +116,10 @@ def side_point(rect: Rect, mask: np.ndarray, view: LevelView, side: int) -> np.n
     vals = view.depth_work[y0:y1, x0:x1][sel]
     if vals.size < 2:
         return None
-    d = float(np.percentile(vals, FACE_PERCENTILE))
-    yy, xx = np.nonzero(sel)
-    uv = np.array([[xx.mean() + x0, yy.mean() + y0]])
+    d = percentile(vals, FACE_PERCENTILE)
+    n = vals.size
+    uv = np.array([[float(sel.sum(axis=0) @ np.arange(x1 - x0)) / n + x0,
+                    float(sel.sum(axis=1) @ np.arange(y1 - y0)) / n + y0]])
     return level_points(view, view.to_full(uv), np.array([d]))[0]
 
 
@@ -153,6 +155,16 @@ def measure(rect: Rect, mask: np.ndarray, view: LevelView) -> Pocket | None:
                   float((c[0, 1] + c[1, 1]) / 2.0), c.mean(axis=0), yaw)
 
 
+def percentile(vals: np.ndarray, q: float) -> float:
+    """``np.percentile(vals, q)`` (linear interpolation) by partial sorting: several times faster on small arrays."""
+    pos = (vals.size - 1) * q / 100.0
+    lo = math.floor(pos)
+    hi = min(lo + 1, vals.size - 1)
+    part = np.partition(vals, (lo, hi)) if hi != lo else np.partition(vals, lo)
+    return float(part[lo] + (part[hi] - part[lo]) * (pos - lo))
+
+
+@functools.lru_cache(maxsize=8)
 def wall_depth_mm(pallet: PalletType) -> float:
     """How deep the pockets' side walls reach behind the face: the front blocks' (or runners') depth."""
     depths = [b.hi[2] - b.lo[2] for b in pallet.boxes if abs(b.lo[2]) < 1e-6 and b.part == "block"]

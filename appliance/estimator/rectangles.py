@@ -61,6 +61,16 @@ def contours(mask: np.ndarray) -> Contours:
     return tuple(found), hierarchy[0][:, 3]
 
 
+def bounding_sizes(found: tuple[np.ndarray, ...]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(points, width, height) of each border's bounding box, as ``cv2.boundingRect`` gives them, vectorised."""
+    lens = np.fromiter((len(c) for c in found), dtype=np.int64, count=len(found))
+    pts = np.concatenate(found).reshape(-1, 2)
+    starts = np.concatenate([[0], np.cumsum(lens)[:-1]])
+    w = np.maximum.reduceat(pts[:, 0], starts) - np.minimum.reduceat(pts[:, 0], starts) + 1
+    h = np.maximum.reduceat(pts[:, 1], starts) - np.minimum.reduceat(pts[:, 1], starts) + 1
+    return lens, w, h
+
+
 def find_rectangles(mask: np.ndarray, min_w: float, min_h: float, max_w: float, max_h: float,
                     holes_only: bool = False, solid_fill: float = MIN_FILL,
                     borders: Contours | None = None) -> list[Rect]:
@@ -74,15 +84,16 @@ def find_rectangles(mask: np.ndarray, min_w: float, min_h: float, max_w: float, 
     """
     found, parents = borders if borders is not None else contours(mask)
     out: list[Rect] = []
-    for contour, parent in zip(found, parents, strict=True):
-        if len(contour) < 4:        # a simple chain of < 4 points is a speck or a line, never a rectangle
-            continue
-        hole = parent != -1
-        if holes_only and not hole:
-            continue
-        _, _, w, h = cv2.boundingRect(contour)
-        if w < min_w or h < min_h or w > max_w * 1.5 or h > max_h * 1.5:
-            continue
+    if not found:
+        return out
+    # Bounding boxes of all borders at once; a simple chain of < 4 points is a speck or a line, never a rectangle.
+    lens, w, h = bounding_sizes(found)
+    cand = (lens >= 4) & (w >= min_w) & (h >= min_h) & (w <= max_w * 1.5) & (h <= max_h * 1.5)
+    if holes_only:
+        cand &= parents != -1
+    for k in np.flatnonzero(cand):
+        contour = found[k]
+        hole = parents[k] != -1
         (cx, cy), (rw, rh), angle = cv2.minAreaRect(contour)
         if rw * rh <= 0 or cv2.contourArea(contour) < (MIN_FILL if hole else solid_fill) * rw * rh:
             continue

@@ -5,8 +5,11 @@ cloud (target) from the rough pose. Facts of kiss-icp 1.3.0 that shape this:
 
 - the neighbour search looks only in the 27 voxels around a point, so a
   correspondence is found only about one voxel away: the voxel size is the
-  capture range. A coarse-to-fine schedule (40 → 20 → 10 mm by default) pulls
-  in rough poses ~40 mm off and still ends with tight correspondences;
+  capture range. A coarse-to-fine schedule (40 → 20 → 10 mm configured) pulls
+  in rough poses ~40 mm off; of it only the 40 mm stage runs now (see
+  ``STAGE_RANGE_MM``): the face-plane fit and the face alignment after ICP do
+  the fine work, and ICP sliding along the face's long horizontal edges was
+  the cause of the ±6 mm height biases of round 3;
 - it returns only the 4×4 matrix (fitness and RMSE are computed by
   :mod:`appliance.estimator.quality`);
 - its thread pool size is fixed process-wide by the first ``Registration``, so
@@ -37,9 +40,10 @@ MAX_POINTS_PER_VOXEL = 3
 #: the template registered by ICP is sampled this coarsely (the quality check uses the finer one)
 TEMPLATE_SPACING_MM = 30.0
 #: the face-plane fit runs before ICP and fixes yaw and distance; the stages coarser than 40 mm are not needed,
-#: and finer ones than 20 mm do not beat the D415's own noise (±20 mm a pixel at 3 m) with a 30 mm template
-#: (the face-plane fit after ICP does the fine work): of the default 40/20/10 schedule, 40 and 20 run
-STAGE_RANGE_MM = (20.0, 40.0)
+#: and the finer ones no longer pay: the face-plane fit after ICP sets yaw and distance and the face alignment
+#: height and lateral position, to better than ICP's 20 mm stage did (evaluated on tuning seeds 150/151: same
+#: position and yaw errors, 1.5 ms less a frame): of the default 40/20/10 schedule, the 40 mm stage runs
+STAGE_RANGE_MM = (40.0, 40.0)
 
 
 def schedule(configured: list[float]) -> list[float]:

@@ -1,0 +1,234 @@
+"""Step 9c: face alignment — the reference point's height and lateral position from the face's edges.
+
+After the face-plane fit, yaw and face distance are known well, but ICP leaves
+the position *along* the face (lateral x, and above all the height y) a few
+millimetres off: with a 30 mm template and 20 mm voxels, point-to-point ICP
+slides freely along the face's long horizontal edges, and its last voxel stage
+stops once an update is below its convergence threshold. Noise-free renders
+showed height errors of ±6 mm that persist over whole approaches — the
+systematic bias seen in the evaluations.
+
+Here each pixel around the face's image is cast onto the fitted face plane and
+labelled by what it saw: *face* (its depth lies on the plane), *not face*
+(behind or in front of it: pocket interior, the deck gaps, the floor below the
+blocks, background) or unknown (no depth). For a shift (dx, dy) of the pose
+along the plane, the pallet type's face pattern predicts each label; the shift
+minimising the mismatches is, for a noise-free frame, the middle of the
+interval every edge allows — all the face's edges (pocket tops, block sides,
+deck gaps, the block bottoms) at once, each with its own sub-pixel phase.
+
+Outside the face's bounding box a pixel at the face's depth may be goods on the
+deck or a neighbour standing flush, so there only *not face* counts.
+
+A pallet on the floor has its underside exactly at the floor (level-frame
+y = mount height): when the aligned underside is within ``FLOOR_SNAP_MM`` of
+it, the height is taken from the floor (:func:`floor_prior`).
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+
+import cv2
+import numpy as np
+
+from appliance.estimator.face_plane import face_rects
+from appliance.estimator.level import LevelView
+from appliance.geometry import PalletPose, project_points
+from appliance.pallet_types import PalletType
+
+#: the face-pattern grid (mm); shifts are searched in steps of one cell
+CELL_MM = 0.5
+#: shifts searched either side of the current pose (mm)
+SEARCH_MM = 12.0
+#: a pixel is on the face when its depth lies within this many σ of the plane (σ: the face fit's residual) ...
+BAND_SIGMAS = 3.0
+#: ... and never closer than this (mm)
+MIN_BAND_MM = 10.0
+#: at most about this many pixels are cast: the column stride grows for near pallets (every row is kept, the
+#: height's precision comes from the rows)
+MAX_PIXELS = 8000
+#: an aligned underside this close to the floor puts the pallet on the floor (mm)
+FLOOR_SNAP_MM = 30.0
+#: observed points this close above the floor count as floor (mm)
+FLOOR_GAP_MM = 5.0
+#: fewer informative pixels than this leave the pose as it was
+MIN_PIXELS = 30
+#: how far (mm, in the face plane) a ray's look behind the face is followed at most
+LOOK_MM = 25.0
+#: the grid's margin around the face's box
+PAD_MM = SEARCH_MM + LOOK_MM + 4.0
+#: the searches (axis: 1 = height, 0 = along the face; range mm; step in cells): coarse, then fine
+FINE_MM = 2.5
+PASSES = ((1, SEARCH_MM, 2), (0, SEARCH_MM, 2), (1, SEARCH_MM, 2), (0, FINE_MM, 1), (1, FINE_MM, 1))
+
+
+@functools.lru_cache(maxsize=8)
+def face_pattern(pallet: PalletType) -> tuple[np.ndarray, np.ndarray, np.ndarray, float, float,
+                                              tuple[float, float, float, float]]:
+    """(code, vary_y, vary_x, x0, y0, box): the face on a CELL_MM grid with a margin of ``PAD_MM`` —
+    code bit 0 = on the face's front rectangles, bit 1 = inside the face's bounding box —, the cells whose
+    label changes within ±(SEARCH_MM + LOOK_MM) along y and along x, and the bounding box (x0, x1, y0, y1)."""
+    rects = face_rects(pallet)
+    box = (float(rects[:, 0].min()), float(rects[:, 1].max()), float(rects[:, 2].min()), float(rects[:, 3].max()))
+    x0, y0 = box[0] - PAD_MM, box[2] - PAD_MM
+    nx = math.ceil((box[1] + PAD_MM - x0) / CELL_MM)
+    ny = math.ceil((box[3] + PAD_MM - y0) / CELL_MM)
+    inside = np.zeros((ny, nx), np.uint8)
+    for a, b, c, d in rects:
+        i0, i1 = round((c - y0) / CELL_MM), round((d - y0) / CELL_MM)
+        j0, j1 = round((a - x0) / CELL_MM), round((b - x0) / CELL_MM)
+        inside[i0:i1, j0:j1] = 1
+    code = inside.copy()
+    code[round((box[2] - y0) / CELL_MM):round((box[3] - y0) / CELL_MM),
+         round((box[0] - x0) / CELL_MM):round((box[1] - x0) / CELL_MM)] |= 2
+    k = 2 * round((SEARCH_MM + LOOK_MM) / CELL_MM) + 3
+    ky, kx = np.ones((k, 1), np.uint8), np.ones((1, k), np.uint8)
+    vary_y = cv2.dilate(inside, ky) != cv2.erode(inside, ky)
+    vary_x = cv2.dilate(inside, kx) != cv2.erode(inside, kx)
+    return code, vary_y, vary_x, x0, y0, box
+
+
+def _cast(view: LevelView, pose: PalletPose, pallet: PalletType, sigma_mm: float) -> tuple[np.ndarray, ...] | None:
+    """Pixels with depth around the face, cast onto its plane: (qx, qy, on, ax, ay) — the pallet-frame
+    crossing point, whether the depth lies on the plane, and where the ray is (x, y) once ``band`` behind it."""
+    bx0, bx1, by0, by1 = face_pattern(pallet)[5]
+    pad = SEARCH_MM + 4.0
+    corners = np.array([[x, y, 0.0] for x in (bx0 - pad, bx1 + pad) for y in (by0 - pad, by1 + pad)])
+    cam = (corners @ pose.rotation().T + pose.translation()) @ view.level_from_camera
+    if np.any(cam[:, 2] <= 1.0):
+        return None
+    intr = view.intrinsics
+    uv = project_points(intr, cam)
+    u0, u1 = max(int(uv[:, 0].min()), 0), min(math.ceil(uv[:, 0].max()) + 1, intr.width)
+    v0, v1 = max(int(uv[:, 1].min()), 0), min(math.ceil(uv[:, 1].max()) + 1, intr.height)
+    if u1 <= u0 or v1 <= v0:
+        return None
+    stride = max(1, math.ceil((u1 - u0) * (v1 - v0) / MAX_PIXELS))
+    sub = view.depth[v0:v1, u0:u1]
+    vv, uu = np.nonzero(sub > 0)
+    if stride > 1:
+        # Every row, every stride-th column, staggered from row to row: vertical edges are still seen at every
+        # sub-pixel phase.
+        keep = (uu + vv) % stride == 0
+        vv, uu = vv[keep], uu[keep]
+    if vv.size == 0:
+        return None
+    d = sub[vv, uu].astype(np.float64)
+    rx = (uu + u0 - intr.cx) / intr.fx
+    ry = (vv + v0 - intr.cy) / intr.fy
+    r = view.level_from_camera
+    lx = r[0, 0] * rx + r[0, 1] * ry + r[0, 2]         # level-frame ray per pixel (camera z = 1)
+    ly = r[1, 0] * rx + r[1, 1] * ry + r[1, 2]
+    lz = r[2, 0] * rx + r[2, 1] * ry + r[2, 2]
+    yaw = math.radians(pose.yaw_deg)
+    c, s = math.cos(yaw), math.sin(yaw)
+    t = pose.translation()
+    nr = np.maximum(s * lx + c * lz, 1e-6)              # the ray's pallet-frame z component (into the face)
+    dx_ray = c * lx - s * lz                             # ... and its x component (y is ly)
+    lam = (s * t[0] + c * t[2]) / nr                     # camera depth where the ray crosses the face plane
+    px, py, pz = lam * lx - t[0], lam * ly - t[1], lam * lz - t[2]
+    qx, qy = c * px - s * pz, py
+    band = max(MIN_BAND_MM, BAND_SIGMAS * sigma_mm) if math.isfinite(sigma_mm) else 4.0 * MIN_BAND_MM
+    on = np.abs((d - lam) * nr) < band
+    look = np.clip(band / nr, 0.0, LOOK_MM / max(np.abs(ly).max(), np.abs(dx_ray).max(), 1e-6))
+    ax, ay = dx_ray * look, ly * look
+    if view.floor_y_mm is not None:
+        # The floor is blanked by height in the observation; a ray crossing the face that low could have seen
+        # either, so such pixels say nothing (excluding them by where they cross, not by what they saw, keeps
+        # the bottom edge unbiased).
+        on &= d * ly < view.floor_y_mm - FLOOR_GAP_MM
+        keep = lam * ly < view.floor_y_mm - 2.0 * FLOOR_GAP_MM
+        qx, qy, on, ax, ay = qx[keep], qy[keep], on[keep], ax[keep], ay[keep]
+    return qx, qy, on, ax, ay
+
+
+def _best_shift(costs: np.ndarray) -> float:
+    """The middle of the run of minimal cost (in cells from the first shift; the first run when several)."""
+    k = np.flatnonzero(costs == costs.min())
+    run_end = k[0]
+    while run_end + 1 in k:
+        run_end += 1
+    return (k[0] + run_end) / 2.0
+
+
+def align(view: LevelView, pose: PalletPose, pallet: PalletType, sigma_mm: float) -> tuple[PalletPose, int]:
+    """The pose moved along its face plane to where the face pattern matches the labelled pixels best;
+    (pose, pixels used in the last search). Yaw and distance are kept.
+
+    A pixel's predicted label at a shift is *on* when its crossing point lies on
+    the face or when its ray meets a front box within the band behind the face
+    (the top of a board seen through a deck gap, a block's side in a pocket at
+    yaw, the deck's underside from below): the pattern is looked up at the
+    crossing point, half-way along the band and at its end. The searches
+    alternate between height and lateral position, coarse (whole range, 1 mm)
+    then fine (±FINE_MM, CELL_MM).
+    """
+    cast = _cast(view, pose, pallet, sigma_mm)
+    if cast is None:
+        return pose, 0
+    qx, qy, on, ax, ay = cast
+    code, vary_y, vary_x, gx0, gy0, _ = face_pattern(pallet)
+    ny, nx = code.shape
+    i = np.floor((qy - gy0) / CELL_MM).astype(np.int64)
+    j = np.floor((qx - gx0) / CELL_MM).astype(np.int64)
+    lim = round((SEARCH_MM + LOOK_MM) / CELL_MM) + 2
+    ok = (i >= lim) & (i < ny - lim) & (j >= lim) & (j < nx - lim)
+    i, j, on = i[ok], j[ok], on[ok]
+    # The look offsets in cells, from the continuous positions (half-way and at the band's end).
+    qyo, qxo, ayo, axo = qy[ok], qx[ok], ay[ok], ax[ok]
+    hi = np.floor((qyo + ayo / 2.0 - gy0) / CELL_MM).astype(np.int64) - i
+    hj = np.floor((qxo + axo / 2.0 - gx0) / CELL_MM).astype(np.int64) - j
+    ai = np.floor((qyo + ayo - gy0) / CELL_MM).astype(np.int64) - i
+    aj = np.floor((qxo + axo - gx0) / CELL_MM).astype(np.int64) - j
+    ci = cj = 0                                          # the shift found so far, in cells
+    used = 0
+    for axis, search_mm, step in PASSES:
+        n = round(search_mm / CELL_MM)
+        vary = vary_y if axis == 1 else vary_x
+        sel = np.flatnonzero(vary[i, j])
+        if len(sel) < MIN_PIXELS:
+            break
+        used = len(sel)
+        o = on[sel][:, None]
+        # The pattern moved by (ci + k) cells: pixel i reads it at i − ci − k, k = −n … n, i.e. the window of
+        # 2n + 1 cells starting at i − ci − n, read backwards.
+        win = np.lib.stride_tricks.sliding_window_view(code.T if axis == 1 else code, 2 * n + 1, axis=1)
+        isel, jsel = i[sel] - ci, j[sel] - cj
+
+        def read(di, dj, win=win, isel=isel, jsel=jsel, n=n, axis=axis):
+            if axis == 1:                                # win[j, i0, k]
+                return win[(jsel + dj).clip(0, nx - 1), (isel + di - n).clip(0, ny - 2 * n - 1)]
+            return win[(isel + di).clip(0, ny - 1), (jsel + dj - n).clip(0, nx - 2 * n - 1)]
+        at = read(0, 0)
+        pred = (at & 1).astype(bool)
+        pred |= (read(hi[sel], hj[sel]) & 1).astype(bool)
+        pred |= (read(ai[sel], aj[sel]) & 1).astype(bool)
+        # A face-depth pixel outside the face's box may be goods on the deck or a neighbour: it counts only inside.
+        miss = np.where(o, ~pred & (at >= 2), pred)
+        costs = miss.sum(axis=0)[::-1]                   # index m ↔ shift k = m − n
+        costs = costs[::step] if step > 1 else costs
+        best = round(_best_shift(costs) * step) - n
+        if axis == 1:
+            ci += best
+        else:
+            cj += best
+    return _shifted(pose, cj * CELL_MM, ci * CELL_MM), used
+
+
+def _shifted(pose: PalletPose, dx: float, dy: float) -> PalletPose:
+    """The pose moved by dx along the face and dy down."""
+    c, s = math.cos(math.radians(pose.yaw_deg)), math.sin(math.radians(pose.yaw_deg))
+    return PalletPose(pose.x_mm + c * dx, pose.y_mm + dy, pose.z_mm - s * dx, pose.yaw_deg)
+
+
+def floor_prior(view: LevelView, pose: PalletPose, pallet: PalletType, snap_mm: float = FLOOR_SNAP_MM) -> PalletPose:
+    """A pallet whose underside is within ``snap_mm`` of the floor stands on it: its height from the
+    floor (known mount height), which is exact where the image edges are only good to a fraction of a pixel."""
+    if view.floor_y_mm is None or snap_mm <= 0:
+        return pose
+    on_floor_y = view.floor_y_mm - pallet.reference_height_mm
+    if abs(pose.y_mm - on_floor_y) > snap_mm:
+        return pose
+    return PalletPose(pose.x_mm, on_floor_y, pose.z_mm, pose.yaw_deg)
