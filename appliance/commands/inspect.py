@@ -20,7 +20,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from appliance.commands.replay import add_common, build_estimator, measurements
+from appliance.commands.replay import add_common, build_pipeline, open_source
 from appliance.estimator import Estimator, Measurement, quality, slicing
 from appliance.estimator.level import level_frame, sanitize_depth
 from appliance.geometry import project_points
@@ -130,28 +130,35 @@ def text_lines(frame: Any, m: Measurement) -> list[str]:
 
 
 def run(args: argparse.Namespace) -> int:
+    from dataclasses import replace
+
     from appliance.config import ConfigError
-    from drivers.base import SourceError
+    from drivers.base import FrameError, SourceError
     try:
-        est = build_estimator(args)
+        pipeline = build_pipeline(args)
     except (ConfigError, KeyError, ValueError) as exc:
         print(f"palletd inspect: {exc}", file=sys.stderr)
         return 2
+    est = pipeline.estimator
     try:
-        for item, m in measurements(est, args.recording, args.frame + 1):
-            if getattr(item, "frame_number", None) != args.frame and m is not None:
-                continue
-            if m is None:
-                print(f"palletd inspect: frame {args.frame} could not be read", file=sys.stderr)
-                return 1
-            est.record = []
-            m = est.estimate(item)
-            img = render(item, m, est, est.record)
-            if not cv2.imwrite(args.out, img):
-                print(f"palletd inspect: cannot write {args.out}", file=sys.stderr)
-                return 1
-            print(f"palletd inspect: frame {args.frame}: {m.reason}; wrote {args.out}", file=sys.stderr)
-            return 0
+        with open_source(args.recording) as src:
+            for item in src:
+                if item.frame_number < args.frame:
+                    continue
+                if item.frame_number > args.frame:
+                    break
+                if isinstance(item, FrameError):
+                    print(f"palletd inspect: frame {args.frame} could not be read: {item.message}", file=sys.stderr)
+                    return 1
+                frame = replace(item, mount=pipeline.mount_for(item))
+                est.record = []
+                m = est.estimate(frame)
+                img = render(frame, m, est, est.record)
+                if not cv2.imwrite(args.out, img):
+                    print(f"palletd inspect: cannot write {args.out}", file=sys.stderr)
+                    return 1
+                print(f"palletd inspect: frame {args.frame}: {m.reason}; wrote {args.out}", file=sys.stderr)
+                return 0
     except SourceError as exc:
         print(f"palletd inspect: {exc}", file=sys.stderr)
         return 1

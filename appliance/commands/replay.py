@@ -2,8 +2,8 @@
 
 stdout carries nothing but the JSON lines (so it can be piped into ``jq`` or
 ``palletd evaluate --replay``); logs and the summary go to stderr.
-A recording is a folder (camera.json + depth/) or a RealSense ``.bag``/``.db3``
-(through :mod:`drivers.factory` when it is installed).
+A recording is a folder (camera.json + depth/) or a RealSense ``.bag``/``.db3``;
+every frame goes through :class:`appliance.pipeline.Pipeline`, as in ``palletd run``.
 """
 
 from __future__ import annotations
@@ -13,11 +13,8 @@ import json
 import logging
 import sys
 from collections.abc import Iterator
-from pathlib import Path
 from typing import Any, TextIO
 
-from appliance.estimator import Estimator, Measurement
-from appliance.geometry import Mount
 from appliance.pallet_types import PalletType
 from appliance.settings import Settings
 
@@ -57,61 +54,10 @@ def pallet_type(settings: Settings, name: str | None) -> PalletType:
     return resolve_pallet_type(pallet)
 
 
-def build_estimator(args: argparse.Namespace) -> Estimator:
-    """An estimator configured from the command line."""
-    settings, configured = load_settings(args)
-    m = settings.mount
-    mount = Mount(m.height_mm, m.pitch_deg, m.roll_deg) if configured and not m.from_recording else None
-    fallback = Mount(m.height_mm, m.pitch_deg, m.roll_deg) if configured else None
-    est = Estimator(settings.estimator, pallet_type(settings, args.pallet_type), settings.target,
-                    mount=mount or fallback)
-    est.frame_mount_first = mount is None
-    return est
-
-
 def open_source(path: str) -> Any:
-    """A DepthSource for a recording path: a folder directly, bag/db3 through drivers.factory."""
-    from drivers.base import SourceError
-    from drivers.folder import FolderSource
-    p = Path(path)
-    if p.is_dir():
-        return FolderSource(p)
-    try:
-        from drivers.factory import source_from_spec  # type: ignore[import-not-found]
-    except ImportError:
-        raise SourceError(f"{path}: not a recording folder, and .bag/.db3 playback (drivers.factory) is "
-                          "not installed") from None
-    return source_from_spec(str(p))
-
-
-def frame_mount(frame: Any) -> Mount | None:
-    """The mount a frame was taken with: its ground truth's (simulated recordings vary it per frame), else its own."""
-    gt = getattr(frame, "ground_truth", None)
-    if isinstance(gt, dict) and isinstance(gt.get("mount"), dict):
-        try:
-            return Mount(**{k: float(gt["mount"][k]) for k in ("height_mm", "pitch_deg", "roll_deg")})
-        except (KeyError, TypeError, ValueError):
-            pass
-    return getattr(frame, "mount", None)
-
-
-def measurements(est: Estimator, path: str, limit: int | None = None) -> Iterator[tuple[Any, Measurement | None]]:
-    """(frame or FrameError, measurement or None) for each frame of a recording."""
-    from dataclasses import replace
-
-    from drivers.base import FrameError
-    with open_source(path) as src:
-        for n, item in enumerate(src):
-            if limit is not None and n >= limit:
-                break
-            if isinstance(item, FrameError):
-                log.warning("frame %d: %s", item.frame_number, item.message)
-                yield item, None
-                continue
-            mount = frame_mount(item) if getattr(est, "frame_mount_first", True) else None
-            frame = replace(item, mount=mount) if mount is not None else item
-            yield frame, est.estimate(frame)
-
+    """A DepthSource for a recording: a folder, a .bag/.db3 file (or any spec drivers.factory accepts)."""
+    from drivers.factory import source_from_spec
+    return source_from_spec(path)
 
 def error_line(item: Any) -> dict[str, Any]:
     """The JSON line of a frame the source could not deliver: nothing found, nothing tracked, flags invalid."""
