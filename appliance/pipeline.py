@@ -58,7 +58,9 @@ class Pipeline:
         m = settings.mount
         self.configured_mount = Mount(m.height_mm, m.pitch_deg, m.roll_deg)
         self.mount_from_frames = m.from_recording if mount_from_frames is None else mount_from_frames
-        self.estimator = Estimator(settings.estimator, pallet, settings.target, mount=self.configured_mount)
+        self.estimate_floor = m.estimate_floor
+        self.estimator = Estimator(settings.estimator, pallet, settings.target,
+                                   mount=None if self.estimate_floor else self.configured_mount)
         self.estimator.frame_mount_first = self.mount_from_frames
         self.tracker = Tracker(settings.tracking, settings.target)
         self.alpha_check = OutlierCheck(ALPHA_OUTLIER_DEG)
@@ -83,10 +85,11 @@ class Pipeline:
         self.age = ResultAge()
 
     # the chain ------------------------------------------------------------------
-    def mount_for(self, frame: Any) -> Mount:
+    def mount_for(self, frame: Any) -> Mount | None:
+        """The frame's own mount, the configured one, or None: let the estimator find the floor."""
         if self.mount_from_frames and getattr(frame, "mount", None) is not None:
             return frame.mount
-        return self.configured_mount
+        return None if self.estimate_floor else self.configured_mount
 
     def vehicle_frame(self, mount: Mount) -> VehicleFrame:
         m = self.settings.mount
@@ -98,6 +101,7 @@ class Pipeline:
         mount = self.mount_for(frame)
         meas = self.estimator.estimate(replace(frame, mount=mount) if hasattr(frame, "__dataclass_fields__")
                                        else frame)
+        mount = meas.mount or mount or self.configured_mount      # the estimator's floor estimate, if it made one
         vf = self.vehicle_frame(mount)
         accepted = [c for c in meas.candidates if c.accepted]
         obs = [Observation(vf.pose_from_level(c.pose), c.quality.q) for c in accepted]

@@ -57,6 +57,8 @@ class MountSettings:
     y_mm: float = setting(0.0, -2000.0, 2000.0, doc="camera left of the fork centre")
     yaw_deg: float = setting(0.0, -45.0, 45.0, doc="camera yaw in the vehicle frame, positive = left")
     from_recording: bool = setting(True, doc="use a recording's own mount when it has one")
+    estimate_floor: bool = setting(False, doc="frames without a mount: estimate height, pitch and roll from the "
+                                              "floor in view (RANSAC) instead of using the values above")
 
 
 @dataclass

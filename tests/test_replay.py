@@ -72,3 +72,25 @@ def test_evaluate_scores_the_tracked_output(still: Path, tmp_path: Path) -> None
     m = json.loads(subprocess.run([*PALLETD, "evaluate", str(empty), "--json"], capture_output=True, text=True,
                                   timeout=120, check=True).stdout)
     assert m["frames_empty"] == 15 and m["tracked_on_empty"] == 0 and m["accepts_on_empty"] == 0
+
+
+def test_a_recording_without_a_mount_is_levelled_from_its_floor(real_tof_recording: Path, tmp_path: Path) -> None:
+    """The real ToF frames carry no mount: with estimate_floor the estimator finds the floor itself."""
+    cfg = tmp_path / "tof.toml"
+    cfg.write_text("""
+[mount]
+estimate_floor = true
+
+[pallet]
+type = "plastic"
+
+[pallet.custom.plastic]
+face_width_mm = 1000
+height_mm = 150
+length_mm = 1200
+block_x_mm = [[0, 100], [440, 560], [900, 1000]]
+pocket_height_mm = 125
+""")
+    lines, _ = _replay(real_tof_recording, "--config", str(cfg))
+    assert len(lines) == 59
+    assert sum(o["found"] for o in lines) >= 40
