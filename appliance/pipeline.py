@@ -22,10 +22,6 @@ from appliance.snapshot import Snapshot
 from appliance.tracking import Observation, Odometry, Tracker
 from appliance.vehicle import VehicleFrame, misalignment
 
-#: α/β outlier limits (deg): beyond this from the recent median a value reads invalid (seed 003 ch. 7)
-ALPHA_OUTLIER_DEG = 2.0
-BETA_OUTLIER_DEG = 3.0
-
 
 @dataclass(frozen=True)
 class FrameResult:
@@ -63,8 +59,8 @@ class Pipeline:
                                    mount=None if self.estimate_floor else self.configured_mount)
         self.estimator.frame_mount_first = self.mount_from_frames
         self.tracker = Tracker(settings.tracking, settings.target)
-        self.alpha_check = OutlierCheck(ALPHA_OUTLIER_DEG)
-        self.beta_check = OutlierCheck(BETA_OUTLIER_DEG)
+        self.alpha_check = OutlierCheck(settings.tracking.alpha_outlier_deg)   # seed 003 ch. 7
+        self.beta_check = OutlierCheck(settings.tracking.beta_outlier_deg)
         self.age = ResultAge()
         self.sequence = 0
         self.odometry: Odometry | None = None
@@ -108,7 +104,9 @@ class Pipeline:
         state = self.tracker.step(meas.timestamp_ms, obs, self.odometry)
         age = self.age.step(meas.accepted)
         self.sequence += 1
-        target = state.target if state.target is not None and state.target.precise else None
+        trk = self.settings.tracking
+        target = state.target if state.target is not None and state.target.precise(
+            trk.valid_position_sigma_mm, trk.valid_yaw_sigma_deg) else None
         snap_kw: dict[str, Any] = {}
         tracked_camera = vehicle = None
         if target is not None:

@@ -107,6 +107,11 @@ class TrackingSettings:
     confirm_after: int = setting(3, 1, 100, doc="consistent accepted measurements to confirm a track")
     drop_after_ms: float = setting(500.0, 10.0, 60000.0)
     gate_sigma: float = setting(4.0, 1.0, 20.0, doc="Mahalanobis gate")
+    valid_position_sigma_mm: float = setting(5.0, 0.1, 100.0, doc="tracked_valid needs the filter's 1σ "
+                                             "position within this (2σ = seed 001's 1 cm at 2 m)")
+    valid_yaw_sigma_deg: float = setting(0.5, 0.01, 10.0, doc="tracked_valid needs the filter's 1σ yaw within this")
+    alpha_outlier_deg: float = setting(2.0, 0.1, 45.0, doc="alpha_valid: within this of the recent median")
+    beta_outlier_deg: float = setting(3.0, 0.1, 45.0, doc="beta_valid: within this of the recent median")
 
 
 @dataclass

@@ -34,12 +34,6 @@ _NOISE_YAW_DEG = (0.05, 0.09)
 # pallet's height changes only by the vehicle's pitching on an uneven floor.
 _ACCEL_MM_S2 = np.array([300.0, 300.0, 10.0])
 _YAW_ACCEL_DEG_S2 = 5.0
-# A confirmed track is reported valid only once the filter is this sure (1σ):
-# twice these is the PLC's need at 2 m (seed 001: 1 cm / 1°). A young track
-# seen from 3 m rests on a few measurements of ~0.8° yaw noise; a PLC should
-# rather wait some frames than steer on that.
-PRECISE_POSITION_SIGMA_MM = 5.0
-PRECISE_YAW_SIGMA_DEG = 0.5
 
 
 @dataclass(frozen=True)
@@ -132,12 +126,14 @@ class Track:
         """1σ of x, y, z (mm) and yaw (deg) from the filter's covariance."""
         return np.sqrt(np.diag(self.kf.P)[:4])
 
-    @property
-    def precise(self) -> bool:
-        """Confirmed and known well enough to steer by (see PRECISE_*)."""
+    def precise(self, position_sigma_mm: float, yaw_sigma_deg: float) -> bool:
+        """Confirmed and known well enough to steer by.
+
+        A young track seen from 3 m rests on a few measurements of ~0.8° yaw
+        noise; a PLC should rather wait some frames than steer on that.
+        """
         sig = self.sigma()
-        return self.confirmed and bool(np.all(sig[:3] <= PRECISE_POSITION_SIGMA_MM)) and \
-            sig[3] <= PRECISE_YAW_SIGMA_DEG
+        return self.confirmed and bool(np.all(sig[:3] <= position_sigma_mm)) and sig[3] <= yaw_sigma_deg
 
 
 @dataclass

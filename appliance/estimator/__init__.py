@@ -165,7 +165,7 @@ class Estimator:
         if view.contact is not None:
             with self._stage("Rectangle detection"):
                 drop = round(FLOOR_MARGIN_MM * view.intrinsics.fy / view.step / max(z0 + s.slice_depth_mm / 2, 1.0))
-                closed = face.close_floor_contacts(mask, view.contact, math.ceil(lim[2]), drop)
+                closed = face.close_floor_contacts(mask, view.contact, math.ceil(lim[2]), drop, view.contact_px)
                 # Nothing joined (no legs on the floor in this slice): the same mask, the same holes.
                 holes = rectangles.find_rectangles(closed, *lim, holes_only=True) if closed is not mask else []
             if holes:

@@ -32,20 +32,34 @@ from appliance.pallet_types import PalletType
 FACE_TOLERANCE = 0.25
 
 
-def close_floor_contacts(mask: np.ndarray, contact: np.ndarray, max_gap_px: int, drop_px: int) -> np.ndarray:
+def close_floor_contacts(mask: np.ndarray, contact: np.ndarray, max_gap_px: int, drop_px: int,
+                         contact_px: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
     """Mask with the bottoms of neighbouring legs standing on the floor joined by a strip.
 
     The legs' bottom edges are the lowest solid pixels of the slice near the
     floor; each edge segment is joined to the next one to its right when the
     gap is at most ``max_gap_px``, by a strip reaching ``drop_px`` below the
-    edges, where the blanked floor margin cut the legs short.
+    edges, where the blanked floor margin cut the legs short. ``contact_px``
+    (rows, columns of the contact pixels in row order, ``np.nonzero(contact)``)
+    saves the full-image operations.
     """
-    legs = cv2.bitwise_and(mask, contact)
     # Only the rows where legs touch the floor matter: a slice's floor line is a narrow band of the image.
-    _, r0, _, rh = cv2.boundingRect(legs)
-    if rh == 0:
-        return mask
-    band = legs[r0:r0 + rh]
+    if contact_px is None:
+        legs = cv2.bitwise_and(mask, contact)
+        _, r0, _, rh = cv2.boundingRect(legs)
+        if rh == 0:
+            return mask
+        band = legs[r0:r0 + rh]
+    else:
+        rows, cols = contact_px
+        hit = mask[rows, cols] > 0
+        if not hit.any():
+            return mask
+        rows, cols = rows[hit], cols[hit]
+        r0 = int(rows[0])
+        rh = int(rows[-1]) - r0 + 1
+        band = np.zeros((rh, mask.shape[1]), np.uint8)
+        band[rows - r0, cols] = 255
     below = np.zeros_like(band)
     below[:-1] = band[1:]
     edge = cv2.bitwise_and(band, cv2.bitwise_not(below))

@@ -90,6 +90,12 @@ def face_pattern(pallet: PalletType) -> tuple[np.ndarray, np.ndarray, np.ndarray
     return code, vary_y, vary_x, x0, y0, box
 
 
+@functools.lru_cache(maxsize=8)
+def _transposed(pallet: PalletType) -> np.ndarray:
+    """The face pattern's code, transposed and contiguous (the height search reads it along columns)."""
+    return np.ascontiguousarray(face_pattern(pallet)[0].T)
+
+
 def _cast(view: LevelView, pose: PalletPose, pallet: PalletType, sigma_mm: float) -> tuple[np.ndarray, ...] | None:
     """Pixels with depth around the face, cast onto its plane: (qx, qy, on, ax, ay) — the pallet-frame
     crossing point, whether the depth lies on the plane, and where the ray is (x, y) once ``band`` behind it."""
@@ -170,6 +176,7 @@ def align(view: LevelView, pose: PalletPose, pallet: PalletType, sigma_mm: float
         return pose, 0
     qx, qy, on, ax, ay = cast
     code, vary_y, vary_x, gx0, gy0, _ = face_pattern(pallet)
+    code_t = _transposed(pallet)
     ny, nx = code.shape
     i = np.floor((qy - gy0) / CELL_MM).astype(np.int64)
     j = np.floor((qx - gx0) / CELL_MM).astype(np.int64)
@@ -191,24 +198,34 @@ def align(view: LevelView, pose: PalletPose, pallet: PalletType, sigma_mm: float
         if len(sel) < MIN_PIXELS:
             break
         used = len(sel)
-        o = on[sel][:, None]
         # The pattern moved by (ci + k) cells: pixel i reads it at i − ci − k, k = −n … n, i.e. the window of
-        # 2n + 1 cells starting at i − ci − n, read backwards.
-        win = np.lib.stride_tricks.sliding_window_view(code.T if axis == 1 else code, 2 * n + 1, axis=1)
-        isel, jsel = i[sel] - ci, j[sel] - cj
-
-        def read(di, dj, win=win, isel=isel, jsel=jsel, n=n, axis=axis):
-            if axis == 1:                                # win[j, i0, k]
-                return win[(jsel + dj).clip(0, nx - 1), (isel + di - n).clip(0, ny - 2 * n - 1)]
-            return win[(isel + di).clip(0, ny - 1), (jsel + dj - n).clip(0, nx - 2 * n - 1)]
-        at = read(0, 0)
-        pred = (at & 1).astype(bool)
-        pred |= (read(hi[sel], hj[sel]) & 1).astype(bool)
-        pred |= (read(ai[sel], aj[sel]) & 1).astype(bool)
-        # A face-depth pixel outside the face's box may be goods on the deck or a neighbour: it counts only inside.
-        miss = np.where(o, ~pred & (at >= 2), pred)
-        costs = miss.sum(axis=0)[::-1]                   # index m ↔ shift k = m − n
-        costs = costs[::step] if step > 1 else costs
+        # 2n + 1 cells starting at i − ci − n, read backwards; of it only every step-th shift is searched
+        # (k ≡ n mod step: window positions w = 2n − (k + n) ≡ 2n mod step).
+        # Along the search axis the pattern is contiguous (its transpose for the height search): rows r, window
+        # starts c.
+        pattern = code_t if axis == 1 else code
+        win = np.lib.stride_tricks.sliding_window_view(pattern, 2 * n + 1, axis=1)
+        win = win[:, :, (2 * n) % step::step]
+        r_max, c_max = pattern.shape[0] - 1, pattern.shape[1] - 2 * n - 1
+        costs = np.zeros(win.shape[2], dtype=np.int64)
+        sel_on = on[sel]
+        for face_depth, group in ((True, sel[sel_on]), (False, sel[~sel_on])):
+            if not len(group):
+                continue
+            if axis == 1:
+                r, c, looks = j[group] - cj, i[group] - ci - n, ((hj, hi), (aj, ai))
+            else:
+                r, c, looks = i[group] - ci, j[group] - cj - n, ((hi, hj), (ai, aj))
+            pred = win[np.minimum(np.maximum(r, 0), r_max), np.minimum(np.maximum(c, 0), c_max)]
+            at = pred.copy()
+            for lr, lc in looks:
+                pred |= win[np.minimum(np.maximum(r + lr[group], 0), r_max),
+                            np.minimum(np.maximum(c + lc[group], 0), c_max)]
+            # bit 0: predicted on the face. A face-depth pixel outside the face's box (code bit 1) may be goods on
+            # the deck or a neighbour: it counts only inside.
+            miss = (~pred & (at >> 1)) & 1 if face_depth else pred & 1
+            costs += miss.sum(axis=0, dtype=np.int64)
+        costs = costs[::-1]                              # index m ↔ shift k = m·step − n
         best = round(_best_shift(costs) * step) - n
         if axis == 1:
             ci += best

@@ -48,6 +48,11 @@ class LevelView:
     level_from_camera: np.ndarray
     floor_y_mm: float | None
 
+    @functools.cached_property
+    def contact_px(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """(rows, columns) of the contact pixels in row order, or None without a contact image."""
+        return None if self.contact is None else np.nonzero(self.contact)
+
     def to_full(self, uv_work: np.ndarray) -> np.ndarray:
         """Working-image pixel coordinates → full-resolution pixel coordinates."""
         return np.asarray(uv_work, dtype=np.float64) * self.step

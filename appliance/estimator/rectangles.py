@@ -61,8 +61,24 @@ def contours(mask: np.ndarray) -> Contours:
     return tuple(found), hierarchy[0][:, 3]
 
 
+#: the bounding sizes of the last few border sets (a slice's borders are searched for holes, solids and faces)
+_SIZES_CACHE: list[tuple[tuple[np.ndarray, ...], tuple[np.ndarray, np.ndarray, np.ndarray]]] = []
+_SIZES_CACHE_LEN = 4
+
+
 def bounding_sizes(found: tuple[np.ndarray, ...]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(points, width, height) of each border's bounding box, as ``cv2.boundingRect`` gives them, vectorised."""
+    """(points, width, height) of each border's bounding box, as ``cv2.boundingRect`` gives them, vectorised
+    (and remembered for the last few border sets: the same borders are searched several times)."""
+    for seen, sizes in _SIZES_CACHE:
+        if seen is found:
+            return sizes
+    sizes = _bounding_sizes(found)
+    _SIZES_CACHE.insert(0, (found, sizes))
+    del _SIZES_CACHE[_SIZES_CACHE_LEN:]
+    return sizes
+
+
+def _bounding_sizes(found: tuple[np.ndarray, ...]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     lens = np.fromiter((len(c) for c in found), dtype=np.int64, count=len(found))
     pts = np.concatenate(found).reshape(-1, 2)
     starts = np.concatenate([[0], np.cumsum(lens)[:-1]])
