@@ -6,8 +6,10 @@ fork pockets, seen by a level camera; what lies behind the holes is far away.
 
 from __future__ import annotations
 
+import itertools
 import math
 
+import cv2
 import numpy as np
 import pytest
 
@@ -335,3 +337,65 @@ def test_floor_estimate_recovers_the_mount_of_a_camera_looking_at_a_floor():
     assert m.pitch_deg == pytest.approx(truth.pitch_deg, abs=0.3)
     assert m.roll_deg == pytest.approx(truth.roll_deg, abs=0.3)
     assert estimate_floor(np.zeros_like(depth, dtype=np.float32), INTR) is None
+
+
+def _reference_floor_closing(mask: np.ndarray, contact: np.ndarray, max_gap_px: int, drop_px: int) -> np.ndarray:
+    """The floor closing as first written (full-image AND, component statistics, a loop over neighbours)."""
+    legs = cv2.bitwise_and(mask, contact)
+    _, r0, _, rh = cv2.boundingRect(legs)
+    if rh == 0:
+        return mask
+    band = legs[r0:r0 + rh]
+    below = np.zeros_like(band)
+    below[:-1] = band[1:]
+    edge = cv2.bitwise_and(band, cv2.bitwise_not(below))
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(edge, connectivity=8)
+    if n <= 2:
+        return mask
+    order = 1 + np.argsort(stats[1:, cv2.CC_STAT_LEFT])
+    out = mask.copy()
+    for a, b in itertools.pairwise(order):
+        ax = int(stats[a, cv2.CC_STAT_LEFT] + stats[a, cv2.CC_STAT_WIDTH] - 1)
+        bx = int(stats[b, cv2.CC_STAT_LEFT])
+        if not 1 < bx - ax <= max_gap_px:
+            continue
+        ya = r0 + int(np.nonzero(labels[:, ax] == a)[0].max())
+        yb = r0 + int(np.nonzero(labels[:, bx] == b)[0].max())
+        quad = np.array([[ax, ya], [bx, yb], [bx, yb + drop_px + 1], [ax, ya + drop_px + 1]], dtype=np.int32)
+        cv2.fillConvexPoly(out, quad, 255)
+    return out
+
+
+def test_floor_closing_from_contact_pixels_matches_the_contact_image():
+    """The fast paths (contact pixel list, labels without statistics) join the same legs as the first version."""
+    rng = np.random.default_rng(7)
+    for _ in range(40):
+        mask = np.zeros((60, 120), np.uint8)
+        mask[10:40, 5:115] = 255
+        for x0 in rng.integers(10, 100, size=3):
+            mask[rng.integers(18, 25):40, x0:x0 + rng.integers(4, 15)] = 0
+        mask[rng.integers(30, 40, size=30), rng.integers(0, 120, size=30)] = 0
+        contact = np.zeros_like(mask)
+        contact[rng.integers(33, 37):42] = 255
+        gap = int(rng.integers(5, 30))
+        expected = _reference_floor_closing(mask, contact, gap, 2)
+        assert np.array_equal(face.close_floor_contacts(mask, contact, gap, 2), expected)
+        assert np.array_equal(face.close_floor_contacts(mask, contact, gap, 2, np.nonzero(contact)), expected)
+
+
+def test_fast_helpers_equal_their_numpy_originals():
+    rng = np.random.default_rng(3)
+    for n in range(1, 30):
+        for dtype in (np.float32, np.float64):
+            v = np.round(rng.normal(2000.0, 300.0, size=n)).astype(dtype)
+            assert pockets.median(v) == float(np.median(v))
+    for _ in range(200):
+        pts = rng.integers(0, 4, size=(4, 2)).astype(np.float32)
+        s, d = pts.sum(axis=1), pts[:, 1] - pts[:, 0]
+        expected = np.array([pts[np.argmin(s)], pts[np.argmin(d)], pts[np.argmax(s)], pts[np.argmax(d)]])
+        assert np.array_equal(rectangles.order_corners(pts), expected)
+    found, _ = rectangles.contours(((rng.random((50, 80)) > 0.6) * 255).astype(np.uint8))
+    lens, w, h = rectangles.bounding_sizes(found)
+    assert rectangles.bounding_sizes(found) is rectangles.bounding_sizes(found)
+    assert [tuple(r[2:]) for r in map(cv2.boundingRect, found)] == list(zip(w.tolist(), h.tolist(), strict=True))
+    assert lens.tolist() == [len(c) for c in found]

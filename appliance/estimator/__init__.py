@@ -28,8 +28,6 @@ import logging
 import math
 import time
 from collections import defaultdict
-from collections.abc import Iterator
-from contextlib import contextmanager
 from typing import Any
 
 import numpy as np
@@ -108,7 +106,9 @@ class Estimator:
         mount = self._mount(frame)
         with self._stage("Level"):
             depth = sanitize_depth(frame.depth, frame.depth_scale_m)
-            if np.count_nonzero(depth) < MIN_VALID_FRACTION * depth.size:
+            # A uint16 frame's zeros are the converted frame's zeros (and half the bytes to count).
+            valid = np.count_nonzero(frame.depth if frame.depth.dtype == np.uint16 else depth)
+            if valid < MIN_VALID_FRACTION * depth.size:
                 return self._result(frame, t0, "no_depth", mount)
             floor_known = self._floor_known(frame)
             if not floor_known:
@@ -230,15 +230,8 @@ class Estimator:
         f = view.intrinsics.fx / view.step
         return MIN_FACE_FRACTION * (self.pallet.face_width_mm * f / 1000.0) * (self.pallet.height_mm * f / 1000.0)
 
-    @contextmanager
-    def _stage(self, name: str) -> Iterator[None]:
-        t = time.perf_counter()
-        try:
-            yield
-        finally:
-            dt = (time.perf_counter() - t) * 1000.0
-            self._frame_timings[name] += dt
-            self.timings[name] += dt
+    def _stage(self, name: str) -> _Stage:
+        return _Stage(self, name)
 
     def _result(self, frame: Any, t0: float, reason: str, mount: Mount | None = None,
                 target: Candidate | None = None, cands: list[Candidate] | None = None,
@@ -250,6 +243,24 @@ class Estimator:
             timestamp_ms=_float_or(getattr(frame, "timestamp_ms", 0.0), 0.0), found=found, accepted=accepted,
             reason=reason, latency_ms=(time.perf_counter() - t0) * 1000.0, mount=mount, target=target,
             candidates=ordered, timings_ms=dict(getattr(self, "_frame_timings", {})))
+
+
+class _Stage:
+    """Times a stage into the frame's and the estimator's timings (a plain class: a generator-based context
+    manager costs several microseconds, and a frame enters some seventy)."""
+
+    __slots__ = ("est", "name", "t")
+
+    def __init__(self, est: Estimator, name: str) -> None:
+        self.est, self.name = est, name
+
+    def __enter__(self) -> None:
+        self.t = time.perf_counter()
+
+    def __exit__(self, *exc: object) -> None:
+        dt = (time.perf_counter() - self.t) * 1000.0
+        self.est._frame_timings[self.name] += dt
+        self.est.timings[self.name] += dt
 
 
 def _is_int(v: Any) -> bool:

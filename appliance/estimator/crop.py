@@ -16,7 +16,7 @@ import math
 
 import numpy as np
 
-from appliance.estimator.level import FLOOR_MARGIN_MM, LevelView, level_points
+from appliance.estimator.level import FLOOR_MARGIN_MM, LevelView, level_points, nonzero
 from appliance.estimator.pockets import PocketPair
 from appliance.geometry import PalletPose
 from appliance.pallet_types import PalletType
@@ -51,7 +51,7 @@ def crop_cloud(view: LevelView, box: tuple[int, int, int, int], pose: PalletPose
     area = max((u1 - u0) * (v1 - v0), 1)
     stride = max(1, math.ceil(math.sqrt(area / MAX_POINTS)))
     sub = view.depth[v0:v1:stride, u0:u1:stride]
-    vv, uu = np.nonzero(sub > 0)
+    vv, uu = nonzero(sub > 0)
     if vv.size == 0:
         return np.zeros((0, 3))
     d = sub[vv, uu]

@@ -17,13 +17,12 @@ and draw a 5-px line between its two bottom corners.
 
 from __future__ import annotations
 
-import itertools
 import math
 
 import cv2
 import numpy as np
 
-from appliance.estimator.level import LevelView, level_points
+from appliance.estimator.level import LevelView, level_points, nonzero
 from appliance.estimator.pockets import corner_depths
 from appliance.estimator.rectangles import Rect
 from appliance.pallet_types import PalletType
@@ -40,7 +39,7 @@ def close_floor_contacts(mask: np.ndarray, contact: np.ndarray, max_gap_px: int,
     floor; each edge segment is joined to the next one to its right when the
     gap is at most ``max_gap_px``, by a strip reaching ``drop_px`` below the
     edges, where the blanked floor margin cut the legs short. ``contact_px``
-    (rows, columns of the contact pixels in row order, ``np.nonzero(contact)``)
+    (rows, columns of the contact pixels in row order, as ``np.nonzero(contact)``)
     saves the full-image operations.
     """
     # Only the rows where legs touch the floor matter: a slice's floor line is a narrow band of the image.
@@ -51,35 +50,48 @@ def close_floor_contacts(mask: np.ndarray, contact: np.ndarray, max_gap_px: int,
             return mask
         band = legs[r0:r0 + rh]
     else:
-        rows, cols = contact_px
-        hit = mask[rows, cols] > 0
-        if not hit.any():
+        wid = mask.shape[1]
+        flat = contact_px[0] * wid + contact_px[1]
+        flat = flat[np.take(mask, flat) > 0]
+        if not len(flat):
             return mask
-        rows, cols = rows[hit], cols[hit]
-        r0 = int(rows[0])
-        rh = int(rows[-1]) - r0 + 1
-        band = np.zeros((rh, mask.shape[1]), np.uint8)
-        band[rows - r0, cols] = 255
+        r0 = int(flat[0]) // wid
+        rh = int(flat[-1]) // wid - r0 + 1
+        band = np.zeros((rh, wid), np.uint8)
+        np.put(band, flat - r0 * wid, 255)
     below = np.zeros_like(band)
     below[:-1] = band[1:]
     edge = cv2.bitwise_and(band, cv2.bitwise_not(below))
-    n, labels, stats, _ = cv2.connectedComponentsWithStats(edge, connectivity=8)
+    # Labels only (the statistics cost several times the labelling on such a strip); each segment's extent and
+    # its lowest row at its two ends from its pixels.
+    n, labels = cv2.connectedComponents(edge, connectivity=8)
     if n <= 2:
         return mask
-    order = 1 + np.argsort(stats[1:, cv2.CC_STAT_LEFT])
-    out = None
-    for a, b in itertools.pairwise(order):
-        ax = int(stats[a, cv2.CC_STAT_LEFT] + stats[a, cv2.CC_STAT_WIDTH] - 1)
-        bx = int(stats[b, cv2.CC_STAT_LEFT])
-        if not 1 < bx - ax <= max_gap_px:
-            continue
-        ya = r0 + int(np.nonzero(labels[:, ax] == a)[0].max())
-        yb = r0 + int(np.nonzero(labels[:, bx] == b)[0].max())
+    rr, cc = nonzero(edge)
+    ll = labels[rr, cc]
+    left = np.full(n, mask.shape[1], np.int64)
+    right = np.full(n, -1, np.int64)
+    np.minimum.at(left, ll, cc)
+    np.maximum.at(right, ll, cc)
+    order = 1 + np.argsort(left[1:].astype(np.int32))       # as the int32 statistics were sorted
+    gap = left[order[1:]] - right[order[:-1]]
+    joined = np.flatnonzero((gap > 1) & (gap <= max_gap_px))
+    if not len(joined):
+        return mask
+    bottom_r = np.zeros(n, np.int64)
+    bottom_l = np.zeros(n, np.int64)
+    at = cc == right[ll]
+    np.maximum.at(bottom_r, ll[at], rr[at])
+    at = cc == left[ll]
+    np.maximum.at(bottom_l, ll[at], rr[at])
+    out = mask.copy()
+    for k in joined:
+        a, b = order[k], order[k + 1]
+        ax, bx = int(right[a]), int(left[b])
+        ya, yb = r0 + int(bottom_r[a]), r0 + int(bottom_l[b])
         quad = np.array([[ax, ya], [bx, yb], [bx, yb + drop_px + 1], [ax, ya + drop_px + 1]], dtype=np.int32)
-        if out is None:
-            out = mask.copy()
         cv2.fillConvexPoly(out, quad, 255)
-    return mask if out is None else out
+    return out
 
 
 def find_face(solids: list[Rect], mask: np.ndarray, view: LevelView, pallet: PalletType) -> Rect | None:

@@ -27,14 +27,13 @@ it, the height is taken from the floor (:func:`floor_prior`).
 
 from __future__ import annotations
 
-import functools
 import math
 
 import cv2
 import numpy as np
 
 from appliance.estimator.face_plane import face_rects
-from appliance.estimator.level import LevelView
+from appliance.estimator.level import LevelView, identity_cache, nonzero
 from appliance.geometry import PalletPose, project_points
 from appliance.pallet_types import PalletType
 
@@ -64,7 +63,7 @@ FINE_MM = 2.5
 PASSES = ((1, SEARCH_MM, 2), (0, SEARCH_MM, 2), (1, SEARCH_MM, 2), (0, FINE_MM, 1), (1, FINE_MM, 1))
 
 
-@functools.lru_cache(maxsize=8)
+@identity_cache(maxsize=8)
 def face_pattern(pallet: PalletType) -> tuple[np.ndarray, np.ndarray, np.ndarray, float, float,
                                               tuple[float, float, float, float]]:
     """(code, vary_y, vary_x, x0, y0, box): the face on a CELL_MM grid with a margin of ``PAD_MM`` —
@@ -90,10 +89,27 @@ def face_pattern(pallet: PalletType) -> tuple[np.ndarray, np.ndarray, np.ndarray
     return code, vary_y, vary_x, x0, y0, box
 
 
-@functools.lru_cache(maxsize=8)
+@identity_cache(maxsize=8)
 def _transposed(pallet: PalletType) -> np.ndarray:
     """The face pattern's code, transposed and contiguous (the height search reads it along columns)."""
     return np.ascontiguousarray(face_pattern(pallet)[0].T)
+
+
+#: the window views of the last patterns searched, by (pattern, n, step); the patterns are cached per pallet type
+_WINDOWS: dict[tuple[int, int, int], tuple[np.ndarray, np.ndarray]] = {}
+
+
+def _windows(pattern: np.ndarray, n: int, step: int) -> np.ndarray:
+    """The windows of 2n + 1 cells along the pattern's rows, every step-th of them (k ≡ n mod step), as a view."""
+    key = (id(pattern), n, step)
+    hit = _WINDOWS.get(key)
+    if hit is not None and hit[0] is pattern:
+        return hit[1]
+    win = np.lib.stride_tricks.sliding_window_view(pattern, 2 * n + 1, axis=1)[:, :, (2 * n) % step::step]
+    if len(_WINDOWS) > 32:
+        _WINDOWS.clear()
+    _WINDOWS[key] = (pattern, win)
+    return win
 
 
 def _cast(view: LevelView, pose: PalletPose, pallet: PalletType, sigma_mm: float) -> tuple[np.ndarray, ...] | None:
@@ -113,7 +129,7 @@ def _cast(view: LevelView, pose: PalletPose, pallet: PalletType, sigma_mm: float
         return None
     stride = max(1, math.ceil((u1 - u0) * (v1 - v0) / MAX_PIXELS))
     sub = view.depth[v0:v1, u0:u1]
-    vv, uu = np.nonzero(sub > 0)
+    vv, uu = nonzero(sub > 0)
     if stride > 1:
         # Every row, every stride-th column, staggered from row to row: vertical edges are still seen at every
         # sub-pixel phase.
@@ -189,12 +205,12 @@ def align(view: LevelView, pose: PalletPose, pallet: PalletType, sigma_mm: float
     hj = np.floor((qxo + axo / 2.0 - gx0) / CELL_MM).astype(np.int64) - j
     ai = np.floor((qyo + ayo - gy0) / CELL_MM).astype(np.int64) - i
     aj = np.floor((qxo + axo - gx0) / CELL_MM).astype(np.int64) - j
+    varies = {1: vary_y[i, j], 0: vary_x[i, j]}          # the pixels each search looks at
     ci = cj = 0                                          # the shift found so far, in cells
     used = 0
     for axis, search_mm, step in PASSES:
         n = round(search_mm / CELL_MM)
-        vary = vary_y if axis == 1 else vary_x
-        sel = np.flatnonzero(vary[i, j])
+        sel = np.flatnonzero(varies[axis])
         if len(sel) < MIN_PIXELS:
             break
         used = len(sel)
@@ -204,8 +220,7 @@ def align(view: LevelView, pose: PalletPose, pallet: PalletType, sigma_mm: float
         # Along the search axis the pattern is contiguous (its transpose for the height search): rows r, window
         # starts c.
         pattern = code_t if axis == 1 else code
-        win = np.lib.stride_tricks.sliding_window_view(pattern, 2 * n + 1, axis=1)
-        win = win[:, :, (2 * n) % step::step]
+        win = _windows(pattern, n, step)
         r_max, c_max = pattern.shape[0] - 1, pattern.shape[1] - 2 * n - 1
         costs = np.zeros(win.shape[2], dtype=np.int64)
         sel_on = on[sel]
@@ -224,7 +239,9 @@ def align(view: LevelView, pose: PalletPose, pallet: PalletType, sigma_mm: float
             # bit 0: predicted on the face. A face-depth pixel outside the face's box (code bit 1) may be goods on
             # the deck or a neighbour: it counts only inside.
             miss = (~pred & (at >> 1)) & 1 if face_depth else pred & 1
-            costs += miss.sum(axis=0, dtype=np.int64)
+            # Column sums as a float32 matrix-vector product: exact (integer counts far below 2²⁴), and several
+            # times faster than an integer reduction over the first axis.
+            costs += (np.ones(len(group), np.float32) @ miss.astype(np.float32)).astype(np.int64)
         costs = costs[::-1]                              # index m ↔ shift k = m·step − n
         best = round(_best_shift(costs) * step) - n
         if axis == 1:

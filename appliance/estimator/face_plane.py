@@ -19,13 +19,12 @@ what lies behind do not pull it.
 
 from __future__ import annotations
 
-import functools
 import math
 
 import cv2
 import numpy as np
 
-from appliance.estimator.level import LevelView, level_points
+from appliance.estimator.level import LevelView, identity_cache, level_points, nonzero
 from appliance.geometry import PalletPose, project_points
 from appliance.pallet_types import PalletType
 
@@ -40,14 +39,14 @@ ITERATIONS = 3
 MIN_POINTS = 60
 
 
-@functools.lru_cache(maxsize=8)
+@identity_cache(maxsize=8)
 def face_rects(pallet: PalletType) -> np.ndarray:
     """(N, 4) rectangles x0, x1, y0, y1 (pallet frame, mm) of the box faces lying in the front plane z = 0."""
     out = [(b.lo[0], b.hi[0], b.lo[1], b.hi[1]) for b in pallet.boxes if abs(b.lo[2]) < 1e-6]
     return np.array(out, dtype=np.float64).reshape(-1, 4)
 
 
-@functools.lru_cache(maxsize=8)
+@identity_cache(maxsize=8)
 def face_grid(pallet: PalletType) -> tuple[np.ndarray, float, float]:
     """The union of the face rectangles on a GRID_MM grid: (distance to the face's border in mm, x0, y0).
 
@@ -71,19 +70,28 @@ def face_points(pallet: PalletType, pose: PalletPose, cloud: np.ndarray, margin_
                 band_mm: float) -> tuple[np.ndarray, np.ndarray]:
     """Pallet-frame points of the cloud on the face (at least ``margin_mm`` inside it) within ``band_mm`` of
     the plane, and their mask over the cloud."""
+    qx, qy, qz, keep = _face_points(pallet, pose, cloud, margin_mm, band_mm)
+    return np.column_stack([qx[keep], qy[keep], qz[keep]]), keep
+
+
+def _face_points(pallet: PalletType, pose: PalletPose, cloud: np.ndarray, margin_mm: float,
+                 band_mm: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(q_x, q_y, q_z, keep): the pallet-frame coordinates of all cloud points and which are face points."""
     c, s = math.cos(math.radians(pose.yaw_deg)), math.sin(math.radians(pose.yaw_deg))
-    d = cloud - pose.translation()
+    tx, ty, tz = pose.x_mm, pose.y_mm, pose.z_mm
+    dx, dz = cloud[:, 0] - tx, cloud[:, 2] - tz
     # q = Rᵀ d with R = rot_y(yaw): q_x = c·d_x − s·d_z, q_z = s·d_x + c·d_z
-    qx = c * d[:, 0] - s * d[:, 2]
-    qz = s * d[:, 0] + c * d[:, 2]
-    qy = d[:, 1]
+    qx = c * dx - s * dz
+    qz = s * dx + c * dz
+    qy = cloud[:, 1] - ty
     dist, gx0, gy0 = face_grid(pallet)
     j = np.floor((qx - gx0) / GRID_MM).astype(np.int64)
     i = np.floor((qy - gy0) / GRID_MM).astype(np.int64)
-    ok = (np.abs(qz) < band_mm) & (i >= 0) & (i < dist.shape[0]) & (j >= 0) & (j < dist.shape[1])
+    ny, nx = dist.shape
+    ok = (np.abs(qz) < band_mm) & (i >= 0) & (i < ny) & (j >= 0) & (j < nx)
     keep = np.zeros(len(cloud), dtype=bool)
-    keep[ok] = dist[i[ok], j[ok]] > margin_mm
-    return np.column_stack([qx[keep], qy[keep], qz[keep]]), keep
+    keep[ok] = np.take(dist, i[ok] * nx + j[ok]) > margin_mm
+    return qx, qy, qz, keep
 
 
 def fit_face_plane(pallet: PalletType, pose: PalletPose, cloud: np.ndarray,
@@ -99,14 +107,14 @@ def fit_face_plane(pallet: PalletType, pose: PalletPose, cloud: np.ndarray,
     current = pose
     n, sigma = 0, math.inf
     for it in range(ITERATIONS):
-        q, _ = face_points(pallet, current, cloud, margin, band)
+        qx, _, qz, keep = _face_points(pallet, current, cloud, margin, band)
         if it == 0:
             # Later bands are narrower and the pose moves by millimetres: only the points near this band matter.
-            cloud = cloud[np.abs((cloud - current.translation()) @ _normal(current)) < band + PREFILTER_MM]
-        n = len(q)
-        if n < MIN_POINTS or np.ptp(q[:, 0]) < pallet.face_width_mm * 0.3:
+            cloud = cloud[np.abs(qz) < band + PREFILTER_MM]
+        x, z = qx[keep], qz[keep]
+        n = len(x)
+        if n < MIN_POINTS or np.ptp(x) < pallet.face_width_mm * 0.3:
             return pose, n, math.inf
-        x, z = q[:, 0], q[:, 2]
         sx, sz = float(x.sum()), float(z.sum())
         sxx, sxz = float(x @ x), float(x @ z)
         det = n * sxx - sx * sx
@@ -127,11 +135,6 @@ def fit_face_plane(pallet: PalletType, pose: PalletPose, cloud: np.ndarray,
 
 #: after the first iteration only points within its band plus this (mm) are kept
 PREFILTER_MM = 25.0
-
-
-def _normal(pose: PalletPose) -> np.ndarray:
-    yaw = math.radians(pose.yaw_deg)
-    return np.array([math.sin(yaw), 0.0, math.cos(yaw)])
 
 
 def _median(v: np.ndarray) -> float:
@@ -170,7 +173,7 @@ def face_cloud(view: LevelView, pose: PalletPose, pallet: PalletType) -> np.ndar
         return np.zeros((0, 3))
     stride = max(1, math.ceil(math.sqrt((u1 - u0) * (v1 - v0) / MAX_FACE_POINTS)))
     sub = view.depth[v0:v1:stride, u0:u1:stride]
-    vv, uu = np.nonzero(sub > 0)
+    vv, uu = nonzero(sub > 0)
     if vv.size == 0:
         return np.zeros((0, 3))
     uv_full = np.stack([uu * stride + u0, vv * stride + v0], axis=-1)

@@ -24,14 +24,13 @@ a pallet 0.83–1.0 (0.95 typical); clutter and empty rack bays reach ~0.67.
 
 from __future__ import annotations
 
-import functools
 import math
 
 import cv2
 import numpy as np
 
 from appliance.estimator.face_plane import face_rects
-from appliance.estimator.level import LevelView
+from appliance.estimator.level import LevelView, identity_cache, nonzero
 from appliance.estimator.pockets import Pocket, PocketPair
 from appliance.estimator.rectangles import Rect, bounding_sizes, order_corners
 from appliance.pallet_types import PalletType
@@ -60,7 +59,7 @@ MAX_PEAKS = 3
 MAX_CELLS = 100_000
 
 
-@functools.lru_cache(maxsize=8)
+@identity_cache(maxsize=8)
 def face_template(pallet: PalletType, grid_mm: float = GRID_MM) -> tuple[np.ndarray, float, float]:
     """(template, x_lo, y_lo): +1 face cells, −1 pocket cells, 0 elsewhere, normalised so a perfect match is 1."""
     rects = face_rects(pallet)
@@ -104,18 +103,20 @@ def plane_hypotheses(x: np.ndarray, z: np.ndarray, max_yaw_deg: float) -> list[t
     """
     lim = max_yaw_deg + YAW_EXTRA_DEG
     yaws = np.radians(np.arange(-lim, lim + 1e-6, YAW_STEP_DEG))
-    n = np.outer(np.sin(yaws), x) + np.outer(np.cos(yaws), z)          # (yaws, points)
+    n = np.outer(np.sin(yaws), x)                                      # (yaws, points), in place from here
+    n += np.outer(np.cos(yaws), z)
     lo = n.min()
-    idx = ((n - lo) / HIST_BIN_MM).astype(np.int64)
+    n -= lo
+    n /= HIST_BIN_MM
+    idx = n.astype(np.int64)
     nb = int(idx.max()) + 3
-    best = (-1.0, 0, None)
-    for k in range(len(yaws)):
-        h = np.bincount(idx[k], minlength=nb).astype(np.float64)
-        h3 = h[:-2] + h[1:-1] + h[2:]
-        j = int(np.argmax(h3))
-        if h3[j] > best[0]:
-            best = (h3[j], k, h3)
-    _, k, h3 = best
+    # One histogram per yaw, all in one bincount; the yaw whose 3-bin peak is highest (the first of equal ones).
+    idx += (np.arange(len(yaws)) * nb)[:, None]
+    h = np.bincount(idx.ravel(), minlength=len(yaws) * nb)
+    h = h.reshape(len(yaws), nb).astype(np.float64)
+    h3s = h[:, :-2] + h[:, 1:-1] + h[:, 2:]
+    k = int(np.argmax(h3s.max(axis=1)))
+    h3 = h3s[k]
     out = []
     order = np.argsort(h3)[::-1]
     for j in order[:40]:
@@ -140,15 +141,18 @@ def _refine_line(x: np.ndarray, z: np.ndarray, yaw: float, off: float) -> tuple[
         a = c * x - s * z                     # along the face
         n = s * x + c * z                     # along the normal
         sel = np.abs(n - off) < band
-        if sel.sum() < 30 or np.ptp(a[sel]) < 100.0:
+        a_sel = a[sel]
+        if len(a_sel) < 30 or np.ptp(a_sel) < 100.0:
             break
-        A = np.column_stack([np.ones(int(sel.sum())), a[sel]])
-        (alpha, beta), *_ = np.linalg.lstsq(A, n[sel], rcond=None)
-        # n = α + β·a: turn the frame by atan β so that the fitted line has n constant.
+        # The least-squares line n = α + β·a in closed form (centred: it passes through the means).
+        n_sel = n[sel]
+        am, nm = float(a_sel.mean()), float(n_sel.mean())
+        da = a_sel - am
+        beta = float(da @ (n_sel - nm)) / float(da @ da)
+        # Turn the frame by atan β so that the fitted line has n constant.
         yaw_new = yaw - math.atan(beta)
-        # A point on the line (a=mean, n=α+β·mean) expressed in the new frame's normal distance.
-        am = float(a[sel].mean())
-        px, pz = c * am + s * (alpha + beta * am), -s * am + c * (alpha + beta * am)
+        # A point on the line (a = mean, n = α + β·mean = mean of n) expressed in the new frame's normal distance.
+        px, pz = c * am + s * nm, -s * am + c * nm
         yaw, off = yaw_new, math.sin(yaw_new) * px + math.cos(yaw_new) * pz
         band = max(2.0 * HIST_BIN_MM, band * 0.7)
     return yaw, off
@@ -282,7 +286,7 @@ def find_pallets(view: LevelView, mask: np.ndarray, z0: float, pallet: PalletTyp
         if any(len(s) == 2 and _same_box(box, s[0]) and abs(count - s[1]) < 0.05 * s[1] for s in seen):
             continue
         seen.append((box, count))
-        vv, uu = np.nonzero(mask[y0:y0 + h, x0:x0 + w])
+        vv, uu = nonzero(mask[y0:y0 + h, x0:x0 + w])
         step = max(1, math.ceil(len(vv) / MAX_POINTS))
         vv, uu = vv[::step] + y0, uu[::step] + x0
         d = view.depth_work[vv, uu].astype(np.float64)
@@ -301,8 +305,9 @@ def find_pallets(view: LevelView, mask: np.ndarray, z0: float, pallet: PalletTyp
             a_on, b_on = a[on], pts[on, 1]
             # The view reaches a face's width and height beyond the plane's points: the slice may hold only
             # part of the face (a yawed face's far end, the deck without the blocks).
-            a0 = float(np.percentile(a_on, 1)) - pallet.face_width_mm * 0.5
-            a1 = float(np.percentile(a_on, 99)) + pallet.face_width_mm * 0.5
+            p1, p99 = np.percentile(a_on, (1, 99))
+            a0 = float(p1) - pallet.face_width_mm * 0.5
+            a1 = float(p99) + pallet.face_width_mm * 0.5
             b0 = float(b_on.min()) - pallet.height_mm
             b1 = float(b_on.max()) + pallet.height_mm
             nx, ny = math.ceil((a1 - a0) / GRID_MM), math.ceil((b1 - b0) / GRID_MM)

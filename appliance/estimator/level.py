@@ -16,11 +16,69 @@ from __future__ import annotations
 
 import functools
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any, TypeVar
 
+import cv2
 import numpy as np
 
 from appliance.geometry import Intrinsics, Mount
+
+F = TypeVar("F", bound=Callable[..., Any])
+
+#: argument tuples remembered by identity per function
+IDENTITY_RECENT = 8
+
+
+def identity_cache(maxsize: int = 8) -> Callable[[F], F]:
+    """``functools.lru_cache(maxsize)`` with an identity look-up in front (of calls with positional arguments).
+
+    ``lru_cache`` hashes its arguments on every call, and a pallet type's hash walks all its boxes (~10 µs); the
+    estimator asks for its face rectangles, patterns and templates some twenty times a frame, always with the same
+    object. The last few argument tuples are answered when every argument is the very same object; other calls
+    go to the ``lru_cache`` (equal arguments, one result).
+    """
+
+    def decorate(fn: F) -> F:
+        cached = functools.lru_cache(maxsize=maxsize)(fn)
+        recent: list[tuple[tuple[Any, ...], Any]] = []
+
+        @functools.wraps(fn)
+        def wrapper(*args: Any, **kwargs: Any) -> Any:
+            if kwargs:
+                return cached(*args, **kwargs)
+            for seen, result in recent:
+                if len(seen) == len(args) and all(a is b for a, b in zip(seen, args, strict=True)):
+                    return result
+            result = cached(*args)
+            recent.insert(0, (args, result))
+            del recent[IDENTITY_RECENT:]
+            return result
+
+        def cache_clear() -> None:
+            recent.clear()
+            cached.cache_clear()
+
+        wrapper.cache_clear = cache_clear  # type: ignore[attr-defined]
+        wrapper.cache_info = cached.cache_info  # type: ignore[attr-defined]
+        return wrapper  # type: ignore[return-value]
+
+    return decorate
+
+
+def nonzero(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``np.nonzero`` of a 2-D boolean or uint8 image (rows and columns in row order, as int64) by
+    ``cv2.findNonZero``, several times faster."""
+    m = mask.view(np.uint8) if mask.dtype == np.bool_ else mask
+    if m.size == 0 or not m.flags.c_contiguous:
+        m = np.ascontiguousarray(m)
+    found = cv2.findNonZero(m) if m.size else None
+    if found is None:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    found = found.reshape(-1, 2)
+    return found[:, 1].astype(np.int64), found[:, 0].astype(np.int64)
+
 
 #: the 2-D stages run on about this many columns (848 → step 2, 176 → step 1)
 WORK_WIDTH_PX = 424
@@ -51,7 +109,7 @@ class LevelView:
     @functools.cached_property
     def contact_px(self) -> tuple[np.ndarray, np.ndarray] | None:
         """(rows, columns) of the contact pixels in row order, or None without a contact image."""
-        return None if self.contact is None else np.nonzero(self.contact)
+        return None if self.contact is None else nonzero(self.contact)
 
     def to_full(self, uv_work: np.ndarray) -> np.ndarray:
         """Working-image pixel coordinates → full-resolution pixel coordinates."""
@@ -71,8 +129,10 @@ def _factors(intr: Intrinsics, pitch_deg: float, roll_deg: float, step: int) -> 
     v = np.arange(0, intr.height, step, dtype=np.float64)
     rx = ((u - intr.cx) / intr.fx)[None, :]
     ry = ((v - intr.cy) / intr.fy)[:, None]
-    fz = rot[2, 0] * rx + rot[2, 1] * ry + rot[2, 2]
-    fy = rot[1, 0] * rx + rot[1, 1] * ry + rot[1, 2]
+    fz = rot[2, 0] * rx + rot[2, 1] * ry
+    fz += rot[2, 2]
+    fy = rot[1, 0] * rx + rot[1, 1] * ry
+    fy += rot[1, 2]
     return fz.astype(np.float32), fy.astype(np.float32)
 
 
@@ -107,7 +167,10 @@ def level_points(view: LevelView, uv_full: np.ndarray, depth_mm: np.ndarray) -> 
     intr = view.intrinsics
     uv = np.asarray(uv_full, dtype=np.float64).reshape(-1, 2)
     d = np.asarray(depth_mm, dtype=np.float64).reshape(-1)
-    cam = np.stack([(uv[:, 0] - intr.cx) / intr.fx * d, (uv[:, 1] - intr.cy) / intr.fy * d, d], axis=-1)
+    cam = np.empty((len(d), 3))
+    cam[:, 0] = (uv[:, 0] - intr.cx) / intr.fx * d
+    cam[:, 1] = (uv[:, 1] - intr.cy) / intr.fy * d
+    cam[:, 2] = d
     return cam @ view.level_from_camera.T
 
 
@@ -133,7 +196,7 @@ def estimate_floor(depth_mm: np.ndarray, intr: Intrinsics, seed: int = 0) -> Mou
     h = depth_mm.shape[0]
     r0 = int(h * (1.0 - FLOOR_ROWS_FRACTION))
     sub = depth_mm[r0:]
-    vv, uu = np.nonzero(sub > 0)
+    vv, uu = nonzero(sub > 0)
     if vv.size < 100:
         return None
     rng = np.random.default_rng(seed)

@@ -18,13 +18,12 @@ row of pallets at one depth is seen whole.
 
 from __future__ import annotations
 
-import functools
 import math
 from dataclasses import dataclass
 
 import numpy as np
 
-from appliance.estimator.level import LevelView, level_points
+from appliance.estimator.level import LevelView, identity_cache, level_points
 from appliance.estimator.rectangles import Rect
 from appliance.pallet_types import PalletType
 from appliance.settings import EstimatorSettings
@@ -85,7 +84,7 @@ def corner_depths(rect: Rect, mask: np.ndarray, depth_work: np.ndarray) -> np.nd
             continue
         win = depth_work[y0:y1, x0:x1][mask[y0:y1, x0:x1] > 0]
         if win.size:
-            out[i] = float(np.median(win))
+            out[i] = median(win)
     # A corner without solid pixels next to it takes the depth of the other corner on its side.
     for a, b in ((0, 3), (1, 2)):
         if np.isnan(out[a]):
@@ -164,7 +163,16 @@ def percentile(vals: np.ndarray, q: float) -> float:
     return float(part[lo] + (part[hi] - part[lo]) * (pos - lo))
 
 
-@functools.lru_cache(maxsize=8)
+def median(vals: np.ndarray) -> float:
+    """``np.median`` (of a non-empty array without NaNs) by partial sorting; the same value, without the overhead."""
+    k = vals.size // 2
+    if vals.size % 2:
+        return float(np.partition(vals, k)[k])
+    part = np.partition(vals, (k - 1, k))
+    return float(part[k - 1] + part[k]) / 2.0
+
+
+@identity_cache(maxsize=8)
 def wall_depth_mm(pallet: PalletType) -> float:
     """How deep the pockets' side walls reach behind the face: the front blocks' (or runners') depth."""
     depths = [b.hi[2] - b.lo[2] for b in pallet.boxes if abs(b.lo[2]) < 1e-6 and b.part == "block"]

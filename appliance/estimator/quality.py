@@ -15,6 +15,7 @@ below the floor when the floor is known.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -68,21 +69,20 @@ def measure_quality(points_level: np.ndarray, view: LevelView, inlier_mm: float)
     ok = cam[:, 2] > 1.0
     uv = project_points(intr, cam[ok])
     best = np.full(len(cam), np.inf)
-    best_ok = np.full(int(ok.sum()), np.inf)
     ui = np.round(uv[:, 0]).astype(np.int64)
     vi = np.round(uv[:, 1]).astype(np.int64)
     p = cam[ok]
-    for dv in range(-WINDOW_PX, WINDOW_PX + 1):
-        for du in range(-WINDOW_PX, WINDOW_PX + 1):
-            u, v = ui + du, vi + dv
-            inside = (u >= 0) & (u < intr.width) & (v >= 0) & (v < intr.height)
-            z = np.zeros(len(u))
-            z[inside] = view.depth[v[inside], u[inside]]
-            x = (u - intr.cx) / intr.fx * z
-            y = (v - intr.cy) / intr.fy * z
-            d2 = (x - p[:, 0]) ** 2 + (y - p[:, 1]) ** 2 + (z - p[:, 2]) ** 2
-            d2[z <= 0] = np.inf
-            np.minimum(best_ok, d2, out=best_ok)
+    # All window offsets at once: (offsets, points).
+    du, dv = _window_offsets()
+    u, v = ui[None, :] + du, vi[None, :] + dv
+    inside = (u >= 0) & (u < intr.width) & (v >= 0) & (v < intr.height)
+    z = np.zeros(u.shape)
+    z[inside] = view.depth[v[inside], u[inside]]
+    x = (u - intr.cx) / intr.fx * z
+    y = (v - intr.cy) / intr.fy * z
+    d2 = (x - p[:, 0]) ** 2 + (y - p[:, 1]) ** 2 + (z - p[:, 2]) ** 2
+    d2[z <= 0] = np.inf
+    best_ok = d2.min(axis=0, initial=np.inf)
     best[ok] = best_ok
     inl = best < inlier_mm * inlier_mm
     r = float(inl.mean())
@@ -90,6 +90,13 @@ def measure_quality(points_level: np.ndarray, view: LevelView, inlier_mm: float)
         return Quality(0.0, float("inf"), 0.0)
     eps = float(np.sqrt(best[inl].mean()))
     return Quality(r, eps, 10.0 * r / max(eps, 1e-3))
+
+
+@functools.lru_cache(maxsize=1)
+def _window_offsets() -> tuple[np.ndarray, np.ndarray]:
+    """(du, dv) of the search window's pixels, as (offsets, 1) columns, rows in the order dv, then du."""
+    dv, du = np.meshgrid(np.arange(-WINDOW_PX, WINDOW_PX + 1), np.arange(-WINDOW_PX, WINDOW_PX + 1), indexing="ij")
+    return du.reshape(-1, 1), dv.reshape(-1, 1)
 
 
 def gate(pose: PalletPose, rough: PalletPose, quality: Quality, view: LevelView, pallet: PalletType,

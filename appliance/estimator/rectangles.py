@@ -11,6 +11,8 @@ in pixels to be a pocket or face anywhere in the working range.
 
 from __future__ import annotations
 
+import functools
+import math
 from dataclasses import dataclass
 
 import cv2
@@ -27,27 +29,35 @@ class Rect:
     corners: np.ndarray
     hole: bool
 
-    @property
+    @functools.cached_property
     def width_px(self) -> float:
-        c = self.corners
-        return float((np.linalg.norm(c[1] - c[0]) + np.linalg.norm(c[2] - c[3])) / 2.0)
+        (x0, y0), (x1, y1), (x2, y2), (x3, y3) = self.corners.tolist()
+        return (_length(x1 - x0, y1 - y0) + _length(x2 - x3, y2 - y3)) / 2.0
 
-    @property
+    @functools.cached_property
     def height_px(self) -> float:
-        c = self.corners
-        return float((np.linalg.norm(c[3] - c[0]) + np.linalg.norm(c[2] - c[1])) / 2.0)
+        (x0, y0), (x1, y1), (x2, y2), (x3, y3) = self.corners.tolist()
+        return (_length(x3 - x0, y3 - y0) + _length(x2 - x1, y2 - y1)) / 2.0
 
     @property
     def centre(self) -> np.ndarray:
         return self.corners.mean(axis=0)
 
 
+def _length(dx: float, dy: float) -> float:
+    """The length of (dx, dy) as ``np.linalg.norm`` computes it (√(dx² + dy²)), without the array overhead."""
+    return math.sqrt(dx * dx + dy * dy)
+
+
 def order_corners(pts: np.ndarray) -> np.ndarray:
     """Four points → TL, TR, BR, BL (image y down), valid for rotations below 45°."""
-    pts = np.asarray(pts, dtype=np.float64).reshape(4, 2)
-    s = pts[:, 0] + pts[:, 1]
-    d = pts[:, 1] - pts[:, 0]
-    return np.array([pts[np.argmin(s)], pts[np.argmin(d)], pts[np.argmax(s)], pts[np.argmax(d)]])
+    p = np.asarray(pts, dtype=np.float64).reshape(4, 2).tolist()
+    s = [x + y for x, y in p]
+    d = [y - x for x, y in p]
+    # the first index of the extreme, as np.argmin / np.argmax give it (min and max return the first one too)
+    k = range(4)
+    return np.array([p[min(k, key=s.__getitem__)], p[min(k, key=d.__getitem__)], p[max(k, key=s.__getitem__)],
+                     p[max(k, key=d.__getitem__)]])
 
 
 Contours = tuple[tuple[np.ndarray, ...], np.ndarray]
@@ -61,9 +71,10 @@ def contours(mask: np.ndarray) -> Contours:
     return tuple(found), hierarchy[0][:, 3]
 
 
-#: the bounding sizes of the last few border sets (a slice's borders are searched for holes, solids and faces)
+#: the bounding sizes of the last border sets (a slice's borders are searched for holes, solids and, after all
+#: slices, for faces: enough for a frame's slices)
 _SIZES_CACHE: list[tuple[tuple[np.ndarray, ...], tuple[np.ndarray, np.ndarray, np.ndarray]]] = []
-_SIZES_CACHE_LEN = 4
+_SIZES_CACHE_LEN = 64
 
 
 def bounding_sizes(found: tuple[np.ndarray, ...]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -79,12 +90,12 @@ def bounding_sizes(found: tuple[np.ndarray, ...]) -> tuple[np.ndarray, np.ndarra
 
 
 def _bounding_sizes(found: tuple[np.ndarray, ...]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    lens = np.fromiter((len(c) for c in found), dtype=np.int64, count=len(found))
+    lens = np.fromiter(map(len, found), dtype=np.int64, count=len(found))
     pts = np.concatenate(found).reshape(-1, 2)
-    starts = np.concatenate([[0], np.cumsum(lens)[:-1]])
-    w = np.maximum.reduceat(pts[:, 0], starts) - np.minimum.reduceat(pts[:, 0], starts) + 1
-    h = np.maximum.reduceat(pts[:, 1], starts) - np.minimum.reduceat(pts[:, 1], starts) + 1
-    return lens, w, h
+    starts = np.zeros(len(lens), dtype=np.int64)
+    np.cumsum(lens[:-1], out=starts[1:])
+    size = np.maximum.reduceat(pts, starts, axis=0) - np.minimum.reduceat(pts, starts, axis=0) + 1
+    return lens, size[:, 0], size[:, 1]
 
 
 def find_rectangles(mask: np.ndarray, min_w: float, min_h: float, max_w: float, max_h: float,

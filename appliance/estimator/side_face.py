@@ -19,12 +19,12 @@ independent noise cells, over the points' spread), and only when they agree.
 
 from __future__ import annotations
 
-import functools
 import math
 
 import numpy as np
 
-from appliance.estimator.level import LevelView, level_points
+from appliance.estimator.level import LevelView, identity_cache, level_points, nonzero
+from appliance.estimator.pockets import median
 from appliance.geometry import PalletPose, project_points
 from appliance.pallet_types import PalletType
 
@@ -51,7 +51,7 @@ AGREE_SIGMAS = 3.0
 MAX_DIFF_DEG = 2.0
 
 
-@functools.lru_cache(maxsize=16)
+@identity_cache(maxsize=16)
 def side_rects(pallet: PalletType, side_x: float) -> np.ndarray:
     """(N, 4) rectangles z0, z1, y0, y1 (pallet frame) of the box faces lying in the side plane x = side_x: where
     the side is solid (between the blocks one looks into the pallet, onto the bottom board's top)."""
@@ -82,7 +82,7 @@ def side_points(view: LevelView, pose: PalletPose, pallet: PalletType) -> tuple[
         return None
     stride = max(1, math.ceil(math.sqrt((u1 - u0) * (v1 - v0) / MAX_PIXELS)))
     sub = view.depth[v0:v1:stride, u0:u1:stride]
-    vv, uu = np.nonzero(sub > 0)
+    vv, uu = nonzero(sub > 0)
     if vv.size < MIN_POINTS:
         return None
     pts = level_points(view, np.stack([uu * stride + u0, vv * stride + v0], axis=-1), sub[vv, uu])
@@ -118,7 +118,7 @@ def side_yaw(view: LevelView, pose: PalletPose, pallet: PalletType) -> tuple[flo
         b = float(((z - zm) * (x - x.mean())).sum()) / szz
         a = float(x.mean()) - b * zm
         res = x - a - b * z
-        sigma = 1.4826 * float(np.median(np.abs(res - np.median(res))))
+        sigma = 1.4826 * median(np.abs(res - median(res)))
         band = max(MIN_BAND_MM, 3.0 * sigma)
         # Follow the fitted line: the band is around it from now on.
         b_total += b

@@ -50,10 +50,16 @@ def occupied_slices(z: np.ndarray, starts: list[float], depth_mm: float, min_pix
     The pixel count of a face falls with the square of its distance, so the
     threshold is scaled from its value at 1 m.
     """
-    valid = z[z > 0]
-    if valid.size == 0:
-        return []
-    bins = np.bincount((valid / BIN_MM).astype(np.int64))
+    n_valid = np.count_nonzero(z)
+    if n_valid and z.min() >= 0.0:
+        # All pixels in one pass (no gather of the valid ones); the zeros (no data, floor) fell into bin 0.
+        bins = np.bincount((z / BIN_MM).astype(np.int64).ravel())
+        bins[0] -= z.size - n_valid
+    else:
+        valid = z[z > 0]
+        if valid.size == 0:
+            return []
+        bins = np.bincount((valid / BIN_MM).astype(np.int64))
     cum = np.concatenate([[0], np.cumsum(bins)])
     out = []
     for z0 in starts:
