@@ -18,7 +18,7 @@ import numpy as np
 
 from appliance.estimator.level import FLOOR_MARGIN_MM, LevelView, level_points, nonzero
 from appliance.estimator.pockets import PocketPair
-from appliance.geometry import PalletPose
+from appliance.geometry import PalletPose, project_points
 from appliance.pallet_types import PalletType
 from appliance.settings import EstimatorSettings
 
@@ -28,6 +28,19 @@ MAX_POINTS = 6000
 FRONT_MM = 250.0
 #: ... and no higher than this above the deck top (goods on the pallet would pull the registration up)
 ABOVE_DECK_MM = 25.0
+
+
+def pallet_pixel_box(view: LevelView, pose: PalletPose, corners: np.ndarray) -> tuple[int, int, int, int] | None:
+    """Pixel box (u0, v0, u1, v1), clipped to the image, that holds pallet-frame ``corners`` at ``pose``;
+    None when a corner is behind the camera. The box may be empty (u1 <= u0): callers decide what is too small."""
+    cam = (corners @ pose.rotation().T + pose.translation()) @ view.level_from_camera
+    if np.any(cam[:, 2] <= 1.0):
+        return None
+    intr = view.intrinsics
+    uv = project_points(intr, cam)
+    u0, u1 = max(int(uv[:, 0].min()), 0), min(math.ceil(uv[:, 0].max()) + 1, intr.width)
+    v0, v1 = max(int(uv[:, 1].min()), 0), min(math.ceil(uv[:, 1].max()) + 1, intr.height)
+    return u0, v0, u1, v1
 
 
 def roi(pair: PocketPair, view: LevelView, settings: EstimatorSettings) -> tuple[int, int, int, int]:

@@ -32,9 +32,10 @@ import math
 import cv2
 import numpy as np
 
+from appliance.estimator.crop import pallet_pixel_box
 from appliance.estimator.face_plane import face_rects
 from appliance.estimator.level import LevelView, identity_cache, nonzero
-from appliance.geometry import PalletPose, project_points
+from appliance.geometry import PalletPose
 from appliance.pallet_types import PalletType
 
 #: the face-pattern grid (mm); shifts are searched in steps of one cell
@@ -118,13 +119,10 @@ def _cast(view: LevelView, pose: PalletPose, pallet: PalletType, sigma_mm: float
     bx0, bx1, by0, by1 = face_pattern(pallet)[5]
     pad = SEARCH_MM + 4.0
     corners = np.array([[x, y, 0.0] for x in (bx0 - pad, bx1 + pad) for y in (by0 - pad, by1 + pad)])
-    cam = (corners @ pose.rotation().T + pose.translation()) @ view.level_from_camera
-    if np.any(cam[:, 2] <= 1.0):
+    box = pallet_pixel_box(view, pose, corners)
+    if box is None:
         return None
-    intr = view.intrinsics
-    uv = project_points(intr, cam)
-    u0, u1 = max(int(uv[:, 0].min()), 0), min(math.ceil(uv[:, 0].max()) + 1, intr.width)
-    v0, v1 = max(int(uv[:, 1].min()), 0), min(math.ceil(uv[:, 1].max()) + 1, intr.height)
+    u0, v0, u1, v1 = box
     if u1 <= u0 or v1 <= v0:
         return None
     stride = max(1, math.ceil((u1 - u0) * (v1 - v0) / MAX_PIXELS))
@@ -138,6 +136,7 @@ def _cast(view: LevelView, pose: PalletPose, pallet: PalletType, sigma_mm: float
     if vv.size == 0:
         return None
     d = sub[vv, uu].astype(np.float64)
+    intr = view.intrinsics
     rx = (uu + u0 - intr.cx) / intr.fx
     ry = (vv + v0 - intr.cy) / intr.fy
     r = view.level_from_camera

@@ -23,9 +23,10 @@ import math
 
 import numpy as np
 
+from appliance.estimator.crop import pallet_pixel_box
 from appliance.estimator.level import LevelView, identity_cache, level_points, nonzero
 from appliance.estimator.pockets import median
-from appliance.geometry import PalletPose, project_points
+from appliance.geometry import PalletPose
 from appliance.pallet_types import PalletType
 
 #: points within this of the side plane (mm, in its normal direction) are taken, then ±3 robust σ
@@ -71,13 +72,10 @@ def side_points(view: LevelView, pose: PalletPose, pallet: PalletType) -> tuple[
     side_x = math.copysign(half, cam_in_pallet[0])
     y0, y1 = pallet.y_of_height(pallet.height_mm), pallet.y_of_height(0.0)
     corners = np.array([[side_x, y, z] for y in (y0, y1) for z in (0.0, pallet.length_mm)])
-    cam = (corners @ rot.T + t) @ view.level_from_camera
-    if np.any(cam[:, 2] <= 1.0):
+    box = pallet_pixel_box(view, pose, corners)
+    if box is None:
         return None
-    intr = view.intrinsics
-    uv = project_points(intr, cam)
-    u0, u1 = max(int(uv[:, 0].min()), 0), min(math.ceil(uv[:, 0].max()) + 1, intr.width)
-    v0, v1 = max(int(uv[:, 1].min()), 0), min(math.ceil(uv[:, 1].max()) + 1, intr.height)
+    u0, v0, u1, v1 = box
     if u1 - u0 < 2 or v1 <= v0:
         return None
     stride = max(1, math.ceil(math.sqrt((u1 - u0) * (v1 - v0) / MAX_PIXELS)))
