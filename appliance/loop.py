@@ -63,7 +63,6 @@ class LoopStats:
     reconnects: int = 0
     dropped: int = 0
     last_error: str = ""
-    started_s: float = field(default_factory=time.monotonic)
     _stamps: deque = field(default_factory=lambda: deque(maxlen=90))
 
     def tick(self, now_s: float) -> None:

@@ -25,6 +25,7 @@ import cv2
 import numpy as np
 
 from appliance.estimator.level import LevelView, identity_cache, level_points, nonzero
+from appliance.estimator.pockets import median
 from appliance.geometry import PalletPose, project_points
 from appliance.pallet_types import PalletType
 
@@ -123,7 +124,7 @@ def fit_face_plane(pallet: PalletType, pose: PalletPose, cloud: np.ndarray,
         beta = (n * sxz - sx * sz) / det
         alpha = (sz - beta * sx) / n
         res = z - alpha - beta * x
-        sigma = 1.4826 * _median(np.abs(res - _median(res)))
+        sigma = 1.4826 * median(np.abs(res - median(res)))
         band = max(MIN_BAND_MM, 3.0 * sigma)
         yaw = math.radians(current.yaw_deg)
         c, s = math.cos(yaw), math.sin(yaw)
@@ -135,15 +136,6 @@ def fit_face_plane(pallet: PalletType, pose: PalletPose, cloud: np.ndarray,
 
 #: after the first iteration only points within its band plus this (mm) are kept
 PREFILTER_MM = 25.0
-
-
-def _median(v: np.ndarray) -> float:
-    """``np.median`` by partial sorting."""
-    k = v.size // 2
-    if v.size % 2:
-        return float(np.partition(v, k)[k])
-    part = np.partition(v, (k - 1, k))
-    return float(part[k - 1] + part[k]) / 2.0
 
 
 #: the dense face cloud is capped near this many points (stride grows for near pallets)
