@@ -148,11 +148,21 @@ class Estimator:
         return self._result(frame, t0, "ok", mount, accepted[idx], cands, found=True, accepted=True)
 
     def _pockets_in_slice(self, view: LevelView, z0: float) -> list[pockets.PocketPair]:
-        """Pocket pairs of one slice, with the floor/face closings when none is found directly (§3.3.4)."""
+        """Pocket pairs of one slice, with the floor/face closings of §3.3.4.
+
+        Where the floor is known, the legs standing on it are joined *before* the borders are followed: from the
+        800 mm side a floor pallet's pockets are open to the (blanked) floor in every slice, so the plain mask
+        almost never holds them, and one border pass over the closed mask does the work of two. The joining
+        strips run only between leg bottoms on the floor, so pockets already closed (a bottom board, a rack
+        beam) keep their shape.
+        """
         s, pt = self.settings, self.pallet
         with self._stage("Rectangle detection"):
             mask = slicing.slice_mask(view.z, z0, s.slice_depth_mm)
             lim = pockets.pixel_limits(view, pt, s, z0)
+            if view.contact is not None:
+                drop = round(FLOOR_MARGIN_MM * view.intrinsics.fy / view.step / max(z0 + s.slice_depth_mm / 2, 1.0))
+                mask = face.close_floor_contacts(mask, view.contact, math.ceil(lim[2]), drop, view.contact_px)
             borders = rectangles.contours(mask)
             self._slices[z0] = (mask, borders)
             holes = rectangles.find_rectangles(mask, *lim, holes_only=True, borders=borders)
@@ -162,17 +172,6 @@ class Estimator:
             pairs = pockets.best_pairs(holes, mask, view, pt, s, z0)
         if pairs:
             return pairs
-        if view.contact is not None:
-            with self._stage("Rectangle detection"):
-                drop = round(FLOOR_MARGIN_MM * view.intrinsics.fy / view.step / max(z0 + s.slice_depth_mm / 2, 1.0))
-                closed = face.close_floor_contacts(mask, view.contact, math.ceil(lim[2]), drop, view.contact_px)
-                # Nothing joined (no legs on the floor in this slice): the same mask, the same holes.
-                holes = rectangles.find_rectangles(closed, *lim, holes_only=True) if closed is not mask else []
-            if holes:
-                with self._stage("Pocket / face best fit"):
-                    pairs = pockets.best_pairs(holes, closed, view, pt, s, z0)
-                if pairs:
-                    return pairs
         with self._stage("Pocket / face best fit"):
             f = view.intrinsics.fx / view.step
             far, near = z0 + s.slice_depth_mm, max(z0, 200.0)

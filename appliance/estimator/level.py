@@ -125,15 +125,13 @@ def work_step(width: int) -> int:
 def _factors(intr: Intrinsics, pitch_deg: float, roll_deg: float, step: int) -> tuple[np.ndarray, np.ndarray]:
     """Per-pixel factors f_z, f_y so that level z = f_z·depth and level y = f_y·depth."""
     rot = Mount(0.0, pitch_deg, roll_deg).level_from_camera()
-    u = np.arange(0, intr.width, step, dtype=np.float64)
-    v = np.arange(0, intr.height, step, dtype=np.float64)
-    rx = ((u - intr.cx) / intr.fx)[None, :]
-    ry = ((v - intr.cy) / intr.fy)[:, None]
-    fz = rot[2, 0] * rx + rot[2, 1] * ry
-    fz += rot[2, 2]
-    fy = rot[1, 0] * rx + rot[1, 1] * ry
-    fy += rot[1, 2]
-    return fz.astype(np.float32), fy.astype(np.float32)
+    rx = (np.arange(0, intr.width, step, dtype=np.float64) - intr.cx) / intr.fx
+    ry = (np.arange(0, intr.height, step, dtype=np.float64) - intr.cy) / intr.fy
+    # One float32 outer sum per factor (a row term plus a column term): a new mount (every frame of a simulated
+    # scene, or a recording with per-frame mounts) costs ~0.1 ms instead of the ~0.8 of a float64 image pipeline.
+    fz = (rot[2, 0] * rx).astype(np.float32)[None, :] + (rot[2, 1] * ry + rot[2, 2]).astype(np.float32)[:, None]
+    fy = (rot[1, 0] * rx).astype(np.float32)[None, :] + (rot[1, 1] * ry + rot[1, 2]).astype(np.float32)[:, None]
+    return fz, fy
 
 
 def sanitize_depth(depth: np.ndarray, depth_scale_m: float) -> np.ndarray:
