@@ -96,7 +96,7 @@ class Pipeline:
         t0 = time.perf_counter()
         mount = self.mount_for(frame)
         meas = self.estimator.estimate(replace(frame, mount=mount) if hasattr(frame, "__dataclass_fields__")
-                                       else frame)
+                                       else frame, focus=self._focus(mount))
         mount = meas.mount or mount or self.configured_mount      # the estimator's floor estimate, if it made one
         vf = self.vehicle_frame(mount)
         accepted = [c for c in meas.candidates if c.accepted]
@@ -134,6 +134,14 @@ class Pipeline:
                         latency_ms=(time.perf_counter() - t0) * 1000.0, fps=self.fps, reason=meas.reason,
                         **snap_kw)
         return FrameResult(meas, snap, tracked_camera, vehicle)
+
+    def _focus(self, mount: Mount | None) -> PalletPose | None:
+        """Where the tracked target was last (level frame): the estimator finishes the candidate there, so the
+        target keeps getting the full refinement even where the rule alone would pick a neighbour this frame."""
+        track = self.tracker.target()
+        if track is None or mount is None:
+            return None
+        return self.vehicle_frame(mount).pose_to_level(track.pose())
 
     def _pockets(self, level: PalletPose, vf: VehicleFrame) -> tuple[np.ndarray, np.ndarray]:
         """Left and right pocket centres (as seen from the vehicle) in the vehicle frame, x and y."""

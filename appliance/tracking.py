@@ -167,6 +167,10 @@ class Tracker:
         self.target_id = None
         self._last_ms = None
 
+    def target(self) -> Track | None:
+        """The current target's track (as of the last step), or None."""
+        return next((tr for tr in self.tracks if tr.id == self.target_id), None)
+
     def step(self, t_ms: float, measurements: list[Observation], odometry: Odometry | None = None) -> TrackerState:
         dt_s = 0.0 if self._last_ms is None else (t_ms - self._last_ms) / 1000.0
         self._last_ms = t_ms

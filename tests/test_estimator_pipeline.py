@@ -238,3 +238,28 @@ def test_side_face_yaw_of_noise_free_frames_matches_the_truth():
             assert corr is not None and abs(corr[0] + 0.8) < 0.25
             assert side_face.combine(view, t, epal(), 2000, 10.0).yaw_deg == pytest.approx(t.yaw_deg, abs=0.2)
     assert seen >= 3
+
+
+def test_focus_finishes_the_tracked_pallet_instead_of_the_rule_choice():
+    """Rack scenes with neighbours: given a focus at a neighbour (what the pipeline passes for a tracked
+    target), that neighbour becomes the finished, accepted target; without one the forward rule chooses."""
+    est = Estimator()
+    switched = 0
+    with simulator.SimulatedD415("rack", seed=5, n_frames=6) as src:
+        for f in src:
+            m = est.estimate(f)
+            others = [c for c in m.candidates if c.accepted and c is not m.target]
+            if not m.accepted or not others:
+                continue
+            other = others[0].pose
+            m2 = est.estimate(f, focus=other)
+            assert m2.accepted
+            assert math.hypot(m2.target.pose.x_mm - other.x_mm, m2.target.pose.z_mm - other.z_mm) < 100.0
+            assert math.hypot(m2.target.pose.x_mm - m.target.pose.x_mm,
+                              m2.target.pose.z_mm - m.target.pose.z_mm) > 300.0
+            # a focus far from every pallet falls back to the rule
+            far = type(other)(other.x_mm + 5000.0, other.y_mm, other.z_mm, other.yaw_deg)
+            m3 = est.estimate(f, focus=far)
+            assert m3.target.pose.x_mm == pytest.approx(m.target.pose.x_mm, abs=1e-6)
+            switched += 1
+    assert switched >= 3

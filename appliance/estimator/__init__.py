@@ -24,6 +24,7 @@ says ``found: false`` and why.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import time
@@ -50,7 +51,7 @@ from appliance.estimator import (
 from appliance.estimator.level import FLOOR_MARGIN_MM, LevelView, estimate_floor, level_frame, sanitize_depth
 from appliance.estimator.measurement import Candidate, Measurement
 from appliance.estimator.template import build_template
-from appliance.geometry import Mount
+from appliance.geometry import Mount, PalletPose
 from appliance.pallet_types import PalletType, epal
 from appliance.settings import EstimatorSettings, TargetSettings
 
@@ -64,6 +65,8 @@ MIN_FACE_FRACTION = 0.3
 MIN_VALID_FRACTION = 0.01
 #: a cloud with fewer points cannot support a registration
 MIN_CLOUD_POINTS = 200
+#: the candidate finished as the target is the one within this of the focus (the tracked target), when given
+FOCUS_RADIUS_MM = 300.0
 
 
 class Estimator:
@@ -89,17 +92,22 @@ class Estimator:
         #: (``palletd inspect`` draws them); None in normal operation
         self.record: list[tuple[float, list[rectangles.Rect]]] | None = None
 
-    def estimate(self, frame: Any) -> Measurement:
-        """The whole chain for one frame; never raises for bad input."""
+    def estimate(self, frame: Any, focus: PalletPose | None = None) -> Measurement:
+        """The whole chain for one frame; never raises for bad input.
+
+        ``focus`` (level frame) is where the caller's target was last seen (the tracker's target): the accepted
+        candidate nearest to it, within ``FOCUS_RADIUS_MM``, is the one finished and returned as the target;
+        without it (or with nothing near it) the target rule chooses.
+        """
         t0 = time.perf_counter()
         self._frame_timings: dict[str, float] = defaultdict(float)
         try:
-            return self._estimate(frame, t0)
+            return self._estimate(frame, t0, focus)
         except Exception:  # a bug must cost one frame, not the appliance
             log.exception("estimator: frame %s failed", getattr(frame, "frame_number", "?"))
             return self._result(frame, t0, "internal_error")
 
-    def _estimate(self, frame: Any, t0: float) -> Measurement:
+    def _estimate(self, frame: Any, t0: float, focus: PalletPose | None = None) -> Measurement:
         problem = check_input(frame)
         if problem:
             return self._result(frame, t0, problem)
@@ -137,15 +145,32 @@ class Estimator:
         with self._stage("Rough pose estimation"):
             roughs = {id(p): rough_pose.rough_pose(p) for p in pairs}
             pairs = select.merge(pairs, lambda p: roughs[id(p)], lambda p: p.score)[: self.settings.max_candidates]
-        cands = [self._refine(view, p, roughs[id(p)]) for p in pairs]
+        # A lone candidate is judged once, after its finishing steps; several are judged first, to choose among.
+        cands = [self._register(view, p, roughs[id(p)], judge=len(pairs) > 1) for p in pairs]
         cands = select.merge(cands, lambda c: c.pose, lambda c: (not c.accepted, -c.quality.q))
-        accepted = [c for c in cands if c.accepted]
-        idx = select.choose([c.pose for c in accepted], self.target)
-        if idx is None:
+        target = None
+        while target is None:
+            accepted = [k for k, c in enumerate(cands) if c.accepted]
+            idx = self._choose([cands[k] for k in accepted], focus)
+            if idx is None:
+                break
+            k = accepted[idx]
+            cands[k] = self._finish(view, cands[k])
+            target = cands[k] if cands[k].accepted else None
+        if target is None:
             best = max(cands, key=lambda c: c.quality.q)
-            reason = best.reason if not accepted else "no_target"
+            reason = best.reason if not any(c.accepted for c in cands) else "no_target"
             return self._result(frame, t0, reason or "no_target", mount, best, cands, found=True)
-        return self._result(frame, t0, "ok", mount, accepted[idx], cands, found=True, accepted=True)
+        return self._result(frame, t0, "ok", mount, target, cands, found=True, accepted=True)
+
+    def _choose(self, accepted: list[Candidate], focus: PalletPose | None) -> int | None:
+        """The candidate to finish: nearest the focus when one is near it, else the target rule's choice."""
+        if focus is not None and accepted:
+            dist = [math.hypot(c.pose.x_mm - focus.x_mm, c.pose.z_mm - focus.z_mm) for c in accepted]
+            k = int(np.argmin(dist))
+            if dist[k] <= FOCUS_RADIUS_MM:
+                return k
+        return select.choose([c.pose for c in accepted], self.target)
 
     def _pockets_in_slice(self, view: LevelView, z0: float) -> list[pockets.PocketPair]:
         """Pocket pairs of one slice, with the floor/face closings of §3.3.4.
@@ -186,7 +211,10 @@ class Estimator:
             holes = rectangles.find_rectangles(closed, *lim, holes_only=True)
             return pockets.best_pairs(holes, closed, view, pt, s, z0)
 
-    def _refine(self, view: LevelView, pair: pockets.PocketPair, rough: Any) -> Candidate:
+    def _register(self, view: LevelView, pair: pockets.PocketPair, rough: Any, judge: bool = True) -> Candidate:
+        """Every candidate: crop, face-plane fit, kiss-icp, face-plane fit, floor prior, quality gate — a pose
+        good to a few mm, enough to track a neighbour and to choose the target. ``judge`` False leaves the
+        quality gate to :meth:`_finish` (the candidate counts as accepted until then)."""
         s = self.settings
         with self._stage("Cropping"):
             box = crop.roi(pair, view, s)
@@ -206,16 +234,29 @@ class Estimator:
             pose, n_face, sigma = face_plane.fit_face_plane(self.pallet, pose,
                                                             face_plane.face_cloud(view, pose, self.pallet), pixel_mm)
         with self._stage("Face alignment"):
+            snapped = face_align.floor_prior(view, pose, self.pallet, s.floor_snap_mm)
+        cand = Candidate(pair, rough, snapped, quality.Quality(0.0, math.inf, 0.0), None, box, n_face, sigma, pose)
+        return self._gated(cand, view) if judge else cand
+
+    def _finish(self, view: LevelView, cand: Candidate) -> Candidate:
+        """The target only: face alignment (height, lateral position from the face's edges) and the side-face
+        yaw, then the quality gate again. They cost ~3 ms a candidate and matter only where the forks go."""
+        s, pose = self.settings, cand.face_pose or cand.pose
+        with self._stage("Face alignment"):
             if s.face_alignment:
-                pose, _ = face_align.align(view, pose, self.pallet, sigma)
+                pose, _ = face_align.align(view, pose, self.pallet, cand.face_sigma_mm)
             pose = face_align.floor_prior(view, pose, self.pallet, s.floor_snap_mm)
         with self._stage("Side face yaw"):
             if s.side_face_yaw:
-                pose = side_face.combine(view, pose, self.pallet, n_face, sigma)
+                pose = side_face.combine(view, pose, self.pallet, cand.face_points, cand.face_sigma_mm)
+        return self._gated(dataclasses.replace(cand, pose=pose), view)
+
+    def _gated(self, cand: Candidate, view: LevelView) -> Candidate:
         with self._stage("Quality"):
-            q = quality.measure_quality(quality.visible_template(self.template, pose), view, s.inlier_distance_mm)
-            reason = quality.gate(pose, rough, q, view, self.pallet, s)
-        return Candidate(pair, rough, pose, q, reason, box)
+            q = quality.measure_quality(quality.visible_template(self.template, cand.pose), view,
+                                        self.settings.inlier_distance_mm)
+            reason = quality.gate(cand.pose, cand.rough, q, view, self.pallet, self.settings)
+        return dataclasses.replace(cand, quality=q, reason=reason)
 
     def _mount(self, frame: Any) -> Mount:
         if self.frame_mount_first and getattr(frame, "mount", None) is not None:

@@ -6,6 +6,7 @@ camera optical frame (what ``palletd replay`` prints and ground truth uses).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -24,6 +25,11 @@ class Candidate:
     quality: Quality
     reason: str | None
     roi: tuple[int, int, int, int]
+    #: the face-plane fit's support (points) and residual σ (mm), which the target's finishing steps weigh by
+    face_points: int = 0
+    face_sigma_mm: float = math.inf
+    #: the pose of the face-plane fit after ICP, before the floor prior (where the finishing steps start)
+    face_pose: PalletPose | None = None
 
     @property
     def accepted(self) -> bool:
