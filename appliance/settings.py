@@ -109,7 +109,8 @@ class TrackingSettings:
     gate_sigma: float = setting(4.0, 1.0, 20.0, doc="Mahalanobis gate")
     valid_position_sigma_mm: float = setting(5.0, 0.1, 100.0, doc="tracked_valid needs the filter's 1σ "
                                              "position within this (2σ = seed 001's 1 cm at 2 m)")
-    valid_yaw_sigma_deg: float = setting(0.5, 0.01, 10.0, doc="tracked_valid needs the filter's 1σ yaw within this")
+    valid_yaw_sigma_deg: float = setting(0.3, 0.01, 10.0, doc="tracked_valid needs the filter's 1σ yaw within "
+                                         "this (0.3: tracked yaw p95 ≤ 0.3° on the approach; valid from ~2.4 m)")
     alpha_outlier_deg: float = setting(2.0, 0.1, 45.0, doc="alpha_valid: within this of the recent median")
     beta_outlier_deg: float = setting(3.0, 0.1, 45.0, doc="beta_valid: within this of the recent median")
 

@@ -36,3 +36,20 @@ def test_empty_scene_never_confirms_a_track() -> None:
         assert not r.snapshot.tracked_valid and r.tracked_camera is None
         assert not r.snapshot.alpha_valid and not r.snapshot.beta_valid
     assert r.snapshot.result_age == 255
+
+
+def test_approach_tracked_output_is_valid_only_when_within_spec() -> None:
+    """3.2 → 1.2 m at 1 m/s (seed 13, not a tuning seed): every frame that reads tracked_valid has its yaw within
+    0.6° (2 × the 0.3° 1σ validity limit) and position within 10 mm of the truth, and the track becomes valid
+    before 2 m (seed 001's 1 cm / 1° at 2 m needs it there)."""
+    import math
+
+    from appliance.commands.evaluate import pose_error, target_of
+    results = _run("approach", 60, seed=13)
+    valid = [(f, r) for f, r in results if r.snapshot.tracked_valid]
+    assert valid
+    assert target_of(valid[0][0].ground_truth)["z_mm"] > 2000.0
+    for f, r in valid:
+        pos_mm, yaw_deg = pose_error(r.tracked_camera, target_of(f.ground_truth))
+        assert pos_mm <= 10.0 and yaw_deg <= 0.6, (f.frame_number, pos_mm, yaw_deg)
+    assert math.isfinite(valid[-1][1].vehicle["alpha_deg"])
