@@ -101,7 +101,9 @@ class Pipeline:
         vf = self.vehicle_frame(mount)
         accepted = [c for c in meas.candidates if c.accepted]
         obs = [Observation(vf.pose_from_level(c.pose), c.quality.q) for c in accepted]
-        state = self.tracker.step(meas.timestamp_ms, obs, self.odometry)
+        # The vehicle's odometry: what the frame was recorded with, else what the PLC last wrote (fresh only).
+        odometry = getattr(frame, "odometry", None) or self.odometry
+        state = self.tracker.step(meas.timestamp_ms, obs, odometry)
         age = self.age.step(meas.accepted)
         self.sequence += 1
         trk = self.settings.tracking

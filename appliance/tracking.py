@@ -19,7 +19,9 @@ from filterpy.kalman import KalmanFilter
 
 from appliance import target_rule
 from appliance.settings import TargetSettings, TrackingSettings
-from appliance.vehicle import VehiclePose
+from appliance.vehicle import Odometry, VehiclePose
+
+__all__ = ["Observation", "Odometry", "Track", "Tracker", "TrackerState", "measurement_noise", "select_target"]
 
 # Measurement noise of an accepted pose (1σ) per axis, as a + b·(distance/1 m)²:
 # stereo depth error grows with z² (D415). Calibrated on the simulator (floor
@@ -34,6 +36,13 @@ _NOISE_YAW_DEG = (0.05, 0.09)
 # pallet's height changes only by the vehicle's pitching on an uneven floor.
 _ACCEL_MM_S2 = np.array([300.0, 300.0, 10.0])
 _YAW_ACCEL_DEG_S2 = 5.0
+# Odometry's own error per second (1σ), when the vehicle reports its motion: wheel odometry of an AGV is good to
+# ~2 % of the distance and its gyro to a fraction of a degree per second; sideslip of a forklift's tyres is small.
+ODOMETRY_SPEED_FRACTION = 0.02
+ODOMETRY_SPEED_MM_S = 5.0
+ODOMETRY_YAW_RATE_FRACTION = 0.02
+ODOMETRY_YAW_RATE_DEG_S = 0.2
+ODOMETRY_SIDESLIP_MM_S = 5.0
 
 
 @dataclass(frozen=True)
@@ -45,14 +54,6 @@ class Observation:
 
     def vector(self) -> np.ndarray:
         return np.array([self.pose.x_mm, self.pose.y_mm, self.pose.z_mm, self.pose.yaw_deg])
-
-
-@dataclass(frozen=True)
-class Odometry:
-    """Vehicle motion since the last frame: forward speed and yaw rate (left positive)."""
-
-    speed_mm_s: float = 0.0
-    yaw_rate_deg_s: float = 0.0
 
 
 def measurement_noise(m: Observation, quality_ref: float = 1.0) -> np.ndarray:
@@ -86,7 +87,8 @@ class Track:
         if dt_s <= 0:
             return
         if odometry is not None:
-            self._apply_odometry(dt_s, odometry)
+            self._predict_with_odometry(dt_s, odometry)
+            return
         f = np.eye(8)
         f[:4, 4:] = np.eye(4) * dt_s
         q = np.zeros((8, 8))
@@ -97,13 +99,34 @@ class Track:
             q[i + 4, i + 4] = acc[i] * dt_s**2
         self.kf.predict(F=f, Q=q)
 
-    def _apply_odometry(self, dt_s: float, odo: Odometry) -> None:
-        """Move the (still) pallet by the inverse of the vehicle's own motion."""
+    def _predict_with_odometry(self, dt_s: float, odo: Odometry) -> None:
+        """Move the (still) pallet by the inverse of the vehicle's own motion.
+
+        The relative motion is then known, not estimated: the rates are zero
+        and the pose is a constant up to the odometry's own error
+        (``ODOMETRY_*``), so the filter averages every measurement instead of
+        fitting a line through them (a constant's variance after N frames is
+        σ²/N, the end of a fitted line's ~4σ²/N: half the yaw error).
+        """
         dpsi = math.radians(odo.yaw_rate_deg_s) * dt_s
         c, s = math.cos(-dpsi), math.sin(-dpsi)
         x, y = self.kf.x[0] - odo.speed_mm_s * dt_s, self.kf.x[1]
         self.kf.x[0], self.kf.x[1] = c * x - s * y, s * x + c * y
         self.kf.x[3] -= math.degrees(dpsi)
+        self.kf.x[4:] = 0.0
+        rot = np.eye(8)
+        rot[:2, :2] = [[c, -s], [s, c]]
+        p = rot @ self.kf.P @ rot.T
+        p[4:, :] = 0.0
+        p[:, 4:] = 0.0
+        sig_v = ODOMETRY_SPEED_FRACTION * abs(odo.speed_mm_s) + ODOMETRY_SPEED_MM_S
+        sig_w = math.radians(ODOMETRY_YAW_RATE_FRACTION * abs(odo.yaw_rate_deg_s) + ODOMETRY_YAW_RATE_DEG_S)
+        dist = math.hypot(self.kf.x[0], self.kf.x[1])
+        q = np.array([sig_v, ODOMETRY_SIDESLIP_MM_S + dist * sig_w, _ACCEL_MM_S2[2] * dt_s,
+                      math.degrees(sig_w)]) * dt_s
+        p[:4, :4] += np.diag(q**2)
+        p[4:, 4:] = np.eye(4) * 1e-6           # rates known to be zero; kept positive definite
+        self.kf.P = p
 
     def mahalanobis2(self, m: Observation) -> float:
         r = measurement_noise(m)

@@ -29,6 +29,17 @@ _VEHICLE_FROM_LEVEL_AXES = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1
 
 
 @dataclass(frozen=True)
+class Odometry:
+    """Vehicle motion, as the vehicle reports it: forward speed (mm/s) and yaw rate (deg/s, left positive)."""
+
+    speed_mm_s: float = 0.0
+    yaw_rate_deg_s: float = 0.0
+
+    def to_dict(self) -> dict[str, float]:
+        return {"speed_mm_s": self.speed_mm_s, "yaw_rate_deg_s": self.yaw_rate_deg_s}
+
+
+@dataclass(frozen=True)
 class VehiclePose:
     """A pallet reference point in the vehicle frame; ``yaw_deg`` is the heading
     of the pallet's depth axis (pointing away from the vehicle), counter-

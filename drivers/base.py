@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from appliance.geometry import Intrinsics, Mount
+from appliance.vehicle import Odometry
 
 
 class SourceError(Exception):
@@ -41,6 +42,8 @@ class Frame:
     frame_number: int
     mount: Mount | None = None
     ground_truth: dict[str, Any] | None = field(default=None, compare=False)
+    #: the vehicle's motion when this frame was taken, where the recording knows it (simulated drives)
+    odometry: Odometry | None = None
 
     def depth_mm(self) -> np.ndarray:
         """Depth in millimetres as float32, 0 where there is no data."""

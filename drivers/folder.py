@@ -3,8 +3,9 @@
 The plain, tool-friendly format the simulator writes and the evaluation reads:
 16-bit PNGs (0 = no data) any image viewer opens, intrinsics in JSON, one
 ground-truth object per line. ``frames.jsonl`` (optional, written by
-:class:`FolderWriter`) keeps each frame's original timestamp; without it the
-timestamp follows from ``fps`` (30 when absent).
+:class:`FolderWriter`) keeps each frame's original timestamp, and where they
+vary or are known its ``mount`` and the vehicle's ``odometry`` (``speed_mm_s``,
+``yaw_rate_deg_s``); without it the timestamp follows from ``fps`` (30 when absent).
 """
 
 from __future__ import annotations
@@ -18,12 +19,14 @@ import cv2
 import numpy as np
 
 from appliance.geometry import Intrinsics, Mount
+from appliance.vehicle import Odometry
 from drivers.base import DepthSource, Frame, FrameError, SourceError, StopKind, check_depth_image
 
 CAMERA_KEYS = {"width": int, "height": int, "fx": float, "fy": float, "cx": float, "cy": float,
                "depth_scale_m": float}
 OPTIONAL_KEYS = {"mount", "fps", "distortion_model", "coeffs", "source"}
 MOUNT_KEYS = {"height_mm", "pitch_deg", "roll_deg"}
+ODOMETRY_KEYS = {"speed_mm_s", "yaw_rate_deg_s"}
 
 
 def _number(value: Any, kind: type, where: str) -> float | int:
@@ -167,8 +170,25 @@ class FolderSource(DepthSource):
             stamp = gt.get("timestamp_ms")
         if stamp is None:
             stamp = number * 1000.0 / self.fps
+        odometry = self._frame_odometry(number)
+        if isinstance(odometry, FrameError):
+            return odometry
         return Frame(depth=depth, depth_scale_m=self.depth_scale_m, intrinsics=intr,
-                     timestamp_ms=float(stamp), frame_number=number, mount=mount, ground_truth=gt)
+                     timestamp_ms=float(stamp), frame_number=number, mount=mount, ground_truth=gt,
+                     odometry=odometry)
+
+    def _frame_odometry(self, number: int) -> Odometry | FrameError | None:
+        """The vehicle's motion at a frame, when frames.jsonl records it (simulated drives do)."""
+        o = self._stamps.get(number, {}).get("odometry")
+        if o is None:
+            return None
+        where = f"{self.path / 'frames.jsonl'}: frame {number} 'odometry'"
+        if not isinstance(o, dict) or set(o) != ODOMETRY_KEYS:
+            return FrameError(number, f"{where} must be an object with {sorted(ODOMETRY_KEYS)}")
+        try:
+            return Odometry(**{k: float(_number(v, float, f"{where}.{k}")) for k, v in o.items()})
+        except SourceError as exc:
+            return FrameError(number, str(exc))
 
     def _frame_mount(self, number: int) -> Mount | FrameError | None:
         """A frame's own mount from frames.jsonl (the simulator varies it per frame), else camera.json's."""
@@ -217,6 +237,8 @@ class FolderWriter:
         stamp: dict[str, Any] = {"frame": frame.frame_number, "timestamp_ms": frame.timestamp_ms}
         if frame.mount is not None and frame.mount != self.mount:
             stamp["mount"] = frame.mount.to_dict()       # per-frame mount (simulated single-shot scenarios)
+        if frame.odometry is not None:
+            stamp["odometry"] = frame.odometry.to_dict()
         self._stamps.write(json.dumps(stamp) + "\n")
         if frame.ground_truth is not None:
             self._gt.write(json.dumps({"frame": frame.frame_number, **frame.ground_truth}) + "\n")

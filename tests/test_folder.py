@@ -105,3 +105,25 @@ def test_reads_the_real_tof_recording(real_tof_recording: Path) -> None:
     assert len(frames) == 59
     assert frames[0].intrinsics.width == 176 and frames[0].intrinsics.fx == 160.0
     assert (frames[0].depth > 0).mean() > 0.5
+
+
+def test_odometry_round_trips_and_a_bad_odometry_line_is_a_frame_error(tmp_path: Path) -> None:
+    from dataclasses import replace
+
+    from appliance.vehicle import Odometry
+    frames = [replace(f, odometry=Odometry(1000.0 - i, 0.5 * i) if i != 1 else None) for i, f in enumerate(_frames(3))]
+    with FolderWriter(tmp_path / "rec", INTR, 0.001, Mount(600, -3, 0.5), fps=30.0) as w:
+        for f in frames:
+            w.write(f)
+    with FolderSource(tmp_path / "rec") as src:
+        read = list(src)
+    assert [f.odometry for f in read] == [Odometry(1000.0, 0.0), None, Odometry(998.0, 1.0)]
+    stamps = tmp_path / "rec" / "frames.jsonl"
+    lines = stamps.read_text().splitlines()
+    bad = json.loads(lines[2])
+    bad["odometry"] = {"speed_mm_s": "fast"}
+    stamps.write_text("\n".join([*lines[:2], json.dumps(bad)]) + "\n")
+    with FolderSource(tmp_path / "rec") as src:
+        read = list(src)
+    assert isinstance(read[0], Frame) and isinstance(read[2], FrameError)
+    assert "frame 2 'odometry'" in read[2].message and "speed_mm_s" in read[2].message

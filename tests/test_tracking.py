@@ -125,3 +125,22 @@ def test_target_rules(rule: str, expected: int) -> None:
 def test_expected_position_outside_tolerance_selects_nothing() -> None:
     hint = TargetSettings(rule="expected", expected_lateral_mm=0.0, expected_distance_mm=4000.0, tolerance_mm=100.0)
     assert select_target([VehiclePose(2000.0, 0.0, 0, 0)], hint) is None
+
+
+def test_odometry_halves_the_yaw_error_of_an_approach() -> None:
+    """With the vehicle's motion known the filter averages the measurements as a constant instead of fitting
+    a line through them: over many noisy approaches the yaw error of the last frame is about half as large."""
+    errs: dict[bool, list[float]] = {False: [], True: []}
+    for seed in range(40):
+        for with_odo in (False, True):
+            rng = np.random.default_rng(seed)
+            tr = Tracker(TrackingSettings(), TargetSettings())
+            odo = Odometry(speed_mm_s=1000.0) if with_odo else None
+            for k in range(45):
+                x_true = 3200.0 - 1000.0 * k / 30.0
+                st = tr.step(k * DT_MS, [_noisy(rng, x_true, -20.0, 61.0, -3.0)], odo)
+            errs[with_odo].append(abs(st.target.pose().yaw_deg + 3.0))
+            if with_odo:
+                assert abs(st.target.pose().x_mm - x_true) < 10.0
+    rms = {k: math.sqrt(np.mean(np.square(v))) for k, v in errs.items()}
+    assert rms[True] < 0.7 * rms[False], rms

@@ -35,6 +35,8 @@ def add_common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", help="palletd TOML config (estimator, target, mount, pallet sections)")
     p.add_argument("--pallet-type", help="pallet type name (built-in or a [pallet.custom] entry of the config)")
     p.add_argument("--limit", type=int, default=None, help="stop after this many frames")
+    p.add_argument("--no-odometry", action="store_true",
+                   help="ignore the vehicle odometry a recording holds (as on a vehicle that reports none)")
 
 
 def load_settings(args: argparse.Namespace) -> tuple[Settings, bool]:
@@ -85,6 +87,8 @@ def replay_lines(args: argparse.Namespace) -> Iterator[tuple[Any, dict[str, Any]
     Raises ConfigError/KeyError/ValueError for a bad configuration and
     SourceError for a recording that cannot be read.
     """
+    from dataclasses import replace
+
     from drivers.base import FrameError
     pipeline = build_pipeline(args)
     with open_source(args.recording) as src:
@@ -95,6 +99,8 @@ def replay_lines(args: argparse.Namespace) -> Iterator[tuple[Any, dict[str, Any]
                 log.warning("frame %d: %s", item.frame_number, item.message)
                 yield item, error_line(item)
             else:
+                if getattr(args, "no_odometry", False):
+                    item = replace(item, odometry=None)
                 yield item, pipeline.process(item).record()
 
 

@@ -103,7 +103,8 @@ class SimulatedD415(DepthSource):
         t_ms = index * 1000.0 / self.fps
         gt = ground_truth(shot, self._intr, self.scenario, t_ms)
         return Frame(depth=raw, depth_scale_m=DEPTH_SCALE_M, intrinsics=self._intr, timestamp_ms=t_ms,
-                     frame_number=index, mount=shot.mount, ground_truth=gt)
+                     frame_number=index, mount=shot.mount, ground_truth=gt,
+                     odometry=self._player.odometry(index))
 
     def read(self) -> Frame | None:
         if not self._opened and self.stop_reason is None:

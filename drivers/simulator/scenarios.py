@@ -23,6 +23,7 @@ import numpy as np
 from appliance.geometry import Intrinsics, Mount, PalletPose, project_points
 from appliance.pallet_types import PalletType, epal, epal_long
 from appliance.settings import SCENARIOS
+from appliance.vehicle import Odometry
 from drivers.simulator.scene import (
     PlacedPallet,
     RackBay,
@@ -253,6 +254,12 @@ def approach_distance_mm(t_s: float) -> float:
     return APPROACH_START_MM - APPROACH_SPEED_MM_S * min(tc, drive)
 
 
+def approach_speed_mm_s(t_s: float) -> float:
+    """The vehicle's forward speed at time t of the approach (the odometry it would report): driving or dwelling."""
+    drive = (APPROACH_START_MM - APPROACH_END_MM) / APPROACH_SPEED_MM_S
+    return APPROACH_SPEED_MM_S if t_s % (drive + APPROACH_HOLD_S) < drive else 0.0
+
+
 def _sequence_scene(rng: np.random.Generator, view: View, distance: float, mount_at: float) -> tuple[Scene, Mount]:
     """One floor scene with the target at ``distance`` and a mount that still shows it at ``mount_at``."""
     ptype = epal()
@@ -288,6 +295,14 @@ class ScenarioPlayer:
             return Shot(scene, mount, ())
         travel = APPROACH_START_MM - approach_distance_mm(index / self.fps)
         return Shot(scene.shifted(0.0, -travel), mount, (round(travel, 6),))
+
+    def odometry(self, index: int) -> Odometry | None:
+        """The vehicle's motion at frame ``index`` of a sequence (None for single shots: no vehicle drives)."""
+        if self._base is None:
+            return None
+        if self.scenario == "still":
+            return Odometry(0.0, 0.0)
+        return Odometry(approach_speed_mm_s(index / self.fps), 0.0)
 
     def noise_rng(self, index: int) -> np.random.Generator:
         """The sensor noise stream of frame ``index`` (independent of the scene stream)."""
