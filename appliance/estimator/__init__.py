@@ -136,10 +136,16 @@ class Estimator:
             # in rectified front views instead.
             with self._stage("Front view match"):
                 seen: list = []
-                for z0 in occupied:
-                    mask, borders = self._slices[z0]
-                    boxes = front_view.face_boxes(borders, view, z0, self.pallet, self.settings)
-                    pairs += front_view.find_pallets(view, mask, z0, self.pallet, self.settings, boxes, seen)
+                # Every second slice first: consecutive slices overlap by d − s, so two apart still share
+                # d − 2s (200 mm by default, a yawed face's depth spread), and each slice costs ~1 ms here; the
+                # others only when those found nothing.
+                for half in (occupied[::2], occupied[1::2]):
+                    for z0 in half:
+                        mask, borders = self._slices[z0]
+                        boxes = front_view.face_boxes(borders, view, z0, self.pallet, self.settings)
+                        pairs += front_view.find_pallets(view, mask, z0, self.pallet, self.settings, boxes, seen)
+                    if pairs:
+                        break
         if not pairs:
             return self._result(frame, t0, "no_pockets", mount)
         with self._stage("Rough pose estimation"):
