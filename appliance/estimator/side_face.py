@@ -136,16 +136,21 @@ def face_yaw_sigma_deg(n: int, sigma_mm: float, pallet: PalletType) -> float:
 
 
 def combine(view: LevelView, pose: PalletPose, pallet: PalletType, face_n: int, face_sigma_mm: float) -> PalletPose:
-    """The pose with its yaw the variance-weighted mean of the face's and the side's, when the side is seen and
-    both agree; turned about the reference point."""
-    side = side_yaw(view, pose, pallet)
-    if side is None:
-        return pose
-    d_side, s_side, _ = side
+    """The pose with its yaw the variance-weighted mean of the face's and of the other yaw sensors that see the
+    pallet (the visible side face, the top deck's long edges), each only when it agrees with the face; turned
+    about the reference point."""
+    from appliance.estimator import deck_edges  # a sibling step; imported here to keep the modules acyclic
+
     s_face = face_yaw_sigma_deg(face_n, face_sigma_mm, pallet)
-    if not math.isfinite(s_face) or s_side <= 0:
+    if not math.isfinite(s_face):
         return pose
-    if abs(d_side) > min(MAX_DIFF_DEG, AGREE_SIGMAS * math.hypot(s_face, s_side)):
-        return pose
-    w = s_face ** 2 / (s_face ** 2 + s_side ** 2)       # the side's weight
-    return PalletPose(pose.x_mm, pose.y_mm, pose.z_mm, pose.yaw_deg + w * d_side)
+    side = side_yaw(view, pose, pallet)
+    others = [e for e in (None if side is None else side[:2], deck_edges.deck_yaw(view, pose, pallet))
+              if e is not None]
+    weight_sum, shift = 1.0 / s_face**2, 0.0
+    for d, s in others:
+        if s <= 0 or abs(d) > min(MAX_DIFF_DEG, AGREE_SIGMAS * math.hypot(s_face, s)):
+            continue
+        weight_sum += 1.0 / s**2
+        shift += d / s**2
+    return PalletPose(pose.x_mm, pose.y_mm, pose.z_mm, pose.yaw_deg + shift / weight_sum)
