@@ -46,7 +46,7 @@ SIDE_PAD_MM = 60.0
 #: keep this far from the face and the back end of the deck (mm): their corners are not on the long edges
 END_MARGIN_MM = 60.0
 #: at most this many deck rows are read (every k-th row)
-MAX_ROWS = 160
+MAX_ROWS = 80
 #: a side needs this many samples spanning this much depth
 MIN_SAMPLES = 8
 MIN_SPAN_MM = 300.0
