@@ -45,6 +45,8 @@ from typing import Any
 
 import numpy as np
 
+from appliance.commands.evaluate import FALSE_ACCEPT_DEG, FALSE_ACCEPT_MM, pose_error
+
 REPO = Path(__file__).resolve().parents[1]
 
 SCENARIOS = ("floor", "rack", "loaded")
@@ -95,12 +97,6 @@ def peak_rss_mb() -> float:
     return kib * (1 if sys.platform != "darwin" else 1 / 1024) * 1024 / 1e6
 
 
-def pose_error(p: dict[str, float], t: dict[str, float]) -> tuple[float, float]:
-    """Position (mm) and yaw (deg) error of a camera-frame pose against a ground-truth pose."""
-    e = float(np.linalg.norm([p["x_mm"] - t["x_mm"], p["y_mm"] - t["y_mm"], p["z_mm"] - t["z_mm"]]))
-    return e, abs((p["yaw_deg"] - t["yaw_deg"] + 180.0) % 360.0 - 180.0)
-
-
 # --- pre-rendered frames -------------------------------------------------------------------------------------------
 
 
@@ -121,10 +117,12 @@ def prerender(data: Path, w: int, h: int, scenarios: tuple[str, ...], n: int, se
                 out.write(np.ascontiguousarray(f.depth, dtype=np.uint16).tobytes())
                 gt = f.ground_truth or {}
                 target = next((p for p in gt.get("pallets", []) if p.get("target")), None)
+                keys = ("x_mm", "y_mm", "z_mm", "yaw_deg")
                 frames.append({"frame_number": f.frame_number, "timestamp_ms": f.timestamp_ms,
                                "mount": None if f.mount is None else f.mount.to_dict(),
-                               "target": None if target is None else
-                               {k: target[k] for k in ("x_mm", "y_mm", "z_mm", "yaw_deg")}})
+                               "target": None if target is None else {k: target[k] for k in keys},
+                               "others": [{k: p[k] for k in keys} for p in gt.get("pallets", [])
+                                          if p is not target]})
             meta["intrinsics"] = src.intrinsics.to_dict()
             meta["depth_scale_m"] = 0.001 if not frames else float(f.depth_scale_m)
         meta["scenarios"][sc] = {"file": path.name, "frames": frames}
@@ -151,6 +149,10 @@ class FrameStore:
     def target(self, scenario: str, i: int) -> dict[str, float] | None:
         return self.meta["scenarios"][scenario]["frames"][i]["target"]
 
+    def others(self, scenario: str, i: int) -> list[dict[str, float]]:
+        """The frame's other pallets (neighbours of the target), camera frame."""
+        return self.meta["scenarios"][scenario]["frames"][i].get("others", [])
+
     def frame(self, scenario: str, i: int) -> Any:
         from appliance.geometry import Mount
         from drivers.base import Frame
@@ -173,10 +175,16 @@ def _camera_pose(pose: Any, mount: Any) -> dict[str, float]:
     return level_to_camera_pose(pose, mount).to_dict()
 
 
-def _errors(pose: dict[str, float] | None, target: dict[str, float] | None) -> list[float] | None:
+def _errors(pose: dict[str, float] | None, target: dict[str, float] | None,
+            others: list[dict[str, float]] = ()) -> list[float] | None:
+    """[position mm, yaw deg, chose another pallet (1/0)] against the target; as ``palletd evaluate`` scores it,
+    a pose off the target but on a neighbour is a selection miss, counted apart from the accuracy."""
     if pose is None or target is None:
         return None
-    return [round(v, 4) for v in pose_error(pose, target)]
+    e, dy = pose_error(pose, target)
+    other = (e > FALSE_ACCEPT_MM or dy > FALSE_ACCEPT_DEG) and any(
+        oe <= FALSE_ACCEPT_MM and od <= FALSE_ACCEPT_DEG for oe, od in (pose_error(pose, o) for o in others))
+    return [round(e, 4), round(dy, 4), int(other)]
 
 
 def worker(mode: str, data: Path, resolution: str, realtime_s: float) -> dict[str, Any]:
@@ -222,7 +230,7 @@ def worker(mode: str, data: Path, resolution: str, realtime_s: float) -> dict[st
             cpu = (time.process_time() - c0) * 1e3
             pallet = None if m.pallet is None else m.pallet.to_dict()
             row.update(found=bool(m.found), accepted=bool(m.accepted), reason=m.reason,
-                       palletd_error=_errors(pallet, target))
+                       palletd_error=_errors(pallet, target, store.others(sc, i)))
             if mode == "palletd":
                 row["total_ms"] = total
                 row["cpu_ms"] = cpu
@@ -236,7 +244,7 @@ def worker(mode: str, data: Path, resolution: str, realtime_s: float) -> dict[st
                                            if k not in baselines.AFTER_ROUGH}, **r.timings_ms}
                     row["total_ms"] = front + sum(r.timings_ms.values())
                     row["points"] = r.points
-                    row["error"] = _errors(_camera_pose(r.pose, m.mount), target)
+                    row["error"] = _errors(_camera_pose(r.pose, m.mount), target, store.others(sc, i))
             rows.append(row)
         out["scenarios"][sc] = rows
     out["peak_rss_mb"] = peak_rss_mb()
@@ -412,8 +420,10 @@ def run(short: bool = False, frames: int | None = None, realtime_s: float | None
 
 
 def _accuracy(errors: list[list[float] | None]) -> dict[str, Any]:
-    got = [e for e in errors if e is not None]
-    return {"n": len(got), "position_p95_mm": stats([e[0] for e in got])["p95"],
+    """Error p95s over the scored frames, without those where another pallet was chosen (counted apart)."""
+    got = [e for e in errors if e is not None and not (len(e) > 2 and e[2])]
+    other = sum(1 for e in errors if e is not None and len(e) > 2 and e[2])
+    return {"n": len(got), "other_pallet_chosen": other, "position_p95_mm": stats([e[0] for e in got])["p95"],
             "yaw_p95_deg": stats([e[1] for e in got])["p95"]}
 
 

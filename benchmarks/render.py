@@ -41,7 +41,8 @@ def _status(r: dict[str, Any], mode: str) -> str | None:
 def _acc(a: dict[str, Any] | None) -> str:
     if not a or a.get("n", 0) == 0:
         return "—"
-    return f"{_f(a['position_p95_mm'])} mm / {_f(a['yaw_p95_deg'], 2)}°"
+    other = a.get("other_pallet_chosen", 0)
+    return f"{_f(a['position_p95_mm'])} mm / {_f(a['yaw_p95_deg'], 2)}°" + (f" ({other} other)" if other else "")
 
 
 def stage_table(result: dict[str, Any], res: str) -> list[str]:

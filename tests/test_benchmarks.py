@@ -137,3 +137,18 @@ def test_full_cloud_is_every_measured_pixel() -> None:
 def test_a_stage_palletd_adds_gets_its_own_row() -> None:
     rows = [{"stages_ms": {"ICP": 1.0, "Front view match": 2.0}}, {"stages_ms": {"ICP": 1.0}}]
     assert bench_pipeline.stage_names(rows) == [*bench_pipeline.STAGES, "Front view match"]
+
+
+def test_a_pose_on_a_neighbour_is_a_selection_miss_not_an_accuracy_error() -> None:
+    target = {"x_mm": 0.0, "y_mm": 50.0, "z_mm": 2000.0, "yaw_deg": 2.0}
+    neighbour = {"x_mm": 900.0, "y_mm": 50.0, "z_mm": 2010.0, "yaw_deg": 1.0}
+    near = dict(target, x_mm=4.0)
+    on_neighbour = dict(neighbour, x_mm=903.0)
+    nowhere = dict(target, x_mm=400.0)
+    assert bench_pipeline._errors(near, target, [neighbour])[2] == 0
+    assert bench_pipeline._errors(on_neighbour, target, [neighbour])[2] == 1
+    assert bench_pipeline._errors(nowhere, target, [neighbour])[2] == 0      # a false accept stays an error
+    acc = bench_pipeline._accuracy([bench_pipeline._errors(p, target, [neighbour])
+                                    for p in (near, on_neighbour, near, None)])
+    assert acc["n"] == 2 and acc["other_pallet_chosen"] == 1 and acc["position_p95_mm"] == pytest.approx(4.0)
+    assert "(1 other)" in render._acc(acc)
