@@ -63,6 +63,8 @@ class Pipeline:
         self.beta_check = OutlierCheck(settings.tracking.beta_outlier_deg)
         self.age = ResultAge()
         self.sequence = 0
+        self.frames = 0          # frames processed: every full_search_every-th searches all depth slices
+        self.continuous = False  # the last frame updated the target's track (a guided search may follow)
         self.odometry: Odometry | None = None
         self.fps = 0.0
 
@@ -76,6 +78,7 @@ class Pipeline:
 
     def reset(self) -> None:
         self.tracker.reset()
+        self.continuous = False
         self.alpha_check.reset()
         self.beta_check.reset()
         self.age = ResultAge()
@@ -95,8 +98,12 @@ class Pipeline:
     def process(self, frame: Any) -> FrameResult:
         t0 = time.perf_counter()
         mount = self.mount_for(frame)
-        meas = self.estimator.estimate(replace(frame, mount=mount) if hasattr(frame, "__dataclass_fields__")
-                                       else frame, focus=self._focus(mount))
+        frame = replace(frame, mount=mount) if hasattr(frame, "__dataclass_fields__") else frame
+        focus, near = self._focus(mount), self._near(mount)
+        meas = self.estimator.estimate(frame, focus=focus, near=near)
+        if near is not None and not meas.accepted:
+            meas = self.estimator.estimate(frame, focus=focus)   # lost it near the tracks: search everything now
+        self.frames += 1
         mount = meas.mount or mount or self.configured_mount      # the estimator's floor estimate, if it made one
         vf = self.vehicle_frame(mount)
         accepted = [c for c in meas.candidates if c.accepted]
@@ -104,6 +111,8 @@ class Pipeline:
         # The vehicle's odometry: what the frame was recorded with, else what the PLC last wrote (fresh only).
         odometry = getattr(frame, "odometry", None) or self.odometry
         state = self.tracker.step(meas.timestamp_ms, obs, odometry)
+        # The scene goes on where it was: the target's track took this frame's measurement.
+        self.continuous = state.updated_target
         age = self.age.step(meas.accepted)
         self.sequence += 1
         trk = self.settings.tracking
@@ -136,6 +145,17 @@ class Pipeline:
                         latency_ms=(time.perf_counter() - t0) * 1000.0, fps=self.fps, reason=meas.reason,
                         **snap_kw)
         return FrameResult(meas, snap, tracked_camera, vehicle)
+
+    def _near(self, mount: Mount | None) -> list[PalletPose] | None:
+        """The tracked pallets (level frame) to search around in a guided frame, or None for a full search: unless
+        the last frame updated the target's track (a continuing scene), every ``full_search_every``-th frame (new
+        pallets), and without a mount to place them. A guided frame that accepts nothing is searched again in
+        full (``process``), so a jump in the scene costs one frame's time, never a measurement."""
+        every = self.settings.tracking.full_search_every
+        if every <= 0 or mount is None or not self.continuous or self.frames % every == 0:
+            return None
+        vf = self.vehicle_frame(mount)
+        return [vf.pose_to_level(tr.pose()) for tr in self.tracker.tracks]
 
     def _focus(self, mount: Mount | None) -> PalletPose | None:
         """Where the tracked target was last (level frame): the estimator finishes the candidate there, so the

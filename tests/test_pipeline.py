@@ -53,3 +53,42 @@ def test_approach_tracked_output_is_valid_only_when_within_spec() -> None:
         pos_mm, yaw_deg = pose_error(r.tracked_camera, target_of(f.ground_truth))
         assert pos_mm <= 10.0 and yaw_deg <= 0.6, (f.frame_number, pos_mm, yaw_deg)
     assert math.isfinite(valid[-1][1].vehicle["alpha_deg"])
+
+
+def test_guided_search_between_full_searches_keeps_every_measurement() -> None:
+    """On a continuous approach, most frames search only the slices near the tracks (fewer slices), every 10th
+    all of them; the accepted poses are those of the always-full search. A jump to another scene (a different
+    pallet elsewhere) is searched in full in the same frame: no measurement is lost."""
+    import dataclasses
+
+    def run(every: int, frames: list) -> tuple[list, list[int]]:
+        st = Settings()
+        p = Pipeline(dataclasses.replace(st, tracking=dataclasses.replace(st.tracking, full_search_every=every)),
+                     epal())
+        searched: list[int] = []
+        orig = p.estimator._pockets_in_slice
+
+        def count(view, z0):
+            searched[-1] += 1
+            return orig(view, z0)
+        p.estimator._pockets_in_slice = count
+        out = []
+        for f in frames:
+            searched.append(0)
+            out.append(p.process(f))
+        return out, searched
+
+    with SimulatedD415(scenario="approach", seed=151, n_frames=30) as src:
+        frames = list(src)
+    with SimulatedD415(scenario="floor", seed=22, n_frames=3) as src:
+        frames += list(src)                                  # the scene jumps
+    full, n_full = run(0, frames)
+    guided, n_guided = run(10, frames)
+    assert all(g <= f for g, f in zip(n_guided[:30], n_full[:30], strict=True))
+    assert sum(n_guided[:30]) < 0.75 * sum(n_full[:30]), (n_guided, n_full)
+    assert [r.measurement.accepted for r in guided] == [r.measurement.accepted for r in full]
+    assert all(r.measurement.accepted for r in guided[30:])
+    for a, b in zip(full, guided, strict=True):
+        if a.measurement.accepted:
+            pa, pb = a.measurement.target.pose, b.measurement.target.pose
+            assert abs(pa.x_mm - pb.x_mm) < 5.0 and abs(pa.z_mm - pb.z_mm) < 5.0

@@ -29,6 +29,7 @@ import logging
 import math
 import time
 from collections import defaultdict
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -67,6 +68,10 @@ MIN_VALID_FRACTION = 0.01
 MIN_CLOUD_POINTS = 200
 #: the candidate finished as the target is the one within this of the focus (the tracked target), when given
 FOCUS_RADIUS_MM = 300.0
+#: a guided frame searches the slices starting between d + this in front of a tracked pallet's reference point
+#: and half this behind it (mm): every slice the full search found pockets in on the tuning recordings (z0 − z
+#: from −450 to 0 mm for the target), with a frame's motion to spare
+NEAR_DEPTH_MM = 50.0
 
 
 class Estimator:
@@ -92,22 +97,26 @@ class Estimator:
         #: (``palletd inspect`` draws them); None in normal operation
         self.record: list[tuple[float, list[rectangles.Rect]]] | None = None
 
-    def estimate(self, frame: Any, focus: PalletPose | None = None) -> Measurement:
+    def estimate(self, frame: Any, focus: PalletPose | None = None,
+                 near: Sequence[PalletPose] | None = None) -> Measurement:
         """The whole chain for one frame; never raises for bad input.
 
         ``focus`` (level frame) is where the caller's target was last seen (the tracker's target): the accepted
         candidate nearest to it, within ``FOCUS_RADIUS_MM``, is the one finished and returned as the target;
-        without it (or with nothing near it) the target rule chooses.
+        without it (or with nothing near it) the target rule chooses. ``near`` (level frame, the tracked
+        pallets) limits the search to the depth slices within ``NEAR_DEPTH_MM`` of them — a guided frame, which
+        finds nothing new; None searches every slice.
         """
         t0 = time.perf_counter()
         self._frame_timings: dict[str, float] = defaultdict(float)
         try:
-            return self._estimate(frame, t0, focus)
+            return self._estimate(frame, t0, focus, near)
         except Exception:  # a bug must cost one frame, not the appliance
             log.exception("estimator: frame %s failed", getattr(frame, "frame_number", "?"))
             return self._result(frame, t0, "internal_error")
 
-    def _estimate(self, frame: Any, t0: float, focus: PalletPose | None = None) -> Measurement:
+    def _estimate(self, frame: Any, t0: float, focus: PalletPose | None = None,
+                  near: Sequence[PalletPose] | None = None) -> Measurement:
         problem = check_input(frame)
         if problem:
             return self._result(frame, t0, problem)
@@ -129,6 +138,9 @@ class Estimator:
         pairs = []
         self._slices: dict[float, tuple[np.ndarray, rectangles.Contours]] = {}
         occupied = slicing.occupied_slices(view.z, self.starts, self.settings.slice_depth_mm, self._min_pixels(view))
+        if near is not None:
+            occupied = slicing.near_slices(occupied, self.settings.slice_depth_mm, [p.z_mm for p in near],
+                                           NEAR_DEPTH_MM)
         for z0 in occupied:
             pairs += self._pockets_in_slice(view, z0)
         if not pairs:
