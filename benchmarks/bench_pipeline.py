@@ -67,6 +67,8 @@ FPS = 30.0
 #: tries of the .db3 playback worker (pyrealsense2 2.59 segfaulted once in a few runs)
 DB3_ATTEMPTS = 3
 FULL = {"frames": 100, "realtime_s": 10.0}
+#: the live-loop run needs the whole approach (3.2 -> 1.2 m at 30 fps is 60 frames)
+LIVE_MIN_FRAMES = 60
 SHORT = {"frames": 3, "realtime_s": 1.0}
 TARGETS = {
     "median_848_ms": 11.0,
@@ -410,6 +412,12 @@ def run(short: bool = False, frames: int | None = None, realtime_s: float | None
                     workers["db3"] = {**_spawn("db3", data, res, 0.0, log), "attempts": attempt}
             meta = json.loads((data / f"meta_{res}.json").read_text())
             result["resolutions"][res] = summarise(workers, meta, scenarios)
+    from benchmarks import bench_live
+
+    t0 = time.perf_counter()
+    result["live_loop"] = bench_live.run(max(n, LIVE_MIN_FRAMES if not short else n), seed)
+    log(f"  live loop ({result['live_loop']['frames']} approach frames, full and guided): "
+        f"{time.perf_counter() - t0:.1f} s")
     result["targets_result"] = judge(result)
     result["machine"]["load_average_end"] = _load()
     result["elapsed_s"] = time.perf_counter() - t_start

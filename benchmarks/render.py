@@ -14,6 +14,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from benchmarks import bench_live
+
 BASELINES = (("kiss_full_frame", "full-frame kiss-icp"), ("open3d", "Open3D point-to-point"))
 
 
@@ -168,6 +170,7 @@ def tables(result: dict[str, Any], heading: bool = True) -> str:
         lines += stage_table(result, res)
     lines += comparison_table(result)
     lines += resource_table(result)
+    lines += bench_live.table(result.get("live_loop"))
     return "\n".join(lines)
 
 
@@ -221,7 +224,10 @@ def document(result: dict[str, Any], source: str) -> str:
         "did; their time includes palletd's front end up to that pose;",
         "- accuracy: position and yaw error against the simulator's ground truth, p95 over the frames palletd "
         "accepted, for each pipeline on that same set;",
-        "- peak RSS per worker process, and the CPU share of one core while replaying at 30 fps.", "",
+        "- peak RSS per worker process, and the CPU share of one core while replaying at 30 fps;",
+        "- the live loop (`benchmarks/bench_live.py`): the approach drive through the whole per-frame chain "
+        "(`Pipeline.process`: estimate → track → flags), once searching every slice of every frame and once "
+        "guided by the tracks (`[tracking] full_search_every`), with the tracked accuracy of each.", "",
         "Times are wall clock. The machine may be shared (its load average is in the table below): the row "
         "\"Total, CPU time\" is palletd's process CPU time per frame, which other processes cannot inflate, so "
         "a wall time far above it means the run was preempted, not that palletd got slower.", "",
