@@ -220,24 +220,29 @@ def test_side_face_yaw_of_noise_free_frames_matches_the_truth():
     """Off-axis pallets show a side: its direction gives the yaw correction (zero at the true pose) and the
     combination with the face's yaw keeps a true pose true."""
     from appliance.estimator import side_face
-    from appliance.estimator.level import level_frame, sanitize_depth
     from appliance.geometry import PalletPose
     from appliance.pallet_types import epal
     seen = 0
-    with simulator.SimulatedD415("floor", seed=150, n_frames=8, noise=False) as src:
-        for f in src:
-            view = level_frame(sanitize_depth(f.depth, f.depth_scale_m), f.intrinsics, f.mount, floor_known=True)
-            t = _level_truth(f)
-            side = side_face.side_yaw(view, t, epal())
-            if side is None:
-                continue
-            seen += 1
-            assert abs(side[0]) < 0.2 and side[2] >= side_face.MIN_POINTS
-            off = PalletPose(t.x_mm, t.y_mm, t.z_mm, t.yaw_deg + 0.8)
-            corr = side_face.side_yaw(view, off, epal())
-            assert corr is not None and abs(corr[0] + 0.8) < 0.25
-            assert side_face.combine(view, t, epal(), 2000, 10.0).yaw_deg == pytest.approx(t.yaw_deg, abs=0.2)
+    for view, t in _noise_free_views("floor", 150, 8):
+        side = side_face.side_yaw(view, t, epal())
+        if side is None:
+            continue
+        seen += 1
+        assert abs(side[0]) < 0.2 and side[2] >= side_face.MIN_POINTS
+        off = PalletPose(t.x_mm, t.y_mm, t.z_mm, t.yaw_deg + 0.8)
+        corr = side_face.side_yaw(view, off, epal())
+        assert corr is not None and abs(corr[0] + 0.8) < 0.25
+        assert side_face.combine(view, t, epal(), 2000, 10.0).yaw_deg == pytest.approx(t.yaw_deg, abs=0.2)
     assert seen >= 3
+
+
+def _noise_free_views(scenario: str, seed: int, n: int):
+    """(level view, level-frame truth of the target) of noise-free simulator frames, the mount known."""
+    from appliance.estimator.level import level_frame, sanitize_depth
+    with simulator.SimulatedD415(scenario, seed=seed, n_frames=n, noise=False) as src:
+        for f in src:
+            yield (level_frame(sanitize_depth(f.depth, f.depth_scale_m), f.intrinsics, f.mount, floor_known=True),
+                   _level_truth(f))
 
 
 def test_focus_finishes_the_tracked_pallet_instead_of_the_rule_choice():
@@ -269,28 +274,22 @@ def test_deck_edges_give_the_yaw_of_an_empty_floor_pallet_seen_from_above():
     """Noise-free floor frames (camera above the deck): at the true pose the deck edges ask for no correction, a
     pose turned by 1° is turned back, a pallet above the camera says nothing, and a load does not mislead it."""
     from appliance.estimator import deck_edges
-    from appliance.estimator.level import level_frame, sanitize_depth
     from appliance.geometry import PalletPose
     from appliance.pallet_types import epal
     seen = 0
-    with simulator.SimulatedD415("floor", seed=150, n_frames=8, noise=False) as src:
-        for f in src:
-            view = level_frame(sanitize_depth(f.depth, f.depth_scale_m), f.intrinsics, f.mount, floor_known=True)
-            t = _level_truth(f)
-            at_truth = deck_edges.deck_yaw(view, t, epal())
-            if at_truth is None:
-                continue
-            seen += 1
-            assert abs(at_truth[0]) < 0.15 and 0.0 < at_truth[1] < 0.5
-            for turn in (-1.0, 1.0):
-                off = PalletPose(t.x_mm, t.y_mm, t.z_mm, t.yaw_deg + turn)
-                corr = deck_edges.deck_yaw(view, off, epal())
-                assert corr is not None and abs(corr[0] + turn) < 0.2, (f.frame_number, turn, corr)
-            above = PalletPose(t.x_mm, -200.0, t.z_mm, t.yaw_deg)      # level y is down: a pallet above the camera
-            assert deck_edges.deck_yaw(view, above, epal()) is None
+    for view, t in _noise_free_views("floor", 150, 8):
+        at_truth = deck_edges.deck_yaw(view, t, epal())
+        if at_truth is None:
+            continue
+        seen += 1
+        assert abs(at_truth[0]) < 0.15 and 0.0 < at_truth[1] < 0.5
+        for turn in (-1.0, 1.0):
+            off = PalletPose(t.x_mm, t.y_mm, t.z_mm, t.yaw_deg + turn)
+            corr = deck_edges.deck_yaw(view, off, epal())
+            assert corr is not None and abs(corr[0] + turn) < 0.2, (turn, corr)
+        above = PalletPose(t.x_mm, -200.0, t.z_mm, t.yaw_deg)      # level y is down: a pallet above the camera
+        assert deck_edges.deck_yaw(view, above, epal()) is None
     assert seen >= 5
-    with simulator.SimulatedD415("loaded", seed=150, n_frames=4, noise=False) as src:
-        covered = [deck_edges.deck_yaw(level_frame(sanitize_depth(f.depth, f.depth_scale_m), f.intrinsics, f.mount,
-                                                   floor_known=True), _level_truth(f), epal()) for f in src]
+    covered = [deck_edges.deck_yaw(view, t, epal()) for view, t in _noise_free_views("loaded", 150, 4)]
     # a load may leave the deck's edges in view (narrower than the deck) or cover them; what is seen is right
     assert all(c is None or abs(c[0]) < 0.2 for c in covered), covered

@@ -2,8 +2,8 @@
 
     level (→ floor estimate without a mount) → slicing → rectangles → pockets (→ face + floor closing)
           (→ front_view when no slice held a pocket pair) → rough_pose
-          → crop → face_plane → template + refine (kiss-icp) → face_plane → face_align → side_face → quality
-          → select
+          → crop → face_plane → template + refine (kiss-icp) → face_plane → face_align
+          → side_face + deck_edges → quality → select
 
 The front-view match (:mod:`~appliance.estimator.front_view`) resamples the
 image onto a candidate face's vertical plane, where pockets are axis-aligned
@@ -14,8 +14,10 @@ The face-plane fit (yaw and distance from the dense front-face points) runs
 before ICP, so kiss-icp starts within a voxel, and after it, for the final
 yaw and distance. The face alignment (:mod:`~appliance.estimator.face_align`)
 then sets height and lateral position from the face's edges in the image, and
-from the floor for a pallet standing on it; last, the visible side face, when
-there is one, sharpens the yaw (:mod:`~appliance.estimator.side_face`).
+from the floor for a pallet standing on it; last, the visible side face and the
+top deck's long edges, where they are seen, sharpen the yaw
+(:mod:`~appliance.estimator.side_face`, :mod:`~appliance.estimator.deck_edges`).
+Only the target is finished so; every candidate is registered.
 
 :meth:`Estimator.estimate` below is that chain; each step is a small function
 in the module named after it. It never raises for a bad frame: the result

@@ -17,8 +17,7 @@ higher, is not an edge. Each sample is moved half a pixel outward (a pixel's
 centre lies inside the edge it shows). A robust line x = a + b·z through each
 side's samples, started on the pose's own edge, gives the yaw correction
 atan b (the sign convention of :mod:`~appliance.estimator.side_face`); both
-sides are averaged, which also
-cancels what is left of the half-pixel bias.
+sides are averaged, which also cancels what is left of the half-pixel bias.
 """
 
 from __future__ import annotations
@@ -28,7 +27,7 @@ import math
 import numpy as np
 
 from appliance.estimator.crop import pallet_pixel_box
-from appliance.estimator.level import LevelView
+from appliance.estimator.level import LevelView, level_points
 from appliance.estimator.pockets import median
 from appliance.geometry import PalletPose
 from appliance.pallet_types import PalletType
@@ -76,18 +75,11 @@ def deck_grid(view: LevelView, pose: PalletPose, pallet: PalletType) -> tuple[np
     if u1 - u0 < 8 or v1 - v0 < 3:
         return None
     stride = max(1, math.ceil((v1 - v0) / MAX_ROWS))
-    d = view.depth[v0:v1:stride, u0:u1].astype(np.float64)
-    intr = view.intrinsics
-    rx = ((np.arange(u0, u1) - intr.cx) / intr.fx)[None, :]
-    ry = ((np.arange(v0, v1, stride) - intr.cy) / intr.fy)[:, None]
-    r = view.level_from_camera
-    lx = (r[0, 0] * rx + r[0, 1] * ry + r[0, 2]) * d - t[0]
-    ly = (r[1, 0] * rx + r[1, 1] * ry + r[1, 2]) * d - t[1]
-    lz = (r[2, 0] * rx + r[2, 1] * ry + r[2, 2]) * d - t[2]
-    qx = rot[0, 0] * lx + rot[1, 0] * ly + rot[2, 0] * lz          # Rᵀ(p − t)
-    qy = rot[0, 1] * lx + rot[1, 1] * ly + rot[2, 1] * lz
-    qz = rot[0, 2] * lx + rot[1, 2] * ly + rot[2, 2] * lz
-    return qx, qy, qz, d > 0, d / intr.fx
+    d = view.depth[v0:v1:stride, u0:u1]
+    vv, uu = np.mgrid[v0:v1:stride, u0:u1]
+    q = (level_points(view, np.stack([uu.ravel(), vv.ravel()], axis=-1), d.ravel()) - t) @ rot   # Rᵀ(p − t)
+    qx, qy, qz = (q[:, k].reshape(d.shape) for k in range(3))
+    return qx, qy, qz, d > 0, d / view.intrinsics.fx
 
 
 def edge_samples(view: LevelView, pose: PalletPose, pallet: PalletType) -> dict[int, np.ndarray] | None:
