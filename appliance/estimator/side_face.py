@@ -23,6 +23,7 @@ import math
 
 import numpy as np
 
+from appliance.estimator import deck_edges
 from appliance.estimator.crop import pallet_pixel_box
 from appliance.estimator.level import LevelView, identity_cache, level_points, nonzero
 from appliance.estimator.pockets import median
@@ -139,8 +140,6 @@ def combine(view: LevelView, pose: PalletPose, pallet: PalletType, face_n: int, 
     """The pose with its yaw the variance-weighted mean of the face's and of the other yaw sensors that see the
     pallet (the visible side face, the top deck's long edges), each only when it agrees with the face; turned
     about the reference point."""
-    from appliance.estimator import deck_edges  # a sibling step; imported here to keep the modules acyclic
-
     s_face = face_yaw_sigma_deg(face_n, face_sigma_mm, pallet)
     if not math.isfinite(s_face):
         return pose

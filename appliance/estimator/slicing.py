@@ -81,6 +81,4 @@ def near_slices(starts: list[float], depth_mm: float, near_z_mm: list[float], ma
     ``near_z_mm``: those that hold the face of a pallet whose reference point is at depth z, from the one ending
     just behind it (often the only one with open pockets: what is seen through them fills them in deeper slices)
     to the one starting at it."""
-    out = [z0 for z0 in starts
-           if any(z - depth_mm - margin_mm <= z0 <= z + margin_mm / 2.0 for z in near_z_mm)]
-    return out
+    return [z0 for z0 in starts if any(z - depth_mm - margin_mm <= z0 <= z + margin_mm / 2.0 for z in near_z_mm)]
