@@ -178,28 +178,26 @@ class FolderSource(DepthSource):
                      odometry=odometry)
 
     def _frame_odometry(self, number: int) -> Odometry | FrameError | None:
-        """The vehicle's motion at a frame, when frames.jsonl records it (simulated drives do)."""
-        o = self._stamps.get(number, {}).get("odometry")
-        if o is None:
-            return None
-        where = f"{self.path / 'frames.jsonl'}: frame {number} 'odometry'"
-        if not isinstance(o, dict) or set(o) != ODOMETRY_KEYS:
-            return FrameError(number, f"{where} must be an object with {sorted(ODOMETRY_KEYS)}")
-        try:
-            return Odometry(**{k: float(_number(v, float, f"{where}.{k}")) for k, v in o.items()})
-        except SourceError as exc:
-            return FrameError(number, str(exc))
+        """The vehicle's motion at a frame, when frames.jsonl records it (simulated drives do): both keys, as a
+        missing speed read as 0 would be a wrong odometry."""
+        return self._stamp_object(number, "odometry", ODOMETRY_KEYS, Odometry, exact=True)
 
     def _frame_mount(self, number: int) -> Mount | FrameError | None:
         """A frame's own mount from frames.jsonl (the simulator varies it per frame), else camera.json's."""
-        m = self._stamps.get(number, {}).get("mount")
-        if m is None:
-            return self._mount
-        where = f"{self.path / 'frames.jsonl'}: frame {number} 'mount'"
-        if not isinstance(m, dict) or set(m) - MOUNT_KEYS:
-            return FrameError(number, f"{where} must be an object with {sorted(MOUNT_KEYS)}")
+        found = self._stamp_object(number, "mount", MOUNT_KEYS, Mount, exact=False)
+        return self._mount if found is None else found
+
+    def _stamp_object(self, number: int, key: str, keys: set[str], make: Any, exact: bool) -> Any:
+        """``make(**numbers)`` from frames.jsonl's ``key`` object of a frame, None when absent, or a FrameError
+        naming file, frame and key."""
+        o = self._stamps.get(number, {}).get(key)
+        if o is None:
+            return None
+        where = f"{self.path / 'frames.jsonl'}: frame {number} '{key}'"
+        if not isinstance(o, dict) or (set(o) != keys if exact else bool(set(o) - keys)):
+            return FrameError(number, f"{where} must be an object with {sorted(keys)}")
         try:
-            return Mount(**{k: float(_number(v, float, f"{where}.{k}")) for k, v in m.items()})
+            return make(**{k: float(_number(v, float, f"{where}.{k}")) for k, v in o.items()})
         except SourceError as exc:
             return FrameError(number, str(exc))
 

@@ -247,17 +247,22 @@ SINGLE_SHOT = {"floor": floor, "loaded": loaded, "rack": rack, "pair": pair, "lo
 # --- sequences --------------------------------------------------------------------------------------------------------
 
 
+def _approach_phase(t_s: float) -> tuple[float, float]:
+    """(time into the current drive-and-dwell cycle, the drive's duration) in seconds."""
+    drive = (APPROACH_START_MM - APPROACH_END_MM) / APPROACH_SPEED_MM_S
+    return t_s % (drive + APPROACH_HOLD_S), drive
+
+
 def approach_distance_mm(t_s: float) -> float:
     """Target distance at time t: 3.2 m → 1.2 m at 1 m/s, a 1 s dwell, then again (so endless streams loop)."""
-    drive = (APPROACH_START_MM - APPROACH_END_MM) / APPROACH_SPEED_MM_S
-    tc = t_s % (drive + APPROACH_HOLD_S)
+    tc, drive = _approach_phase(t_s)
     return APPROACH_START_MM - APPROACH_SPEED_MM_S * min(tc, drive)
 
 
 def approach_speed_mm_s(t_s: float) -> float:
     """The vehicle's forward speed at time t of the approach (the odometry it would report): driving or dwelling."""
-    drive = (APPROACH_START_MM - APPROACH_END_MM) / APPROACH_SPEED_MM_S
-    return APPROACH_SPEED_MM_S if t_s % (drive + APPROACH_HOLD_S) < drive else 0.0
+    tc, drive = _approach_phase(t_s)
+    return APPROACH_SPEED_MM_S if tc < drive else 0.0
 
 
 def _sequence_scene(rng: np.random.Generator, view: View, distance: float, mount_at: float) -> tuple[Scene, Mount]:
