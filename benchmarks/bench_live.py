@@ -15,16 +15,9 @@ import dataclasses
 import time
 from typing import Any
 
-import numpy as np
+from benchmarks.bench_pipeline import stats
 
 SCENARIO = "approach"
-
-
-def _stats(values: list[float]) -> dict[str, float | None]:
-    if not values:
-        return {"mean": None, "median": None, "p99": None}
-    a = np.asarray(values, dtype=np.float64)
-    return {"mean": float(a.mean()), "median": float(np.median(a)), "p99": float(np.percentile(a, 99))}
 
 
 def run(frames: int, seed: int, width: int = 848, height: int = 480) -> dict[str, Any]:
@@ -53,7 +46,7 @@ def run(frames: int, seed: int, width: int = 848, height: int = 480) -> dict[str
             times.append((time.perf_counter() - t0) * 1e3)
             rows.append((r.record(), target_of(f.ground_truth)))
         m = score(rows)
-        out[name] = {"full_search_every": every, "time_ms": _stats(times), "accepted_rate": m["accepted_rate"],
+        out[name] = {"full_search_every": every, "time_ms": stats(times), "accepted_rate": m["accepted_rate"],
                      "tracked_rate": m["tracked_rate"],
                      "tracked_position_p95_mm": m["tracked_position_error_mm"]["p95"],
                      "tracked_yaw_p95_deg": m["tracked_yaw_error_deg"]["p95"]}
