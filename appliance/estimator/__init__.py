@@ -74,6 +74,9 @@ FOCUS_RADIUS_MM = 300.0
 #: and half this behind it (mm): every slice the full search found pockets in on the tuning recordings (z0 − z
 #: from −450 to 0 mm for the target), with a frame's motion to spare
 NEAR_DEPTH_MM = 50.0
+#: ICP iterations for the candidates that are not the likely target (kiss-icp converges linearly here: after
+#: 10 of the 30 iterations a pose is within ~10 mm of where 30 take it, enough to track and judge a neighbour)
+NEIGHBOUR_ICP_ITERATIONS = 10
 
 
 class Estimator:
@@ -166,7 +169,11 @@ class Estimator:
             roughs = {id(p): rough_pose.rough_pose(p) for p in pairs}
             pairs = select.merge(pairs, lambda p: roughs[id(p)], lambda p: p.score)[: self.settings.max_candidates]
         # A lone candidate is judged once, after its finishing steps; several are judged first, to choose among.
-        cands = [self._register(view, p, roughs[id(p)], judge=len(pairs) > 1) for p in pairs]
+        # Of several, the likely target (chosen on the rough poses) gets the full ICP budget, the others a short
+        # one; should the refined poses choose another, it is registered again in full before it is finished.
+        likely = self._choose_pose([roughs[id(p)] for p in pairs], focus) if len(pairs) > 1 else 0
+        cands = [self._register(view, p, roughs[id(p)], judge=len(pairs) > 1, short=k != likely)
+                 for k, p in enumerate(pairs)]
         cands = select.merge(cands, lambda c: c.pose, lambda c: (not c.accepted, -c.quality.q))
         target = None
         while target is None:
@@ -175,6 +182,10 @@ class Estimator:
             if idx is None:
                 break
             k = accepted[idx]
+            if cands[k].short:
+                cands[k] = self._register(view, cands[k].pair, cands[k].rough)
+                if not cands[k].accepted:
+                    continue
             cands[k] = self._finish(view, cands[k])
             target = cands[k] if cands[k].accepted else None
         if target is None:
@@ -185,12 +196,15 @@ class Estimator:
 
     def _choose(self, accepted: list[Candidate], focus: PalletPose | None) -> int | None:
         """The candidate to finish: nearest the focus when one is near it, else the target rule's choice."""
-        if focus is not None and accepted:
-            dist = [math.hypot(c.pose.x_mm - focus.x_mm, c.pose.z_mm - focus.z_mm) for c in accepted]
+        return self._choose_pose([c.pose for c in accepted], focus)
+
+    def _choose_pose(self, poses: list[PalletPose], focus: PalletPose | None) -> int | None:
+        if focus is not None and poses:
+            dist = [math.hypot(p.x_mm - focus.x_mm, p.z_mm - focus.z_mm) for p in poses]
             k = int(np.argmin(dist))
             if dist[k] <= FOCUS_RADIUS_MM:
                 return k
-        return select.choose([c.pose for c in accepted], self.target)
+        return select.choose(poses, self.target)
 
     def _pockets_in_slice(self, view: LevelView, z0: float) -> list[pockets.PocketPair]:
         """Pocket pairs of one slice, with the floor/face closings of §3.3.4.
@@ -231,10 +245,12 @@ class Estimator:
             holes = rectangles.find_rectangles(closed, *lim, holes_only=True)
             return pockets.best_pairs(holes, closed, view, pt, s, z0)
 
-    def _register(self, view: LevelView, pair: pockets.PocketPair, rough: Any, judge: bool = True) -> Candidate:
+    def _register(self, view: LevelView, pair: pockets.PocketPair, rough: Any, judge: bool = True,
+                  short: bool = False) -> Candidate:
         """Every candidate: crop, face-plane fit, kiss-icp, face-plane fit, floor prior, quality gate — a pose
         good to a few mm, enough to track a neighbour and to choose the target. ``judge`` False leaves the
-        quality gate to :meth:`_finish` (the candidate counts as accepted until then)."""
+        quality gate to :meth:`_finish` (the candidate counts as accepted until then); ``short`` registers with
+        ``NEIGHBOUR_ICP_ITERATIONS`` (a candidate that is not the likely target)."""
         s = self.settings
         with self._stage("Cropping"):
             box = crop.roi(pair, view, s)
@@ -248,14 +264,15 @@ class Estimator:
                                                     pixel_mm)
         with self._stage("ICP"):
             visible = quality.facing_mask(self.icp_template, start)
-            pose = refine.refine(self.icp_template.points[visible], cloud, start, self.icp_schedule,
-                                 s.icp_max_iterations)
+            iterations = min(s.icp_max_iterations, NEIGHBOUR_ICP_ITERATIONS) if short else s.icp_max_iterations
+            pose = refine.refine(self.icp_template.points[visible], cloud, start, self.icp_schedule, iterations)
         with self._stage("Face plane fit"):
             pose, n_face, sigma = face_plane.fit_face_plane(self.pallet, pose,
                                                             face_plane.face_cloud(view, pose, self.pallet), pixel_mm)
         with self._stage("Face alignment"):
             snapped = face_align.floor_prior(view, pose, self.pallet, s.floor_snap_mm)
-        cand = Candidate(pair, rough, snapped, quality.Quality(0.0, math.inf, 0.0), None, box, n_face, sigma, pose)
+        cand = Candidate(pair, rough, snapped, quality.Quality(0.0, math.inf, 0.0), None, box, n_face, sigma, pose,
+                         short)
         return self._gated(cand, view) if judge else cand
 
     def _finish(self, view: LevelView, cand: Candidate) -> Candidate:

@@ -30,6 +30,9 @@ class Candidate:
     face_sigma_mm: float = math.inf
     #: the pose of the face-plane fit after ICP, before the floor prior (where the finishing steps start)
     face_pose: PalletPose | None = None
+    #: registered with the neighbours' short ICP budget (``NEIGHBOUR_ICP_ITERATIONS``); a target is registered
+    #: again in full before it is finished
+    short: bool = False
 
     @property
     def accepted(self) -> bool:
