@@ -7,6 +7,7 @@ what a replay test compares are the same numbers.
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, replace
 from typing import Any
@@ -64,7 +65,7 @@ class Pipeline:
         self.age = ResultAge()
         self.sequence = 0
         self.frames = 0          # frames processed: every full_search_every-th searches all depth slices
-        self.continuous = False  # the last frame updated the target's track (a guided search may follow)
+        self.continuous = False  # the last frame updated the target's track (a tracking frame may follow)
         self.odometry: Odometry | None = None
         self.fps = 0.0
 
@@ -99,17 +100,17 @@ class Pipeline:
         t0 = time.perf_counter()
         mount = self.mount_for(frame)
         frame = replace(frame, mount=mount) if hasattr(frame, "__dataclass_fields__") else frame
-        focus, near = self._focus(mount), self._near(mount)
-        meas = self.estimator.estimate(frame, focus=focus, near=near)
-        if near is not None and not meas.accepted:
-            meas = self.estimator.estimate(frame, focus=focus)   # lost it near the tracks: search everything now
+        # The vehicle's odometry: what the frame was recorded with, else what the PLC last wrote (fresh only).
+        odometry = getattr(frame, "odometry", None) or self.odometry
+        focus, seeds = self._predicted(mount, getattr(frame, "timestamp_ms", None), odometry)
+        meas = self.estimator.estimate(frame, focus=focus, seeds=seeds)
+        if seeds is not None and not meas.accepted:
+            meas = self.estimator.estimate(frame, focus=focus)   # lost it where it was tracked: search everything
         self.frames += 1
         mount = meas.mount or mount or self.configured_mount      # the estimator's floor estimate, if it made one
         vf = self.vehicle_frame(mount)
         accepted = [c for c in meas.candidates if c.accepted]
         obs = [Observation(vf.pose_from_level(c.pose), c.quality.q) for c in accepted]
-        # The vehicle's odometry: what the frame was recorded with, else what the PLC last wrote (fresh only).
-        odometry = getattr(frame, "odometry", None) or self.odometry
         state = self.tracker.step(meas.timestamp_ms, obs, odometry)
         # The scene goes on where it was: the target's track took this frame's measurement.
         self.continuous = state.updated_target
@@ -146,24 +147,32 @@ class Pipeline:
                         **snap_kw)
         return FrameResult(meas, snap, tracked_camera, vehicle)
 
-    def _near(self, mount: Mount | None) -> list[PalletPose] | None:
-        """The tracked pallets (level frame) to search around in a guided frame, or None for a full search: unless
-        the last frame updated the target's track (a continuing scene), every ``full_search_every``-th frame (new
-        pallets), and without a mount to place them. A guided frame that accepts nothing is searched again in
-        full (``process``), so a jump in the scene costs one frame's time, never a measurement."""
-        every = self.settings.tracking.full_search_every
-        if every <= 0 or mount is None or not self.continuous or self.frames % every == 0:
-            return None
-        vf = self.vehicle_frame(mount)
-        return [vf.pose_to_level(tr.pose()) for tr in self.tracker.tracks]
+    def _predicted(self, mount: Mount | None, t_ms: Any,
+                   odometry: Odometry | None) -> tuple[PalletPose | None, list[PalletPose] | None]:
+        """(focus, seeds) for this frame, level frame: where the tracker predicts its target (the estimator
+        finishes the candidate there, so the target keeps the full refinement even where the rule alone would pick
+        a neighbour) and, in a tracking frame, every tracked pallet (registered from there, no pocket search).
 
-    def _focus(self, mount: Mount | None) -> PalletPose | None:
-        """Where the tracked target was last (level frame): the estimator finishes the candidate there, so the
-        target keeps getting the full refinement even where the rule alone would pick a neighbour this frame."""
-        track = self.tracker.target()
-        if track is None or mount is None:
-            return None
-        return self.vehicle_frame(mount).pose_to_level(track.pose())
+        A frame is a tracking frame when the last frame updated the target's track (the scene goes on), except
+        every ``full_search_every``-th (new pallets) and without a mount to place the tracks; one that accepts
+        nothing is searched again in full (``process``), so a jump in the scene costs one frame's time, never a
+        measurement."""
+        target = self.tracker.target()
+        if mount is None or target is None:
+            return None, None
+        try:
+            t = float(t_ms)
+        except (TypeError, ValueError):
+            t = math.nan
+        vf = self.vehicle_frame(mount)
+        if not math.isfinite(t):
+            return vf.pose_to_level(target.pose()), None
+        predicted = self.tracker.predicted(t, odometry)
+        focus = next(vf.pose_to_level(p) for tr, p in predicted if tr is target)
+        every = self.settings.tracking.full_search_every
+        if every <= 0 or not self.continuous or self.frames % every == 0:
+            return focus, None
+        return focus, [vf.pose_to_level(p) for _, p in predicted]
 
     def _pockets(self, level: PalletPose, vf: VehicleFrame) -> tuple[np.ndarray, np.ndarray]:
         """Left and right pocket centres (as seen from the vehicle) in the vehicle frame, x and y."""

@@ -113,8 +113,9 @@ class TrackingSettings:
                                          "this (0.3: tracked yaw p95 ≤ 0.3° on the approach; valid from ~2.4 m)")
     alpha_outlier_deg: float = setting(2.0, 0.1, 45.0, doc="alpha_valid: within this of the recent median")
     beta_outlier_deg: float = setting(3.0, 0.1, 45.0, doc="beta_valid: within this of the recent median")
-    full_search_every: int = setting(10, 0, 1000, doc="with tracks, search only the depth slices near them, and "
-                                     "every n-th frame all of them (new pallets); 0 = always all")
+    full_search_every: int = setting(10, 0, 1000, doc="while tracking, register the tracked pallets from their "
+                                     "predicted poses without a pocket search, and every n-th frame search all "
+                                     "depth slices (new pallets); 0 = always search")
 
 
 @dataclass

@@ -67,6 +67,14 @@ def measurement_noise(m: Observation, quality_ref: float = 1.0) -> np.ndarray:
     return np.diag(sig**2)
 
 
+def _moved_by_odometry(pose: np.ndarray, dt_s: float, odo: Odometry) -> np.ndarray:
+    """A still pallet's vehicle-frame [x, y, z, yaw] after the vehicle drove ``dt_s`` with ``odo``."""
+    dpsi = math.radians(odo.yaw_rate_deg_s) * dt_s
+    c, s = math.cos(-dpsi), math.sin(-dpsi)
+    x, y = pose[0] - odo.speed_mm_s * dt_s, pose[1]
+    return np.array([c * x - s * y, s * x + c * y, pose[2], pose[3] - math.degrees(dpsi)])
+
+
 class Track:
     """One pallet: state [x, y, z, yaw, ẋ, ẏ, ż, yaẇ] in the vehicle frame."""
 
@@ -110,9 +118,7 @@ class Track:
         """
         dpsi = math.radians(odo.yaw_rate_deg_s) * dt_s
         c, s = math.cos(-dpsi), math.sin(-dpsi)
-        x, y = self.kf.x[0] - odo.speed_mm_s * dt_s, self.kf.x[1]
-        self.kf.x[0], self.kf.x[1] = c * x - s * y, s * x + c * y
-        self.kf.x[3] -= math.degrees(dpsi)
+        self.kf.x[:4] = _moved_by_odometry(self.kf.x[:4], dt_s, odo)
         self.kf.x[4:] = 0.0
         rot = np.eye(8)
         rot[:2, :2] = [[c, -s], [s, c]]
@@ -127,6 +133,18 @@ class Track:
         p[:4, :4] += np.diag(q**2)
         p[4:, 4:] = np.eye(4) * 1e-6           # rates known to be zero; kept positive definite
         self.kf.P = p
+
+    def predicted_pose(self, dt_s: float, odometry: Odometry | None) -> VehiclePose:
+        """Where the filter expects the pallet ``dt_s`` after its last step, without moving the filter (the same
+        motion model as :meth:`predict`): the start of a seeded registration (``Estimator.estimate(seeds=...)``)."""
+        x = self.kf.x
+        if dt_s <= 0:
+            moved = x[:4]
+        elif odometry is not None:
+            moved = _moved_by_odometry(x[:4], dt_s, odometry)
+        else:
+            moved = x[:4] + x[4:] * dt_s
+        return VehiclePose(float(moved[0]), float(moved[1]), float(moved[2]), float(moved[3]))
 
     def mahalanobis2(self, m: Observation) -> float:
         r = measurement_noise(m)
@@ -189,6 +207,11 @@ class Tracker:
         self.tracks.clear()
         self.target_id = None
         self._last_ms = None
+
+    def predicted(self, t_ms: float, odometry: Odometry | None = None) -> list[tuple[Track, VehiclePose]]:
+        """Each track with its pose predicted for a frame at ``t_ms`` (the tracker is not moved)."""
+        dt_s = 0.0 if self._last_ms is None else (t_ms - self._last_ms) / 1000.0
+        return [(tr, tr.predicted_pose(dt_s, odometry)) for tr in self.tracks]
 
     def target(self) -> Track | None:
         """The current target's track (as of the last step), or None."""

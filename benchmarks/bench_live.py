@@ -2,11 +2,12 @@
 
 The per-frame tables score independent frames, each a new scene; a vehicle's
 camera sees one scene going on, where the tracker knows where the pallets are
-and the estimator searches only the depth slices near them (the guided search,
-``[tracking] full_search_every``). This runs the same approach frames through
+and the estimator registers them from their predicted poses without searching
+the depth slices (tracking frames, all slices every ``[tracking]
+full_search_every``-th frame). This runs the same approach frames through
 :class:`appliance.pipeline.Pipeline` twice, always searching everything and
-guided, and reports time per frame and the tracked accuracy of each, measured
-in one process on one core.
+tracking, and reports time per frame and the tracked accuracy of each,
+measured in one process on one core.
 """
 
 from __future__ import annotations
@@ -35,7 +36,7 @@ def run(frames: int, seed: int, width: int = 848, height: int = 480) -> dict[str
         shots = list(src)
     out: dict[str, Any] = {"scenario": SCENARIO, "seed": seed, "frames": len(shots),
                            "resolution": f"{width}x{height}"}
-    for name, every in (("full", 0), ("guided", Settings().tracking.full_search_every)):
+    for name, every in (("full", 0), ("tracking", Settings().tracking.full_search_every)):
         st = Settings()
         pipe = Pipeline(dataclasses.replace(st, tracking=dataclasses.replace(st.tracking, full_search_every=every)),
                         epal())
@@ -50,7 +51,7 @@ def run(frames: int, seed: int, width: int = 848, height: int = 480) -> dict[str
                      "tracked_rate": m["tracked_rate"],
                      "tracked_position_p95_mm": m["tracked_position_error_mm"]["p95"],
                      "tracked_yaw_p95_deg": m["tracked_yaw_error_deg"]["p95"]}
-    f, g = out["full"]["time_ms"]["median"], out["guided"]["time_ms"]["median"]
+    f, g = out["full"]["time_ms"]["median"], out["tracking"]["time_ms"]["median"]
     out["median_ratio"] = f / g if f and g else None
     return out
 
@@ -67,13 +68,13 @@ def table(live: dict[str, Any] | None) -> list[str]:
              f"{live['seed']}, {live['resolution']}: estimate → track → flags per frame)", "",
              "| search | ms mean / median / p99 | accepted | tracked | tracked position / yaw p95 |",
              "|---|---:|---:|---:|---:|"]
-    for name in ("full", "guided"):
+    for name in ("full", "tracking"):
         r = live[name]
         t = r["time_ms"]
         label = "every slice, every frame" if name == "full" else \
-            f"guided: near the tracks, all every {r['full_search_every']}th frame"
+            f"tracking: from the tracks' predictions, all slices every {r['full_search_every']}th frame"
         lines.append(f"| {label} | {f(t['mean'])} / {f(t['median'])} / {f(t['p99'])} | "
                      f"{f(100 * (r['accepted_rate'] or 0), 1)} % | {f(100 * (r['tracked_rate'] or 0), 1)} % | "
                      f"{f(r['tracked_position_p95_mm'])} mm / {f(r['tracked_yaw_p95_deg'], 3)}° |")
-    lines += ["", f"Median full / guided: {f(live.get('median_ratio'))}×, same frames, same process.", ""]
+    lines += ["", f"Median full / tracking: {f(live.get('median_ratio'))}×, same frames, same process.", ""]
     return lines

@@ -227,7 +227,8 @@ def document(result: dict[str, Any], source: str) -> str:
         "- peak RSS per worker process, and the CPU share of one core while replaying at 30 fps;",
         "- the live loop (`benchmarks/bench_live.py`): the approach drive through the whole per-frame chain "
         "(`Pipeline.process`: estimate → track → flags), once searching every slice of every frame and once "
-        "guided by the tracks (`[tracking] full_search_every`), with the tracked accuracy of each.", "",
+        "tracking (the tracked pallets registered from their predicted poses, all slices every "
+        "`[tracking] full_search_every`-th frame), with the tracked accuracy of each.", "",
         "Times are wall clock. The machine may be shared (its load average is in the table below): the row "
         "\"Total, CPU time\" is palletd's process CPU time per frame, which other processes cannot inflate, so "
         "a wall time far above it means the run was preempted, not that palletd got slower.", "",

@@ -270,6 +270,47 @@ def test_focus_finishes_the_tracked_pallet_instead_of_the_rule_choice():
     assert switched >= 3
 
 
+def test_a_seeded_frame_registers_from_the_seed_and_never_accepts_where_no_pallet_is():
+    """A tracking frame (seeds: where the tracker predicts the pallets) searches no depth slice; from a seed
+    20 mm and 1° off the truth the pose comes back to within the full search's accuracy, a seed in an empty
+    scene or 400 mm beside the pallet is not accepted, and a seed out of view says so."""
+    from appliance.geometry import camera_to_level_pose
+    est = Estimator()
+    searched = []
+    orig = est._pockets_in_slice
+
+    def count(view, z0):
+        searched.append(z0)
+        return orig(view, z0)
+    est._pockets_in_slice = count
+    checked = 0
+    with simulator.SimulatedD415("floor", seed=914, n_frames=5) as src:
+        for f in src:
+            full = est.estimate(f)
+            if not full.accepted:
+                continue
+            truth = camera_to_level_pose(CameraPose(**{k: _truth(f.ground_truth)[k] for k in
+                                                        ("x_mm", "y_mm", "z_mm", "yaw_deg")}), f.mount)
+            searched.clear()
+            seed = type(truth)(truth.x_mm + 20.0, truth.y_mm - 15.0, truth.z_mm + 20.0, truth.yaw_deg + 1.0)
+            m = est.estimate(f, focus=seed, seeds=[seed])
+            assert not searched and m.accepted and m.found and m.target.pair is None
+            p = m.target.pose
+            assert math.dist((p.x_mm, p.y_mm, p.z_mm), (truth.x_mm, truth.y_mm, truth.z_mm)) < 15.0
+            assert abs(p.yaw_deg - truth.yaw_deg) < 1.5
+            beside = type(truth)(truth.x_mm + 400.0, truth.y_mm, truth.z_mm, truth.yaw_deg)
+            assert not est.estimate(f, seeds=[beside]).accepted
+            behind = type(truth)(truth.x_mm, truth.y_mm, -truth.z_mm, truth.yaw_deg)
+            m = est.estimate(f, seeds=[behind])
+            assert not m.found and m.reason == "not_in_view"
+            checked += 1
+            with simulator.SimulatedD415("empty", seed=914, n_frames=1) as empty:
+                for e in empty:
+                    m = est.estimate(e, seeds=[seed])
+                    assert not m.accepted and not m.found
+    assert checked >= 3
+
+
 def test_deck_edges_give_the_yaw_of_an_empty_floor_pallet_seen_from_above():
     """Noise-free floor frames (camera above the deck): at the true pose the deck edges ask for no correction, a
     pose turned by 1° is turned back, a pallet above the camera says nothing, and a load does not mislead it."""

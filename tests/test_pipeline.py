@@ -55,10 +55,11 @@ def test_approach_tracked_output_is_valid_only_when_within_spec() -> None:
     assert math.isfinite(valid[-1][1].vehicle["alpha_deg"])
 
 
-def test_guided_search_between_full_searches_keeps_every_measurement() -> None:
-    """On a continuous approach, most frames search only the slices near the tracks (fewer slices), every 10th
-    all of them; the accepted poses are those of the always-full search. A jump to another scene (a different
-    pallet elsewhere) is searched in full in the same frame: no measurement is lost."""
+def test_tracking_frames_between_full_searches_keep_every_measurement() -> None:
+    """On a continuous approach, most frames search no depth slice (the tracked pallets are registered from
+    their predicted poses), every 10th all of them; the accepted poses are those of the always-full search
+    within a few mm. A jump to another scene (a different pallet elsewhere) is searched in full in the same
+    frame: no measurement is lost."""
     import dataclasses
 
     def run(every: int, frames: list) -> tuple[list, list[int]]:
@@ -83,12 +84,13 @@ def test_guided_search_between_full_searches_keeps_every_measurement() -> None:
     with SimulatedD415(scenario="floor", seed=22, n_frames=3) as src:
         frames += list(src)                                  # the scene jumps
     full, n_full = run(0, frames)
-    guided, n_guided = run(10, frames)
-    assert all(g <= f for g, f in zip(n_guided[:30], n_full[:30], strict=True))
-    assert sum(n_guided[:30]) < 0.75 * sum(n_full[:30]), (n_guided, n_full)
-    assert [r.measurement.accepted for r in guided] == [r.measurement.accepted for r in full]
-    assert all(r.measurement.accepted for r in guided[30:])
-    for a, b in zip(full, guided, strict=True):
+    tracking, n_tracking = run(10, frames)
+    assert all(g <= f for g, f in zip(n_tracking[:30], n_full[:30], strict=True))
+    assert sum(1 for n in n_tracking[:30] if n == 0) >= 20, n_tracking        # tracking frames
+    assert sum(n_tracking[:30]) < 0.35 * sum(n_full[:30]), (n_tracking, n_full)
+    assert [r.measurement.accepted for r in tracking] == [r.measurement.accepted for r in full]
+    assert all(r.measurement.accepted for r in tracking[30:])
+    for a, b in zip(full, tracking, strict=True):
         if a.measurement.accepted:
             pa, pb = a.measurement.target.pose, b.measurement.target.pose
             assert abs(pa.x_mm - pb.x_mm) < 5.0 and abs(pa.z_mm - pb.z_mm) < 5.0

@@ -71,6 +71,22 @@ def test_odometry_predicts_a_turning_vehicle() -> None:
     assert got.yaw_deg == pytest.approx(-math.degrees(heading), abs=0.5)
 
 
+@pytest.mark.parametrize("odo", [None, Odometry(speed_mm_s=800.0, yaw_rate_deg_s=-6.0)])
+def test_predicted_pose_is_where_the_next_step_moves_the_track_and_moves_nothing(odo) -> None:
+    """The seed of a tracking frame is the filter's own prediction, and asking for it changes no track."""
+    tr = Tracker(TrackingSettings(), TargetSettings())
+    for k in range(8):                                    # an approach at 1 m/s: the filter learns the rate
+        tr.step(k * DT_MS, [Observation(VehiclePose(3000.0 - 1000.0 * k / 30.0, 40.0, 61.0, 2.0))])
+    before = tr.tracks[0].kf.x.copy()
+    (track, predicted), = tr.predicted(10 * DT_MS, odo)
+    assert np.array_equal(track.kf.x, before)
+    tr.step(10 * DT_MS, [], odo)
+    moved = track.pose()
+    assert (predicted.x_mm, predicted.y_mm, predicted.z_mm, predicted.yaw_deg) == pytest.approx(
+        (moved.x_mm, moved.y_mm, moved.z_mm, moved.yaw_deg), abs=1e-9)
+    assert predicted.x_mm < before[0] - 40.0             # 3 frames at ~1 m/s (or the odometry's 0.8 m/s) ahead
+
+
 def test_an_outlier_is_gated_and_does_not_move_the_track() -> None:
     rng = np.random.default_rng(5)
     tr = Tracker(TrackingSettings(), TargetSettings())

@@ -42,6 +42,7 @@ from appliance.estimator import (
     face_align,
     face_plane,
     front_view,
+    pocket_check,
     pockets,
     quality,
     rectangles,
@@ -70,10 +71,6 @@ MIN_VALID_FRACTION = 0.01
 MIN_CLOUD_POINTS = 200
 #: the candidate finished as the target is the one within this of the focus (the tracked target), when given
 FOCUS_RADIUS_MM = 300.0
-#: a guided frame searches the slices starting between d + this in front of a tracked pallet's reference point
-#: and half this behind it (mm): every slice the full search found pockets in on the tuning recordings (z0 − z
-#: from −450 to 0 mm for the target), with a frame's motion to spare
-NEAR_DEPTH_MM = 50.0
 #: ICP iterations for the candidates that are not the likely target (kiss-icp converges linearly here: after
 #: 10 of the 30 iterations a pose is within ~10 mm of where 30 take it, enough to track and judge a neighbour)
 NEIGHBOUR_ICP_ITERATIONS = 10
@@ -103,25 +100,26 @@ class Estimator:
         self.record: list[tuple[float, list[rectangles.Rect]]] | None = None
 
     def estimate(self, frame: Any, focus: PalletPose | None = None,
-                 near: Sequence[PalletPose] | None = None) -> Measurement:
+                 seeds: Sequence[PalletPose] | None = None) -> Measurement:
         """The whole chain for one frame; never raises for bad input.
 
-        ``focus`` (level frame) is where the caller's target was last seen (the tracker's target): the accepted
+        ``focus`` (level frame) is where the caller's target is expected (the tracker's target): the accepted
         candidate nearest to it, within ``FOCUS_RADIUS_MM``, is the one finished and returned as the target;
-        without it (or with nothing near it) the target rule chooses. ``near`` (level frame, the tracked
-        pallets) limits the search to the depth slices within ``NEAR_DEPTH_MM`` of them — a guided frame, which
-        finds nothing new; None searches every slice.
+        without it (or with nothing near it) the target rule chooses. ``seeds`` (level frame: where the tracked
+        pallets are predicted in this frame) skip the pocket search: each seed is registered from its pose as
+        if the pockets had put it there — a tracking frame, which finds nothing new and is ``found`` only when a
+        seed is accepted; None searches every depth slice.
         """
         t0 = time.perf_counter()
         self._frame_timings: dict[str, float] = defaultdict(float)
         try:
-            return self._estimate(frame, t0, focus, near)
+            return self._estimate(frame, t0, focus, seeds)
         except Exception:  # a bug must cost one frame, not the appliance
             log.exception("estimator: frame %s failed", getattr(frame, "frame_number", "?"))
             return self._result(frame, t0, "internal_error")
 
     def _estimate(self, frame: Any, t0: float, focus: PalletPose | None = None,
-                  near: Sequence[PalletPose] | None = None) -> Measurement:
+                  seeds: Sequence[PalletPose] | None = None) -> Measurement:
         problem = check_input(frame)
         if problem:
             return self._result(frame, t0, problem)
@@ -140,12 +138,11 @@ class Estimator:
                 if found_floor is not None:
                     mount, floor_known = found_floor, True
             view = level_frame(depth, frame.intrinsics, mount, floor_known=floor_known)
+        if seeds is not None:
+            return self._track(frame, t0, view, mount, list(seeds), focus)
         pairs = []
         self._slices: dict[float, tuple[np.ndarray, rectangles.Contours]] = {}
         occupied = slicing.occupied_slices(view.z, self.starts, self.settings.slice_depth_mm, self._min_pixels(view))
-        if near is not None:
-            occupied = slicing.near_slices(occupied, self.settings.slice_depth_mm, [p.z_mm for p in near],
-                                           NEAR_DEPTH_MM)
         for z0 in occupied:
             pairs += self._pockets_in_slice(view, z0)
         if not pairs:
@@ -174,6 +171,27 @@ class Estimator:
         likely = self._choose_pose([roughs[id(p)] for p in pairs], focus) if len(pairs) > 1 else 0
         cands = [self._register(view, p, roughs[id(p)], judge=len(pairs) > 1, short=k != likely)
                  for k, p in enumerate(pairs)]
+        return self._conclude(frame, t0, view, mount, cands, focus)
+
+    def _track(self, frame: Any, t0: float, view: LevelView, mount: Mount, seeds: list[PalletPose],
+               focus: PalletPose | None) -> Measurement:
+        """A tracking frame: every seed registered from its pose (the likely target in full, the others short),
+        no depth slices searched. Where the tracker's prediction is good to a few mm (p95 ~2 mm on approaches),
+        the slices, rectangles and pockets would only say again where the pallet is — two thirds of a frame's
+        time; the quality gate still judges every pose from the frame's own depth."""
+        boxes = [crop.seed_roi(view, p, self.pallet, self.settings) for p in seeds]
+        seeds = [p for p, b in zip(seeds, boxes, strict=True) if b is not None]
+        boxes = [b for b in boxes if b is not None]
+        if not seeds:
+            return self._result(frame, t0, "not_in_view", mount)
+        likely = self._choose_pose(seeds, focus) if len(seeds) > 1 else 0
+        cands = [self._register(view, None, p, judge=len(seeds) > 1, short=k != likely, box=b)
+                 for k, (p, b) in enumerate(zip(seeds, boxes, strict=True))]
+        return self._conclude(frame, t0, view, mount, cands, focus, tracking=True)
+
+    def _conclude(self, frame: Any, t0: float, view: LevelView, mount: Mount, cands: list[Candidate],
+                  focus: PalletPose | None, tracking: bool = False) -> Measurement:
+        """Duplicates merged, the target chosen and finished, the measurement made."""
         cands = select.merge(cands, lambda c: c.pose, lambda c: (not c.accepted, -c.quality.q))
         target = None
         while target is None:
@@ -183,7 +201,7 @@ class Estimator:
                 break
             k = accepted[idx]
             if cands[k].short:
-                cands[k] = self._register(view, cands[k].pair, cands[k].rough)
+                cands[k] = self._register(view, cands[k].pair, cands[k].rough, box=cands[k].roi)
                 if not cands[k].accepted:
                     continue
             cands[k] = self._finish(view, cands[k])
@@ -191,7 +209,8 @@ class Estimator:
         if target is None:
             best = max(cands, key=lambda c: c.quality.q)
             reason = best.reason if not any(c.accepted for c in cands) else "no_target"
-            return self._result(frame, t0, reason or "no_target", mount, best, cands, found=True)
+            return self._result(frame, t0, reason or "no_target", mount, best, cands,
+                                found=not tracking or any(c.accepted for c in cands))
         return self._result(frame, t0, "ok", mount, target, cands, found=True, accepted=True)
 
     def _choose(self, accepted: list[Candidate], focus: PalletPose | None) -> int | None:
@@ -245,15 +264,18 @@ class Estimator:
             holes = rectangles.find_rectangles(closed, *lim, holes_only=True)
             return pockets.best_pairs(holes, closed, view, pt, s, z0)
 
-    def _register(self, view: LevelView, pair: pockets.PocketPair, rough: Any, judge: bool = True,
-                  short: bool = False) -> Candidate:
+    def _register(self, view: LevelView, pair: pockets.PocketPair | None, rough: PalletPose, judge: bool = True,
+                  short: bool = False, box: tuple[int, int, int, int] | None = None) -> Candidate:
         """Every candidate: crop, face-plane fit, kiss-icp, face-plane fit, floor prior, quality gate — a pose
         good to a few mm, enough to track a neighbour and to choose the target. ``judge`` False leaves the
         quality gate to :meth:`_finish` (the candidate counts as accepted until then); ``short`` registers with
-        ``NEIGHBOUR_ICP_ITERATIONS`` (a candidate that is not the likely target)."""
+        ``NEIGHBOUR_ICP_ITERATIONS`` (a candidate that is not the likely target). ``box`` (the ROI) is the
+        pockets' when not given; a tracking frame's seeds have no pockets (``pair`` None)."""
         s = self.settings
         with self._stage("Cropping"):
-            box = crop.roi(pair, view, s)
+            if box is None:
+                assert pair is not None
+                box = crop.roi(pair, view, s)
         with self._stage("PCD conversion"):
             cloud = crop.crop_cloud(view, box, rough, self.pallet)
         if len(cloud) < MIN_CLOUD_POINTS:
@@ -293,6 +315,9 @@ class Estimator:
             q = quality.measure_quality(quality.visible_template(self.template, cand.pose), view,
                                         self.settings.inlier_distance_mm)
             reason = quality.gate(cand.pose, cand.rough, q, view, self.pallet, self.settings)
+            if reason is None and cand.pair is None:
+                # Registered from a tracked pose: nothing else has seen its pockets.
+                reason = pocket_check.check(view, cand.pose, self.pallet, cand.face_sigma_mm)
         return dataclasses.replace(cand, quality=q, reason=reason)
 
     def _mount(self, frame: Any) -> Mount:

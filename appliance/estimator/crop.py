@@ -57,6 +57,29 @@ def roi(pair: PocketPair, view: LevelView, settings: EstimatorSettings) -> tuple
     return u0, v0, u1, v1
 
 
+def seed_roi(view: LevelView, pose: PalletPose, pallet: PalletType,
+             settings: EstimatorSettings) -> tuple[int, int, int, int] | None:
+    """The box :func:`roi` would give for a pallet at ``pose`` (a tracked pallet's predicted pose, where no
+    pockets were searched): its pockets' corners projected, plus the same margins; None when it is not in view."""
+    lo, hi = pallet.y_of_height(pallet.pocket_bottom_mm), pallet.y_of_height(pallet.pocket_bottom_mm
+                                                                             + pallet.pocket_height_mm)
+    half = pallet.pocket_width_mm / 2.0
+    corners = np.array([[cx + dx, y, 0.0] for cx in pallet.pocket_centres_x_mm for dx in (-half, half)
+                        for y in (lo, hi)])
+    box = pallet_pixel_box(view, pose, corners)
+    if box is None:
+        return None
+    scale = view.intrinsics.width / 848.0
+    side = settings.crop_margin_side_px * scale
+    vert = settings.crop_margin_vertical_px * scale
+    u0, v0, u1, v1 = box
+    u0, u1 = max(math.floor(u0 - side), 0), min(math.ceil(u1 + side), view.intrinsics.width)
+    v0, v1 = max(math.floor(v0 - vert), 0), min(math.ceil(v1 + vert), view.intrinsics.height)
+    if u1 <= u0 or v1 <= v0:
+        return None
+    return u0, v0, u1, v1
+
+
 def crop_cloud(view: LevelView, box: tuple[int, int, int, int], pose: PalletPose,
                pallet: PalletType) -> np.ndarray:
     """Level-frame points (N×3, mm) of the ROI near the rough pose's face."""

@@ -19,7 +19,8 @@ from appliance.geometry import CameraPose, Mount, PalletPose, level_to_camera_po
 class Candidate:
     """One pallet the pocket search found, refined and judged; ``reason`` None means accepted."""
 
-    pair: PocketPair
+    #: the pockets that found it (None: registered from a tracked pallet's predicted pose, no pocket search)
+    pair: PocketPair | None
     rough: PalletPose
     pose: PalletPose
     quality: Quality

@@ -75,10 +75,3 @@ def slice_mask(z: np.ndarray, z0: float, depth_mm: float) -> np.ndarray:
     """Binary (0/255) image of the working pixels with level distance in [z0, z0 + d]."""
     return cv2.inRange(z, float(z0), float(z0 + depth_mm))
 
-
-def near_slices(starts: list[float], depth_mm: float, near_z_mm: list[float], margin_mm: float) -> list[float]:
-    """The slices (of ``starts``) whose near edge lies within [z − d − margin, z + margin/2] of one of
-    ``near_z_mm``: those that hold the face of a pallet whose reference point is at depth z, from the one ending
-    just behind it (often the only one with open pockets: what is seen through them fills them in deeper slices)
-    to the one starting at it."""
-    return [z0 for z0 in starts if any(z - depth_mm - margin_mm <= z0 <= z + margin_mm / 2.0 for z in near_z_mm)]
