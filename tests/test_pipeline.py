@@ -59,7 +59,7 @@ def test_tracking_frames_between_full_searches_keep_every_measurement() -> None:
     """On a continuous approach, most frames search no depth slice (the tracked pallets are registered from
     their predicted poses), every 10th all of them; the accepted poses are those of the always-full search
     within a few mm. A jump to another scene (a different pallet elsewhere) is searched in full in the same
-    frame: no measurement is lost."""
+    frame: no measurement is lost; when the pallet is gone, no tracked pallet's seed is accepted."""
     import dataclasses
 
     def run(every: int, frames: list) -> tuple[list, list[int]]:
@@ -83,13 +83,16 @@ def test_tracking_frames_between_full_searches_keep_every_measurement() -> None:
         frames = list(src)
     with SimulatedD415(scenario="floor", seed=22, n_frames=3) as src:
         frames += list(src)                                  # the scene jumps
+    with SimulatedD415(scenario="empty", seed=22, n_frames=3) as src:
+        frames += list(src)                                  # ... and the pallet is gone
     full, n_full = run(0, frames)
     tracking, n_tracking = run(10, frames)
     assert all(g <= f for g, f in zip(n_tracking[:30], n_full[:30], strict=True))
     assert sum(1 for n in n_tracking[:30] if n == 0) >= 20, n_tracking        # tracking frames
     assert sum(n_tracking[:30]) < 0.35 * sum(n_full[:30]), (n_tracking, n_full)
     assert [r.measurement.accepted for r in tracking] == [r.measurement.accepted for r in full]
-    assert all(r.measurement.accepted for r in tracking[30:])
+    assert all(r.measurement.accepted for r in tracking[30:33])
+    assert not any(r.measurement.accepted for r in tracking[33:])     # no seed is accepted where nothing is
     for a, b in zip(full, tracking, strict=True):
         if a.measurement.accepted:
             pa, pb = a.measurement.target.pose, b.measurement.target.pose
