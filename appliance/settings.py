@@ -23,7 +23,7 @@ def setting(default: Any, lo: float | None = None, hi: float | None = None,
 
 
 SOURCE_KINDS = ("simulator", "folder", "realsense-file", "d415")
-SCENARIOS = ("floor", "loaded", "rack", "pair", "long", "empty", "approach", "still")
+SCENARIOS = ("floor", "loaded", "rack", "pair", "long", "empty", "approach", "rack-approach", "still")
 RS_FILTERS = ("decimation", "spatial", "temporal", "hole_filling", "threshold")
 TARGET_RULES = ("forward", "nearest", "leftmost", "rightmost", "expected", "index")
 
@@ -113,6 +113,10 @@ class TrackingSettings:
                                          "this (0.3: tracked yaw p95 ≤ 0.3° on the approach; valid from ~2.4 m)")
     alpha_outlier_deg: float = setting(2.0, 0.1, 45.0, doc="alpha_valid: within this of the recent median")
     beta_outlier_deg: float = setting(3.0, 0.1, 45.0, doc="beta_valid: within this of the recent median")
+    switch_margin_mm: float = setting(200.0, 0.0, 5000.0, doc="the target moves to another confirmed track only "
+                                      "when the target rule prefers it by this much (forward: 200 mm nearer the "
+                                      "axis) ...")
+    switch_after_frames: int = setting(5, 1, 1000, doc="... in this many consecutive frames")
     full_search_every: int = setting(10, 0, 1000, doc="while tracking, register the tracked pallets from their "
                                      "predicted poses without a pocket search, and every n-th frame search all "
                                      "depth slices (new pallets); 0 = always search")

@@ -40,3 +40,19 @@ def choose(points: Sequence[tuple[float, float]], rule: TargetSettings) -> int |
         best = min(idx, key=miss)
         return best if miss(best) <= rule.tolerance_mm else None
     return min(idx, key=lambda i: abs(points[i][1]))
+
+
+def preference(points: Sequence[tuple[float, float]], rule: TargetSettings) -> list[float] | None:
+    """Each point's distance (mm) from what the rule wants — lower is preferred, the rule's choice has the lowest
+    — for comparing two candidates by a margin; None for ``index``, which counts pallets and has no distance."""
+    if rule.rule == "nearest":
+        return [math.hypot(*p) for p in points]
+    if rule.rule == "leftmost":
+        return [-p[1] for p in points]
+    if rule.rule == "rightmost":
+        return [p[1] for p in points]
+    if rule.rule == "index":
+        return None
+    if rule.rule == "expected":
+        return [math.hypot(p[0] - rule.expected_distance_mm, p[1] - rule.expected_lateral_mm) for p in points]
+    return [abs(p[1]) for p in points]

@@ -7,6 +7,9 @@ odometry a constant-velocity model absorbs the approach. One filter per seen
 pallet; measurements are associated by Mahalanobis distance so the target
 never jumps to a neighbour; a track is confirmed after N consistent
 measurements and dropped after a timeout, so a stale track never reads valid.
+The target is sticky, with hysteresis: it moves to another confirmed track
+only when the target rule prefers that one by ``switch_margin_mm`` for
+``switch_after_frames`` frames (a rack approach may see a neighbour first).
 """
 
 from __future__ import annotations
@@ -197,16 +200,20 @@ class Tracker:
         self.target_id: int | None = None
         self._next_id = 1
         self._last_ms: float | None = None
+        self._switch_to: int | None = None      # the track the rule has preferred to the target ...
+        self._switch_frames = 0                 # ... in this many consecutive steps
 
     def set_target_rule(self, target: TargetSettings) -> None:
         """New hints (config, CLI, PLC): choose the target again among confirmed tracks."""
         self.target_settings = target
         self.target_id = None
+        self._switch_to, self._switch_frames = None, 0
 
     def reset(self) -> None:
         self.tracks.clear()
         self.target_id = None
         self._last_ms = None
+        self._switch_to, self._switch_frames = None, 0
 
     def predicted(self, t_ms: float, odometry: Odometry | None = None) -> list[tuple[Track, VehiclePose]]:
         """Each track with its pose predicted for a frame at ``t_ms`` (the tracker is not moved)."""
@@ -248,16 +255,36 @@ class Tracker:
         return updated
 
     def _choose_target(self) -> Track | None:
+        """The target: sticky, so a neighbour near the rule's boundary never takes its place, but not for good.
+
+        Where the first frames saw only a neighbour (the target farther, occluded, not yet accepted), the
+        neighbour was the rule's choice then; once the rule prefers another confirmed track by
+        ``switch_margin_mm`` for ``switch_after_frames`` consecutive steps, that one becomes the target.
+        """
         by_id = {tr.id: tr for tr in self.tracks}
-        if self.target_id in by_id:
-            return by_id[self.target_id]          # sticky: a neighbour never replaces the target
         confirmed = [tr for tr in self.tracks if tr.confirmed]
         chosen = select_target([tr.pose() for tr in confirmed], self.target_settings)
-        if chosen is None:
-            self.target_id = None
-            return None
-        self.target_id = confirmed[chosen].id
-        return confirmed[chosen]
+        current = by_id.get(self.target_id) if self.target_id is not None else None
+        if current is None:
+            self._switch_to, self._switch_frames = None, 0
+            self.target_id = None if chosen is None else confirmed[chosen].id
+            return None if chosen is None else confirmed[chosen]
+        rival = None if chosen is None or confirmed[chosen] is current else confirmed[chosen]
+        if rival is None or not self._clearly_preferred(rival, current):
+            self._switch_to, self._switch_frames = None, 0
+            return current
+        self._switch_frames = self._switch_frames + 1 if self._switch_to == rival.id else 1
+        self._switch_to = rival.id
+        if self._switch_frames < self.settings.switch_after_frames:
+            return current
+        self.target_id, self._switch_to, self._switch_frames = rival.id, None, 0
+        return rival
+
+    def _clearly_preferred(self, rival: Track, current: Track) -> bool:
+        """Whether the target rule prefers ``rival`` to ``current`` by the switch margin."""
+        pts = [(p.x_mm, p.y_mm) for p in (rival.pose(), current.pose())]
+        keys = target_rule.preference(pts, self.target_settings)
+        return keys is None or keys[1] - keys[0] >= self.settings.switch_margin_mm
 
 
 def select_target(poses: list[VehiclePose], rule: TargetSettings) -> int | None:

@@ -129,6 +129,32 @@ def test_a_neighbour_never_replaces_the_target() -> None:
     assert st.target.id == target_id and st.updated_target
 
 
+def test_a_neighbour_seen_first_gives_way_to_the_pallet_the_rule_prefers() -> None:
+    """The first frames of a rack approach may accept only a neighbour; once the pallet on the forward axis is
+    confirmed and stays preferred by the switch margin for switch_after_frames steps, it becomes the target."""
+    rng = np.random.default_rng(8)
+    s = TrackingSettings()
+    tr = Tracker(s, TargetSettings(rule="forward"))
+    ids = []
+    for k in range(30):
+        ms = [_noisy(rng, 3000.0, 880.0, 61.0, 0.0)] + ([_noisy(rng, 3000.0, 30.0, 61.0, 0.0)] if k >= 10 else [])
+        st = tr.step(k * DT_MS, ms)
+        ids.append(st.target is not None and abs(st.target.pose().y_mm) < 100.0)
+    first = ids.index(True)
+    assert not any(ids[:first]) and all(ids[first:])
+    assert first == 10 + s.confirm_after - 1 + s.switch_after_frames - 1
+
+
+def test_no_target_switch_within_the_margin() -> None:
+    """Two pallets about as near the axis as each other: the target keeps its place (no flip-flop)."""
+    rng = np.random.default_rng(9)
+    tr = Tracker(TrackingSettings(), TargetSettings(rule="forward"))
+    for k in range(40):
+        ms = [_noisy(rng, 2000.0, 120.0, 61.0, 0.0)] + ([_noisy(rng, 2500.0, -20.0, 61.0, 0.0)] if k >= 5 else [])
+        st = tr.step(k * DT_MS, ms)
+        assert k < 2 or abs(st.target.pose().y_mm - 120.0) < 20.0
+
+
 @pytest.mark.parametrize("rule, expected", [("forward", 1), ("nearest", 2), ("leftmost", 0), ("rightmost", 2),
                                             ("expected", 0), ("index", 1)])
 def test_target_rules(rule: str, expected: int) -> None:

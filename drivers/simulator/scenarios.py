@@ -3,8 +3,9 @@
 Single-shot scenarios (floor, loaded, rack, pair, long, empty) draw a fresh
 random scene and mount per frame from (seed, frame index), so any frame can be
 regenerated alone and a recording is a sample of the situations the estimator
-must handle. Sequences (approach, still) draw one scene per seed and move the
-camera through it, which is what the tracker needs.
+must handle. Sequences (approach, rack-approach, still) draw one scene per seed
+and move the camera through it, which is what the tracker needs: the approaches
+drive 3.2 → 1.2 m towards a floor pallet or a rack bay with neighbours.
 
 Every draw keeps the target pallet's face inside the image with a margin:
 the camera height range follows from the distance, the pitch and the vertical
@@ -35,7 +36,7 @@ from drivers.simulator.scene import (
     add_wall,
 )
 
-SEQUENCES = ("approach", "still")
+SEQUENCES = ("approach", "rack-approach", "still")
 APPROACH_START_MM, APPROACH_END_MM, APPROACH_SPEED_MM_S = 3200.0, 1200.0, 1000.0
 APPROACH_HOLD_S = 1.0              # dwell at the end before the drive repeats (endless demo streams)
 STILL_DISTANCE_MM = 2000.0
@@ -190,22 +191,30 @@ def _rack_bay(rng: np.random.Generator) -> RackBay:
                    gap_mm=float(rng.uniform(75.0, 150.0)), level_pitch_mm=float(rng.uniform(1200.0, 1800.0)))
 
 
-def _rack_placement(rng: np.random.Generator, view: View) -> tuple[float, float, float, Mount]:
-    """Distance, lateral offset, beam height (= pallet underside) and a mount that shows the pallet."""
-    d = _distance(rng)
+def _rack_placement(rng: np.random.Generator, view: View, distance: float | None = None,
+                    mount_at: float | None = None) -> tuple[float, float, float, Mount]:
+    """Distance (random unless given), lateral offset, beam height (= pallet underside) and a mount that shows the
+    pallet (at ``mount_at`` when given: the nearest point of an approach, where the view is narrowest)."""
+    d = _distance(rng) if distance is None else distance
+    at = d if mount_at is None else mount_at
     pitch, roll = _tilt(rng)
     h = float(rng.uniform(*HEIGHT_RANGE_MM))
-    lo_h, hi_h = _height_window(view, d, pitch, 0.0, 144.0)       # camera-height window for underside 0
+    lo_h, hi_h = _height_window(view, at, pitch, 0.0, 144.0)      # camera-height window for underside 0
     lo, hi = max(150.0, h - hi_h), min(1800.0, h - lo_h)          # … shifted: underside window for height h
     underside = float(rng.uniform(lo, hi)) if hi > lo else max(150.0, hi)
-    return d, _lateral(rng, view, d, epal()), underside, Mount(round(h, 1), round(pitch, 3), round(roll, 3))
+    return d, _lateral(rng, view, at, epal()), underside, Mount(round(h, 1), round(pitch, 3), round(roll, 3))
 
 
 def rack(rng: np.random.Generator, view: View) -> tuple[Scene, Mount]:
     """An EPAL on rack beams overhanging the front beam by 20–60 mm, neighbours left and right, target in the middle."""
     d, x, underside, mount = _rack_placement(rng, view)
+    return _rack_scene(rng, d, x, underside, _yaw(rng)), mount
+
+
+def _rack_scene(rng: np.random.Generator, d: float, x: float, underside: float, yaw: float) -> Scene:
+    """The rack bay of :func:`rack` around a target at (x, d) on beams at ``underside``."""
     scene = Scene()
-    target = scene.add_pallet(epal(), x, d, _yaw(rng), underside, target=True)
+    target = scene.add_pallet(epal(), x, d, yaw, underside, target=True)
     bay = _rack_bay(rng)
     slots = add_rack(scene, target, bay)
     for dx in slots:
@@ -216,7 +225,7 @@ def rack(rng: np.random.Generator, view: View) -> tuple[Scene, Mount]:
             add_load(scene, p, rng)
     if rng.random() < 0.7:
         add_wall(scene, d + 1200.0 + float(rng.uniform(200.0, 3000.0)), target.pose.yaw_deg, x)
-    return scene, mount
+    return scene
 
 
 def empty(rng: np.random.Generator, view: View) -> tuple[Scene, Mount]:
@@ -277,6 +286,14 @@ def _sequence_scene(rng: np.random.Generator, view: View, distance: float, mount
     return scene, mount
 
 
+def _rack_sequence_scene(rng: np.random.Generator, view: View, distance: float,
+                         mount_at: float) -> tuple[Scene, Mount]:
+    """A rack bay with neighbours (as :func:`rack`), the target at ``distance``, a mount that still shows it at
+    ``mount_at``."""
+    d, x, underside, mount = _rack_placement(rng, view, distance, mount_at)
+    return _rack_scene(rng, d, x, underside, _yaw(rng, 8.0)), mount
+
+
 class ScenarioPlayer:
     """Which scene and mount frame ``index`` of a scenario shows; sequences keep their scene."""
 
@@ -288,6 +305,9 @@ class ScenarioPlayer:
         self._base: tuple[Scene, Mount] | None = None
         if scenario == "approach":
             self._base = _sequence_scene(scenario_rng(scenario, seed), self.view, APPROACH_START_MM, APPROACH_END_MM)
+        elif scenario == "rack-approach":
+            self._base = _rack_sequence_scene(scenario_rng(scenario, seed), self.view, APPROACH_START_MM,
+                                              APPROACH_END_MM)
         elif scenario == "still":
             self._base = _sequence_scene(scenario_rng(scenario, seed), self.view, STILL_DISTANCE_MM, STILL_DISTANCE_MM)
 
