@@ -311,6 +311,27 @@ def test_a_seeded_frame_registers_from_the_seed_and_never_accepts_where_no_palle
     assert checked >= 3
 
 
+def test_a_tracking_frame_measures_the_tracked_target_or_nothing():
+    """In a rack, a tracking frame whose target seed fails but whose neighbour's passes must not hand the
+    neighbour over as the target (the pipeline searches in full when a tracking frame is not accepted)."""
+    est = Estimator()
+    checked = 0
+    with simulator.SimulatedD415("rack", seed=5, n_frames=6) as src:
+        for f in src:
+            m = est.estimate(f)
+            others = [c for c in m.candidates if c.accepted and c is not m.target]
+            if not m.accepted or not others:
+                continue
+            both = est.estimate(f, focus=m.target.pose, seeds=[others[0].pose, m.target.pose])
+            assert both.accepted and both.pallets_seen == 2
+            assert math.hypot(both.target.pose.x_mm - m.target.pose.x_mm,
+                              both.target.pose.z_mm - m.target.pose.z_mm) < 30.0
+            alone = est.estimate(f, focus=m.target.pose, seeds=[others[0].pose])
+            assert not alone.accepted and alone.found and alone.reason == "target_lost"
+            checked += 1
+    assert checked >= 3
+
+
 def test_deck_edges_give_the_yaw_of_an_empty_floor_pallet_seen_from_above():
     """Noise-free floor frames (camera above the deck): at the true pose the deck edges ask for no correction, a
     pose turned by 1° is turned back, a pallet above the camera says nothing, and a load does not mislead it."""

@@ -196,7 +196,7 @@ class Estimator:
         target = None
         while target is None:
             accepted = [k for k, c in enumerate(cands) if c.accepted]
-            idx = self._choose([cands[k] for k in accepted], focus)
+            idx = self._choose([cands[k] for k in accepted], focus, only_focus=tracking and focus is not None)
             if idx is None:
                 break
             k = accepted[idx]
@@ -208,22 +208,26 @@ class Estimator:
             target = cands[k] if cands[k].accepted else None
         if target is None:
             best = max(cands, key=lambda c: c.quality.q)
-            reason = best.reason if not any(c.accepted for c in cands) else "no_target"
+            # A tracking frame that accepts only neighbours has lost the target (the caller searches again).
+            lost = "target_lost" if tracking and focus is not None else "no_target"
+            reason = best.reason if not any(c.accepted for c in cands) else lost
             return self._result(frame, t0, reason or "no_target", mount, best, cands,
                                 found=not tracking or any(c.accepted for c in cands))
         return self._result(frame, t0, "ok", mount, target, cands, found=True, accepted=True)
 
-    def _choose(self, accepted: list[Candidate], focus: PalletPose | None) -> int | None:
-        """The candidate to finish: nearest the focus when one is near it, else the target rule's choice."""
-        return self._choose_pose([c.pose for c in accepted], focus)
+    def _choose(self, accepted: list[Candidate], focus: PalletPose | None, only_focus: bool = False) -> int | None:
+        """The candidate to finish: nearest the focus when one is near it, else the target rule's choice
+        (``only_focus``: else none — a tracking frame measures the tracked target or nothing)."""
+        return self._choose_pose([c.pose for c in accepted], focus, only_focus)
 
-    def _choose_pose(self, poses: list[PalletPose], focus: PalletPose | None) -> int | None:
+    def _choose_pose(self, poses: list[PalletPose], focus: PalletPose | None,
+                     only_focus: bool = False) -> int | None:
         if focus is not None and poses:
             dist = [math.hypot(p.x_mm - focus.x_mm, p.z_mm - focus.z_mm) for p in poses]
             k = int(np.argmin(dist))
             if dist[k] <= FOCUS_RADIUS_MM:
                 return k
-        return select.choose(poses, self.target)
+        return None if only_focus else select.choose(poses, self.target)
 
     def _pockets_in_slice(self, view: LevelView, z0: float) -> list[pockets.PocketPair]:
         """Pocket pairs of one slice, with the floor/face closings of §3.3.4.
