@@ -416,7 +416,7 @@ def run(short: bool = False, frames: int | None = None, realtime_s: float | None
 
     t0 = time.perf_counter()
     result["live_loop"] = bench_live.run(max(n, LIVE_MIN_FRAMES if not short else n), seed)
-    log(f"  live loop ({result['live_loop']['frames']} approach frames, full and tracking): "
+    log(f"  live loop ({result['live_loop']['frames']} frames per drive, full and tracking): "
         f"{time.perf_counter() - t0:.1f} s")
     result["targets_result"] = judge(result)
     result["machine"]["load_average_end"] = _load()

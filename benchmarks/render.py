@@ -225,7 +225,8 @@ def document(result: dict[str, Any], source: str) -> str:
         "- accuracy: position and yaw error against the simulator's ground truth, p95 over the frames palletd "
         "accepted, for each pipeline on that same set;",
         "- peak RSS per worker process, and the CPU share of one core while replaying at 30 fps;",
-        "- the live loop (`benchmarks/bench_live.py`): the approach drive through the whole per-frame chain "
+        "- the live loop (`benchmarks/bench_live.py`): the approach drives (to a floor pallet, to a rack bay with "
+        "neighbours) through the whole per-frame chain "
         "(`Pipeline.process`: estimate → track → flags), once searching every slice of every frame and once "
         "tracking (the tracked pallets registered from their predicted poses, all slices every "
         "`[tracking] full_search_every`-th frame), with the tracked accuracy of each.", "",

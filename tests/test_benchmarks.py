@@ -157,9 +157,10 @@ def test_a_pose_on_a_neighbour_is_a_selection_miss_not_an_accuracy_error() -> No
 def test_short_run_has_the_live_loop_full_and_tracking(short_run: tuple[str, dict]) -> None:
     text, result = short_run
     live = result["live_loop"]
-    assert live["scenario"] == "approach" and live["frames"] >= 3
-    for name in ("full", "tracking"):
-        t = live[name]["time_ms"]
-        assert t["median"] > 0 and t["p99"] >= t["median"]
-    assert live["full"]["full_search_every"] == 0 and live["tracking"]["full_search_every"] > 0
+    assert set(live["drives"]) == {"approach", "rack-approach"} and live["frames"] >= 3
+    for drive in live["drives"].values():
+        for name in ("full", "tracking"):
+            t = drive[name]["time_ms"]
+            assert t["median"] > 0 and t["p99"] >= t["median"]
+        assert drive["full"]["full_search_every"] == 0 and drive["tracking"]["full_search_every"] > 0
     assert "### Live loop on a continuous drive" in text
