@@ -216,24 +216,43 @@ def test_face_alignment_pulls_a_shifted_pose_back_and_the_floor_prior_snaps_only
     assert face_align.floor_prior(view, off, epal(), snap_mm=0.0) == off
 
 
-def test_side_face_yaw_of_noise_free_frames_matches_the_truth():
-    """Off-axis pallets show a side: its direction gives the yaw correction (zero at the true pose) and the
-    combination with the face's yaw keeps a true pose true."""
-    from appliance.estimator import side_face
+@pytest.mark.parametrize("scenario", ["floor", "rack"])
+def test_walls_yaw_of_noise_free_frames_matches_the_truth(scenario):
+    """The walls along the depth axis (side face, pocket side walls) ask for no correction at the true pose and
+    turn a pose turned by ±1° back; on racks the front beam, which hides the pockets' walls from a camera below
+    and is not in the model, must not tilt them (it did, 2–10°, before the rays were cast against the
+    pallet and the first band was drawn around the cast walls)."""
+    from appliance.estimator import walls
     from appliance.geometry import PalletPose
     from appliance.pallet_types import epal
-    seen = 0
-    for view, t in _noise_free_views("floor", 150, 8):
-        side = side_face.side_yaw(view, t, epal())
-        if side is None:
+    seen = turned = 0
+    for view, t in _noise_free_views(scenario, 151, 12):
+        at_truth = walls.wall_yaw(view, t, epal())
+        if at_truth is None:
             continue
         seen += 1
-        assert abs(side[0]) < 0.2 and side[2] >= side_face.MIN_POINTS
-        off = PalletPose(t.x_mm, t.y_mm, t.z_mm, t.yaw_deg + 0.8)
-        corr = side_face.side_yaw(view, off, epal())
-        assert corr is not None and abs(corr[0] + 0.8) < 0.25
-        assert side_face.combine(view, t, epal(), 2000, 10.0).yaw_deg == pytest.approx(t.yaw_deg, abs=0.2)
-    assert seen >= 3
+        assert abs(at_truth[0]) < 0.05 and 0.0 < at_truth[1] < 1.0 and at_truth[2] >= walls.MIN_POINTS, at_truth
+        for turn in (-1.0, 1.0):
+            corr = walls.wall_yaw(view, PalletPose(t.x_mm, t.y_mm, t.z_mm, t.yaw_deg + turn), epal())
+            if corr is not None:           # a few wall pixels at the truth may be too few at a turned pose
+                turned += 1
+                assert abs(corr[0] + turn) < 0.1, (turn, corr)
+    assert seen >= 8 and turned >= 2 * seen - 3
+
+
+def test_yaw_consensus_keeps_the_sensors_that_agree():
+    """The combination drops the sensor that disagrees with the rest — also the face plane, the noisiest at
+    range (the old gate around the face threw the walls and the deck away exactly when the face was 2° off) —
+    and two that disagree leave the face's yaw."""
+    from appliance.estimator.side_face import consensus, face_yaw_sigma_deg
+    from appliance.pallet_types import epal
+    assert consensus([(2.1, 0.7), (0.05, 0.15), (-0.05, 0.12)]) == pytest.approx(0.0, abs=0.03)
+    assert consensus([(0.0, 0.5), (3.0, 0.2), (0.1, 0.2)]) == pytest.approx(0.08, abs=0.03)
+    assert consensus([(0.0, 0.2), (2.0, 0.2)]) == 0.0
+    assert consensus([(0.0, 0.3), (0.3, 0.3)]) == pytest.approx(0.15)
+    # the face's σ counts noise cells: points a cell apart are independent, a pixel apart they are not
+    assert face_yaw_sigma_deg(1300, 20.0, epal(), stride_px=1) > 2.0 * face_yaw_sigma_deg(1300, 20.0, epal(),
+                                                                                        stride_px=10)
 
 
 def _noise_free_views(scenario: str, seed: int, n: int):

@@ -142,13 +142,9 @@ PREFILTER_MM = 25.0
 MAX_FACE_POINTS = 12000
 
 
-def face_cloud(view: LevelView, pose: PalletPose, pallet: PalletType) -> np.ndarray:
-    """Level-frame points (N×3, mm) of the full-resolution pixels around the face's image at ``pose``.
-
-    Unlike the ICP cloud (strided over the whole ROI) this keeps every pixel of
-    the face up to ``MAX_FACE_POINTS``: the plane fit's precision grows with
-    the square root of their number.
-    """
+def face_box(view: LevelView, pose: PalletPose, pallet: PalletType) -> tuple[int, int, int, int, int] | None:
+    """(u0, v0, u1, v1, stride): the full-resolution pixel box around the face's image at ``pose`` and the stride
+    that keeps it near ``MAX_FACE_POINTS``; None when the face is behind the camera or outside the image."""
     rects = face_rects(pallet)
     half = pallet.face_width_mm / 2.0 + 20.0
     y0, y1 = float(rects[:, 2].min()) - 20.0, float(rects[:, 3].max()) + 20.0
@@ -156,14 +152,27 @@ def face_cloud(view: LevelView, pose: PalletPose, pallet: PalletType) -> np.ndar
     level = corners @ pose.rotation().T + pose.translation()
     cam = level @ view.level_from_camera          # level → camera (row vectors: p·R = Rᵀp)
     if np.any(cam[:, 2] <= 1.0):
-        return np.zeros((0, 3))
+        return None
     intr = view.intrinsics
     uv = project_points(intr, cam)
     u0, u1 = max(int(uv[:, 0].min()), 0), min(math.ceil(uv[:, 0].max()) + 1, intr.width)
     v0, v1 = max(int(uv[:, 1].min()), 0), min(math.ceil(uv[:, 1].max()) + 1, intr.height)
     if u1 <= u0 or v1 <= v0:
+        return None
+    return u0, v0, u1, v1, max(1, math.ceil(math.sqrt((u1 - u0) * (v1 - v0) / MAX_FACE_POINTS)))
+
+
+def face_cloud(view: LevelView, pose: PalletPose, pallet: PalletType) -> np.ndarray:
+    """Level-frame points (N×3, mm) of the full-resolution pixels around the face's image at ``pose``.
+
+    Unlike the ICP cloud (strided over the whole ROI) this keeps every pixel of
+    the face up to ``MAX_FACE_POINTS``: the plane fit's precision grows with
+    the square root of their number.
+    """
+    box = face_box(view, pose, pallet)
+    if box is None:
         return np.zeros((0, 3))
-    stride = max(1, math.ceil(math.sqrt((u1 - u0) * (v1 - v0) / MAX_FACE_POINTS)))
+    u0, v0, u1, v1, stride = box
     sub = view.depth[v0:v1:stride, u0:u1:stride]
     vv, uu = nonzero(sub > 0)
     if vv.size == 0:

@@ -1,0 +1,293 @@
+"""Step 9d: yaw from the pallet's walls along its depth axis — the visible side face and the pockets' side walls.
+
+Every box face of the pallet in a plane x = const of the pallet frame runs
+along the pallet's depth axis: the outer side (bottom board, block, cross and
+deck board ends) and, inside each fork pocket, the side walls of the runners
+(block sides and the bottom board's edge). Wherever yaw or a lateral offset
+turns them towards the camera they are seen at a grazing angle, so the
+D415's depth noise, which moves a point along its ray, moves it mostly
+*along* the wall: a millimetre of wall offset is many millimetres of depth,
+and the wall's direction — the pallet's yaw — comes out far better than the
+face plane's at the same range (its noise moves points straight off the
+plane). At 3 m the face plane alone scatters by ~0.7°.
+
+Two things keep this sensor unbiased, where a fit of the deprojected points
+near the wall would not be (the noise moves points along the rays, so a
+selection by their noisy position, or a regression on their noisy depth
+coordinate, tilts short walls like a 145 mm block side towards the rays):
+
+- which wall a pixel sees is decided by casting its ray against the pallet's
+  boxes at the current pose (the first box face hit, kept a margin inside
+  it), never by its measured depth: occluded wall parts (behind the front
+  blocks, in a pocket's far end) drop out by geometry;
+- the residual is the measured depth minus the cast depth, turned into the
+  wall's normal direction, and it is regressed on the *cast* hit position
+  along the wall (noise-free). A yaw error δ moves the wall by δ·z there.
+
+One common slope with an offset per wall (dimension tolerances of real
+pallets) is fitted by weighted least squares (weights from the z²
+depth-noise law and the grazing angle), the pose turned by it and the rays
+cast again; points far off the fit, in depth, are dropped as the band
+shrinks. The slope's σ counts the points' independent noise cells in the
+image (the D415's depth noise is correlated over ~6 px), not the points.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from appliance.estimator.crop import pallet_pixel_box
+from appliance.estimator.face_plane import GRID_MM, face_grid
+from appliance.estimator.level import LevelView, identity_cache, nonzero
+from appliance.estimator.pockets import median
+from appliance.geometry import PalletPose
+from appliance.pallet_types import PalletType
+
+#: the first depth band around the cast depth (mm), and the smallest later band
+START_BAND_MM = 150.0
+START_X_MM = 30.0
+MIN_BAND_MM = 15.0
+#: later bands are this many robust σ of the depth residuals
+BAND_SIGMAS = 3.0
+ITERATIONS = 3
+#: the walls' pixels are chosen again at the corrected yaw (a 1° error moves a 1200 mm wall's far end by 21 mm)
+#: until it moves by less than CONVERGED_DEG, at most PASSES times
+PASSES = 2
+CONVERGED_DEG = 0.1
+#: a hit keeps this far inside its box face (mm), plus one pixel's footprint on the face (mixed pixels)
+EDGE_MARGIN_MM = 2.0
+#: ... and this far behind the front face (mm), where the pose's face distance is known to a few mm
+FRONT_MARGIN_MM = 10.0
+#: a ray meeting a wall with |sin| of its grazing angle below this sees it edge-on: nothing to measure
+MIN_GRAZING = 0.02
+#: the weights trust the noise to run along the rays only down to this |r_x| (a ray 6° off the wall): more grazing
+#: rays are that much more sensitive to the pose's lateral error and to an occluder not in the model
+WEIGHT_MIN_RX = 0.1
+#: at least this many wall points spanning this much depth along the walls, or the walls say nothing
+MIN_POINTS = 15
+#: ... in at least this many independent noise cells
+MIN_CELLS = 5
+MIN_SPAN_MM = 200.0
+#: a wall needs this many points to get its own offset
+MIN_WALL_POINTS = 8
+#: the walls' pixels are read with a stride so that about this many are tested
+MAX_PIXELS = 2000
+#: the side (px at 848 px width) of an independent depth-noise cell: the D415's stereo window correlates 70 % of
+#: the noise over ~6 px, and its smooth fall-off makes a mean over an area as noisy as over (10 px)² cells
+CELL_PX = 10.0
+
+
+@identity_cache(maxsize=8)
+def wall_boxes(pallet: PalletType) -> tuple[np.ndarray, np.ndarray]:
+    """(lo, hi) arrays (N, 3) of the pallet's boxes (pallet frame, mm): what the rays are cast against."""
+    arr = pallet.boxes_array()
+    return arr[:, 0].copy(), arr[:, 1].copy()
+
+
+@identity_cache(maxsize=8)
+def wall_faces(pallet: PalletType) -> np.ndarray:
+    """(2N, 7) box faces in planes x = const: x, outward normal sign (±1), z0, z1, y0, y1, box index."""
+    lo, hi = wall_boxes(pallet)
+    rows = [(h[0] if s > 0 else lo_[0], s, lo_[2], h[2], lo_[1], h[1], k)
+            for k, (lo_, h) in enumerate(zip(lo, hi, strict=True)) for s in (-1.0, 1.0)]
+    return np.array(rows, dtype=np.float64)
+
+
+def _pixels(view: LevelView, pose: PalletPose, pallet: PalletType) -> tuple[np.ndarray, np.ndarray] | None:
+    """(uv full-resolution pixels, camera depth) of the pallet's image where a wall can show, or None."""
+    half = pallet.face_width_mm / 2.0
+    y0, y1 = pallet.y_of_height(pallet.height_mm), pallet.y_of_height(0.0)
+    corners = np.array([[x, y, z] for x in (-half, half) for y in (y0, y1) for z in (0.0, pallet.length_mm)])
+    box = pallet_pixel_box(view, pose, corners)
+    if box is None:
+        return None
+    u0, v0, u1, v1 = box
+    if u1 - u0 < 2 or v1 - v0 < 2:
+        return None
+    stride = max(1, math.ceil(math.sqrt((u1 - u0) * (v1 - v0) / MAX_PIXELS)))
+    sub = view.depth[v0:v1:stride, u0:u1:stride]
+    vv, uu = nonzero(sub > 0)
+    if vv.size < MIN_POINTS:
+        return None
+    return np.stack([uu * stride + u0, vv * stride + v0], axis=-1), sub[vv, uu].astype(np.float64)
+
+
+def occluded(origin: np.ndarray, rays: np.ndarray, t_hit: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """Whether each ray o + t·r meets one of the boxes before ``t_hit`` (by more than half a millimetre): the slab
+    test for all rays against all boxes at once, in float32 (a few hundred rays × the pallet's boxes)."""
+    r = rays.astype(np.float32)
+    inv = np.float32(1.0) / np.where(np.abs(r) < 1e-9, np.float32(1e-9), r)
+    o = origin.astype(np.float32)
+    lo32, hi32 = lo.astype(np.float32), hi.astype(np.float32)
+    t_in = t_out = None
+    for a in range(3):                        # per axis on (rays, boxes) arrays: a reduction over 3 is slow
+        t1 = (lo32[None, :, a] - o[a]) * inv[:, a:a + 1]
+        t2 = (hi32[None, :, a] - o[a]) * inv[:, a:a + 1]
+        near, far = np.minimum(t1, t2), np.maximum(t1, t2)
+        t_in = near if t_in is None else np.maximum(t_in, near)
+        t_out = far if t_out is None else np.minimum(t_out, far)
+    before = (t_in < (t_hit - 0.5).astype(np.float32)[:, None]) & (t_out >= t_in) & (t_out > 0)
+    return before.any(axis=1)
+
+
+def image_rays(view: LevelView, pose: PalletPose, pallet: PalletType) -> tuple[np.ndarray, ...] | None:
+    """(uv full-resolution pixels, camera depth, level-frame rays with unit camera depth) of the pallet's image
+    at ``pose``, or None."""
+    px = _pixels(view, pose, pallet)
+    if px is None:
+        return None
+    uv, depth = px
+    intr = view.intrinsics
+    cam_rays = np.column_stack([(uv[:, 0] - intr.cx) / intr.fx, (uv[:, 1] - intr.cy) / intr.fy, np.ones(len(uv))])
+    return uv, depth, cam_rays @ view.level_from_camera.T
+
+
+def wall_pixels(view: LevelView, pose: PalletPose, pallet: PalletType,
+                pixels: tuple[np.ndarray, ...] | None = None) -> tuple[np.ndarray, ...] | None:
+    """The pixels that see a wall at ``pose``: (level rays, camera depth, face row of :func:`wall_faces`, image
+    cell index), or None. A pixel counts when its ray's first hit among the pallet's boxes and the floor is a
+    wall face turned to the camera, at least the margin inside it. ``pixels`` are :func:`image_rays` (read
+    from the image when None)."""
+    pixels = image_rays(view, pose, pallet) if pixels is None else pixels
+    if pixels is None:
+        return None
+    uv, depth, level_rays = pixels
+    intr = view.intrinsics
+    rot = pose.rotation()
+    origin = rot.T @ (-pose.translation())
+    rays = level_rays @ rot                               # Rᵀ r per row: the rays in the pallet frame
+    # A ray through the solid front face hits it first (the face is the pallet's front-most plane): no wall.
+    dist, gx0, gy0 = face_grid(pallet)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t0 = -origin[2] / rays[:, 2]
+    gj = np.floor((origin[0] + t0 * rays[:, 0] - gx0) / GRID_MM).astype(np.int64)
+    gi = np.floor((origin[1] + t0 * rays[:, 1] - gy0) / GRID_MM).astype(np.int64)
+    on = (gi >= 0) & (gi < dist.shape[0]) & (gj >= 0) & (gj < dist.shape[1])
+    on[on] = dist.ravel()[gi[on] * dist.shape[1] + gj[on]] > 0
+    off = np.flatnonzero(~on)
+    if off.size < MIN_POINTS:
+        return None
+    uv, depth, level_rays, rays = uv[off], depth[off], level_rays[off], rays[off]
+    faces = wall_faces(pallet)
+    faces = faces[faces[:, 1] * (origin[0] - faces[:, 0]) > 1.0]      # turned to the camera
+    if len(faces) == 0:
+        return None
+    rx = rays[:, 0:1]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = (faces[None, :, 0] - origin[0]) / np.where(np.abs(rx) < 1e-12, 1e-12, rx)
+    hz = origin[2] + t * rays[:, 2:3]
+    hy = origin[1] + t * rays[:, 1:2]
+    grazing = np.abs(rx) / np.hypot(rx, rays[:, 2:3])
+    pix = t / intr.fx
+    foot_z = pix / np.maximum(grazing, 1e-3)
+    m = EDGE_MARGIN_MM
+    inside = ((t > 0) & (grazing > MIN_GRAZING) & (hz > faces[None, :, 2] + m + foot_z)
+              & (hz < faces[None, :, 3] - m - foot_z) & (hz > FRONT_MARGIN_MM)
+              & (hy > faces[None, :, 4] + m + pix) & (hy < faces[None, :, 5] - m - pix))
+    t = np.where(inside, t, np.inf)
+    k = np.argmin(t, axis=1)
+    rows = np.arange(len(rays))
+    t_face = t[rows, k]
+    cand = np.flatnonzero(np.isfinite(t_face))
+    if cand.size < MIN_POINTS:
+        return None
+    # Occlusion by the pallet's other parts and by the floor (inside a floor pallet's pockets the floor hides the
+    # walls' far parts from a camera above): the face must be the ray's first hit.
+    lo, hi = wall_boxes(pallet)
+    hidden = occluded(origin, rays[cand], t_face[cand], lo, hi)
+    if view.floor_y_mm is not None:
+        floor_y = view.floor_y_mm - pose.y_mm                  # the floor in the pallet frame (level y is down)
+        ry = rays[cand, 1]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t_floor = np.where(ry > 1e-9, (floor_y - origin[1]) / ry, np.inf)
+        hidden |= (t_floor > 0) & (t_floor < t_face[cand] - 0.5)
+    cand = cand[~hidden]
+    if cand.size < MIN_POINTS:
+        return None
+    cells = np.floor(uv[cand] / (CELL_PX * intr.width / 848.0)).astype(np.int64)
+    _, cell = np.unique(cells[:, 0] * 100003 + cells[:, 1], return_inverse=True)
+    return level_rays[cand], depth[cand], faces[k[cand]], cell
+
+
+def wall_yaw(view: LevelView, pose: PalletPose, pallet: PalletType) -> tuple[float, float, int] | None:
+    """(yaw correction in degrees, its σ in degrees, points) from the walls along the depth axis, or None when
+    too few of them are seen (the same sign as the correction of :mod:`~appliance.estimator.side_face`)."""
+    pixels = image_rays(view, pose, pallet)
+    if pixels is None:
+        return None
+    current, result = pose, None
+    for _ in range(PASSES):
+        found = wall_pixels(view, current, pallet, pixels)
+        fit = None if found is None else fit_walls(current, *found)
+        if fit is None:
+            return result
+        result = (current.yaw_deg + fit[0] - pose.yaw_deg, fit[1], fit[2])
+        current = PalletPose(pose.x_mm, pose.y_mm, pose.z_mm, pose.yaw_deg + result[0])
+        if abs(fit[0]) < CONVERGED_DEG:
+            break
+    return result
+
+
+def fit_walls(pose: PalletPose, level_rays: np.ndarray, depth: np.ndarray, faces: np.ndarray,
+              cell_id: np.ndarray) -> tuple[float, float, int] | None:
+    """(yaw correction, σ, points) in degrees of the wall pixels of :func:`wall_pixels`: a common slope and
+    one offset per wall, iterated with the rays re-intersected with each pixel's wall at the turned pose."""
+    # One offset per wall plane (x and side): real pallets' boards and blocks are true to a few mm only.
+    _, wall = np.unique(np.round(faces[:, 0], 1) * faces[:, 1], return_inverse=True)
+    n_walls = int(wall.max()) + 1
+    yaw_deg = pose.yaw_deg
+    result = None
+    offset = np.zeros(n_walls)            # the current fit's offset of each wall along its normal (mm)
+    band = START_BAND_MM
+    for it in range(ITERATIONS):
+        rot = PalletPose(pose.x_mm, pose.y_mm, pose.z_mm, yaw_deg).rotation()
+        origin = rot.T @ (-pose.translation())
+        rays = level_rays @ rot
+        t = (faces[:, 0] - origin[0]) / rays[:, 0]            # the cast depth on the pixel's wall
+        z = origin[2] + t * rays[:, 2]                        # where along the wall (noise-free)
+        res_d = depth - t                                     # measured minus cast depth along the ray
+        if it == 0:
+            # Around the cast walls: within START_X_MM of them (a 1.5° error at a 1200 mm wall's end), and not
+            # far in depth (an occluder not in the model — a rack beam, a load — is mostly nearer).
+            keep = (np.abs(res_d * rays[:, 0]) < START_X_MM) & (np.abs(res_d) < band)
+        else:
+            keep = np.abs(res_d - offset[wall] / rays[:, 0]) < band
+        counts = np.bincount(wall[keep], minlength=n_walls)
+        sel = keep & (counts[wall] >= MIN_WALL_POINTS)
+        if sel.sum() < MIN_POINTS:
+            return result
+        # The wall's offset along its normal that the depth residual means (Δd·r_x), weighted by the z² depth
+        # noise reaching the normal through r_x.
+        e, zs, lab, rx = res_d[sel] * rays[sel, 0], z[sel], wall[sel], rays[sel, 0]
+        w = 1.0 / (((t[sel] / 1000.0) ** 2 * np.maximum(np.abs(rx), WEIGHT_MIN_RX)) ** 2)
+        sw = np.bincount(lab, w)
+        zm = np.bincount(lab, w * zs)[lab] / sw[lab]
+        em = np.bincount(lab, w * e)[lab] / sw[lab]
+        dz, de = zs - zm, e - em
+        szz = float((w * dz * dz).sum())
+        if szz <= 0:
+            return result
+        slope = float((w * dz * de).sum()) / szz
+        res = de - slope * dz
+        r_unit = res * np.sqrt(w)
+        s_unit = 1.4826 * median(np.abs(r_unit - median(r_unit)))
+        res_depth = res / rx
+        band = max(MIN_BAND_MM, BAND_SIGMAS * 1.4826 * median(np.abs(res_depth - median(res_depth))))
+        # The fit's walls for the next band (also for the dropped points, which may come back): the slope goes
+        # into the yaw, the offsets stay.
+        swf = np.bincount(lab, w, minlength=n_walls)
+        seen = swf > 0
+        offset = np.zeros(n_walls)
+        offset[seen] = (np.bincount(lab, w * e, minlength=n_walls)[seen]
+                        - slope * np.bincount(lab, w * zs, minlength=n_walls)[seen]) / swf[seen]
+        n = int(sel.sum())
+        n_cells = int(np.count_nonzero(np.bincount(cell_id[sel])))
+        if n_cells < MIN_CELLS:
+            return result
+        sigma = s_unit / math.sqrt(szz) * math.sqrt(n / n_cells)
+        # x = a + b·z in the pallet frame: the pallet is turned by +atan b (the side face's convention).
+        yaw_deg += math.degrees(math.atan(slope))
+        result = (yaw_deg - pose.yaw_deg, math.degrees(sigma), n)
+    return result
