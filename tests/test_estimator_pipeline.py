@@ -264,6 +264,29 @@ def _noise_free_views(scenario: str, seed: int, n: int):
                    _level_truth(f))
 
 
+def test_deck_edges_place_samples_by_their_rays_not_their_depth():
+    """A depth error that changes down the image (here 0.5 mm per row, ~20 mm over the deck: the size of the
+    D415's correlated ripples at 2.5 m) moves points along their rays, so sideways off the image centre by a
+    different amount at each row of the deck: samples placed by their measured depth tilted the edges by up to
+    0.32°; placed where their rays meet the deck plane they keep the true yaw."""
+    from appliance.estimator import deck_edges
+    from appliance.estimator.level import level_frame, sanitize_depth
+    from appliance.pallet_types import epal
+    seen = 0
+    with simulator.SimulatedD415("floor", seed=150, n_frames=8, noise=False) as src:
+        for f in src:
+            d = sanitize_depth(f.depth, f.depth_scale_m)
+            ramp = (np.arange(d.shape[0], dtype=np.float32)[:, None] - np.float32(f.intrinsics.cy)) * np.float32(0.5)
+            view = level_frame(np.where(d > 0, d + ramp, 0).astype(np.float32), f.intrinsics, f.mount,
+                               floor_known=True)
+            at_truth = deck_edges.deck_yaw(view, _level_truth(f), epal())
+            if at_truth is None:
+                continue
+            seen += 1
+            assert abs(at_truth[0]) < 0.1, at_truth
+    assert seen >= 6
+
+
 def test_focus_finishes_the_tracked_pallet_instead_of_the_rule_choice():
     """Rack scenes with neighbours: given a focus at a neighbour (what the pipeline passes for a tracked
     target), that neighbour becomes the finished, accepted target; without one the forward rule chooses."""

@@ -13,8 +13,12 @@ Per image row of the deck, the outermost deck pixel on each side is an edge
 sample when the deck goes on inward of it and the pixel beyond it is lower
 (floor, or no data: the stereo shadow band left of a near edge; the side face
 below a yawed pallet's edge) — a neighbour's deck beside it, or anything
-higher, is not an edge. Each sample is moved half a pixel outward (a pixel's
-centre lies inside the edge it shows). A robust line x = a + b·z through each
+higher, is not an edge. A sample's place on the deck comes from its pixel's
+ray meeting the deck's top plane, not from its measured depth: that noise
+(±22 mm at 3 m along the ray) moved samples off the image centre sideways and
+made the edges' fit ~3× worse than their pixel positions allow. Each sample is
+moved half a pixel outward (a pixel's centre lies inside the edge it shows).
+A robust line x = a + b·z through each
 side's samples, started on the pose's own edge, gives the yaw correction
 atan b (the sign convention of :mod:`~appliance.estimator.side_face`); both
 sides are averaged, which also cancels what is left of the half-pixel bias.
@@ -60,7 +64,7 @@ DEPENDENCE = 2.0
 
 def deck_grid(view: LevelView, pose: PalletPose, pallet: PalletType) -> tuple[np.ndarray, ...] | None:
     """Pallet-frame coordinates (qx, qy, qz, valid) of the full-resolution pixels around the deck (rows strided,
-    columns whole), and the pixel size (mm) along each row; None when the deck is not in view from above."""
+    columns whole) and their pixel columns and rows (uu, vv); None when the deck is not in view from above."""
     rot, t = pose.rotation(), pose.translation()
     y_top = pallet.y_of_height(pallet.height_mm)
     cam_in_pallet = rot.T @ (-t)
@@ -79,7 +83,22 @@ def deck_grid(view: LevelView, pose: PalletPose, pallet: PalletType) -> tuple[np
     vv, uu = np.mgrid[v0:v1:stride, u0:u1]
     q = (level_points(view, np.stack([uu.ravel(), vv.ravel()], axis=-1), d.ravel()) - t) @ rot   # Rᵀ(p − t)
     qx, qy, qz = (q[:, k].reshape(d.shape) for k in range(3))
-    return qx, qy, qz, d > 0, d / view.intrinsics.fx
+    return qx, qy, qz, d > 0, uu, vv
+
+
+def on_deck_plane(view: LevelView, pose: PalletPose, pallet: PalletType, u: np.ndarray,
+                  v: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Pallet-frame (x, z) where the rays of pixels (u, v) meet the deck's top plane, and the camera depth there.
+
+    The deck top is horizontal and its height known to a millimetre or two, so a pixel's place on it follows
+    from its row and column alone: no depth noise. A height error scales every point about the camera, which
+    keeps lines' directions: the edges' slope does not feel it."""
+    rot, t = pose.rotation(), pose.translation()
+    origin = rot.T @ (-t)
+    rays = level_points(view, np.stack([u, v], axis=-1), np.ones(len(u))) @ rot          # camera depth 1
+    with np.errstate(divide="ignore", invalid="ignore"):
+        depth = (pallet.y_of_height(pallet.height_mm) - origin[1]) / rays[:, 1]
+    return origin[0] + depth * rays[:, 0], origin[2] + depth * rays[:, 2], depth
 
 
 def edge_samples(view: LevelView, pose: PalletPose, pallet: PalletType) -> dict[int, np.ndarray] | None:
@@ -87,7 +106,7 @@ def edge_samples(view: LevelView, pose: PalletPose, pallet: PalletType) -> dict[
     grid = deck_grid(view, pose, pallet)
     if grid is None:
         return None
-    qx, qy, qz, valid, pixel_mm = grid
+    qx, qy, qz, valid, uu, vv = grid
     y_top = pallet.y_of_height(pallet.height_mm)
     deck = valid & (np.abs(qy - y_top) < HEIGHT_BAND_MM) & (qz > END_MARGIN_MM) \
         & (qz < pallet.length_mm - END_MARGIN_MM) & (np.abs(qx) < pallet.face_width_mm / 2.0 + SIDE_PAD_MM)
@@ -110,10 +129,13 @@ def edge_samples(view: LevelView, pose: PalletPose, pallet: PalletType) -> dict[
         ok = lower[r, b] & np.all([(i >= 0) & (i < width) for i in inner], axis=0)
         ok[ok] &= np.all([deck[r[ok], i[ok]] for i in inner], axis=0)
         r, c = r[ok], c[ok]
+        # The sample's place from its pixel's ray on the deck plane, not from its noisy depth (at 3 m ±22 mm along
+        # the ray, which off the image centre moves it sideways too).
+        x, z, depth = on_deck_plane(view, pose, pallet, uu[r, c].astype(np.float64), vv[r, c].astype(np.float64))
         # u grows to the pallet's +x for a camera in front (the face looks at the camera), so the side at the
         # image's left is the pallet's −x side; the edge lies half a pixel outward of the pixel centre.
-        x = qx[r, c] + side * 0.5 * pixel_mm[r, c]
-        out[side] = np.stack([x, qz[r, c]], axis=-1)
+        x = x + side * 0.5 * depth / view.intrinsics.fx
+        out[side] = np.stack([x, z], axis=-1)
     return out
 
 
