@@ -30,7 +30,7 @@ from appliance.geometry import PalletPose, project_points
 from appliance.pallet_types import PalletType
 
 #: face points keep this far from the face's border (mm), plus 1.5 pixels at the range
-MARGIN_MM = 6.0
+MARGIN_MM = 2.0
 GRID_MM = 2.0
 #: the first band around the current plane (mm); later ones follow the residuals
 START_BAND_MM = 60.0
@@ -103,7 +103,7 @@ def fit_face_plane(pallet: PalletType, pose: PalletPose, cloud: np.ndarray,
     silhouette edges' mixed pixels stay out. The reference point keeps its
     position along the face and its height.
     """
-    margin = MARGIN_MM + 1.5 * pixel_mm
+    margin = MARGIN_MM + 1.0 * pixel_mm
     band = START_BAND_MM
     current = pose
     n, sigma = 0, math.inf
