@@ -72,7 +72,10 @@ MIN_CELLS = 5
 MIN_SPAN_MM = 200.0
 #: a wall needs this many points to get its own offset
 MIN_WALL_POINTS = 8
-#: the walls' pixels are read with a stride so that about this many are tested
+#: the pallet's image is read with a stride so that about MAX_BOX_PIXELS are looked at (at 3 m a wall is a strip a
+#: few pixels wide: a coarse stride misses it), and of those that do not see the front face about MAX_PIXELS
+#: are cast
+MAX_BOX_PIXELS = 8000
 MAX_PIXELS = 2000
 #: the side (px at 848 px width) of an independent depth-noise cell: the D415's stereo window correlates 70 % of
 #: the noise over ~6 px, and its smooth fall-off makes a mean over an area as noisy as over (10 px)² cells
@@ -106,7 +109,7 @@ def _pixels(view: LevelView, pose: PalletPose, pallet: PalletType) -> tuple[np.n
     u0, v0, u1, v1 = box
     if u1 - u0 < 2 or v1 - v0 < 2:
         return None
-    stride = max(1, math.ceil(math.sqrt((u1 - u0) * (v1 - v0) / MAX_PIXELS)))
+    stride = max(1, math.ceil(math.sqrt((u1 - u0) * (v1 - v0) / MAX_BOX_PIXELS)))
     sub = view.depth[v0:v1:stride, u0:u1:stride]
     vv, uu = nonzero(sub > 0)
     if vv.size < MIN_POINTS:
@@ -169,6 +172,8 @@ def wall_pixels(view: LevelView, pose: PalletPose, pallet: PalletType,
     off = np.flatnonzero(~on)
     if off.size < MIN_POINTS:
         return None
+    if off.size > MAX_PIXELS:
+        off = off[np.linspace(0, off.size - 1, MAX_PIXELS).astype(np.int64)]
     uv, depth, level_rays, rays = uv[off], depth[off], level_rays[off], rays[off]
     faces = wall_faces(pallet)
     faces = faces[faces[:, 1] * (origin[0] - faces[:, 0]) > 1.0]      # turned to the camera
@@ -235,7 +240,7 @@ def fit_walls(pose: PalletPose, level_rays: np.ndarray, depth: np.ndarray, faces
     """(yaw correction, σ, points) in degrees of the wall pixels of :func:`wall_pixels`: a common slope and
     one offset per wall, iterated with the rays re-intersected with each pixel's wall at the turned pose."""
     # One offset per wall plane (x and side): real pallets' boards and blocks are true to a few mm only.
-    _, wall = np.unique(np.round(faces[:, 0], 1) * faces[:, 1], return_inverse=True)
+    _, wall = np.unique(np.round(faces[:, 0], 1) + 1e4 * faces[:, 1], return_inverse=True)
     n_walls = int(wall.max()) + 1
     yaw_deg = pose.yaw_deg
     result = None
