@@ -261,7 +261,8 @@ def fit_walls(pose: PalletPose, level_rays: np.ndarray, depth: np.ndarray, faces
             keep = np.abs(res_d - offset[wall] / rays[:, 0]) < band
         counts = np.bincount(wall[keep], minlength=n_walls)
         sel = keep & (counts[wall] >= MIN_WALL_POINTS)
-        if sel.sum() < MIN_POINTS:
+        # The fitted points must span the depth: a 145 mm block side alone is no lever.
+        if sel.sum() < MIN_POINTS or np.ptp(z[sel]) < MIN_SPAN_MM:
             return result
         # The wall's offset along its normal that the depth residual means (Δd·r_x), weighted by the z² depth
         # noise reaching the normal through r_x.
@@ -294,5 +295,6 @@ def fit_walls(pose: PalletPose, level_rays: np.ndarray, depth: np.ndarray, faces
         sigma = s_unit / math.sqrt(szz) * math.sqrt(n / n_cells)
         # x = a + b·z in the pallet frame: the pallet is turned by +atan b (the side face's convention).
         yaw_deg += math.degrees(math.atan(slope))
-        result = (yaw_deg - pose.yaw_deg, math.degrees(sigma), n)
+        if it > 0:                        # the first fit had the wide start band, occluded points and all
+            result = (yaw_deg - pose.yaw_deg, math.degrees(sigma), n)
     return result
