@@ -179,22 +179,24 @@ def wall_pixels(view: LevelView, pose: PalletPose, pallet: PalletType,
     faces = faces[faces[:, 1] * (origin[0] - faces[:, 0]) > 1.0]      # turned to the camera
     if len(faces) == 0:
         return None
-    rx = rays[:, 0:1]
+    # float32 for the (pixels × faces) tests: they only classify (sub-µm at 5 m); the fit is float64.
+    r32, o32, f32 = rays.astype(np.float32), origin.astype(np.float32), faces.astype(np.float32)
+    rx = r32[:, 0:1]
     with np.errstate(divide="ignore", invalid="ignore"):
-        t = (faces[None, :, 0] - origin[0]) / np.where(np.abs(rx) < 1e-12, 1e-12, rx)
-    hz = origin[2] + t * rays[:, 2:3]
-    hy = origin[1] + t * rays[:, 1:2]
-    grazing = np.abs(rx) / np.hypot(rx, rays[:, 2:3])
-    pix = t / intr.fx
-    foot_z = pix / np.maximum(grazing, 1e-3)
-    m = EDGE_MARGIN_MM
-    inside = ((t > 0) & (grazing > MIN_GRAZING) & (hz > faces[None, :, 2] + m + foot_z)
-              & (hz < faces[None, :, 3] - m - foot_z) & (hz > FRONT_MARGIN_MM)
-              & (hy > faces[None, :, 4] + m + pix) & (hy < faces[None, :, 5] - m - pix))
-    t = np.where(inside, t, np.inf)
+        t = (f32[None, :, 0] - o32[0]) / np.where(np.abs(rx) < 1e-9, np.float32(1e-9), rx)
+    hz = o32[2] + t * r32[:, 2:3]
+    hy = o32[1] + t * r32[:, 1:2]
+    grazing = np.abs(rx) / np.hypot(rx, r32[:, 2:3])
+    pix = t * np.float32(1.0 / intr.fx)
+    foot_z = pix / np.maximum(grazing, np.float32(1e-3))
+    m = np.float32(EDGE_MARGIN_MM)
+    inside = ((t > 0) & (grazing > MIN_GRAZING) & (hz > f32[None, :, 2] + m + foot_z)
+              & (hz < f32[None, :, 3] - m - foot_z) & (hz > FRONT_MARGIN_MM)
+              & (hy > f32[None, :, 4] + m + pix) & (hy < f32[None, :, 5] - m - pix))
+    t = np.where(inside, t, np.float32(np.inf))
     k = np.argmin(t, axis=1)
     rows = np.arange(len(rays))
-    t_face = t[rows, k]
+    t_face = t[rows, k].astype(np.float64)
     cand = np.flatnonzero(np.isfinite(t_face))
     if cand.size < MIN_POINTS:
         return None
