@@ -74,6 +74,10 @@ FOCUS_RADIUS_MM = 300.0
 #: ICP iterations for the candidates that are not the likely target (kiss-icp converges linearly here: after
 #: 10 of the 30 iterations a pose is within ~10 mm of where 30 take it, enough to track and judge a neighbour)
 NEIGHBOUR_ICP_ITERATIONS = 10
+#: ICP iterations for the target of a tracking frame, which starts at the tracker's prediction (a few mm off,
+#: not ~30 mm like a rough pose): on 9 tuning drives 10 instead of 30 left the tracked position and yaw p95 equal
+#: (sums 11.5 -> 11.3 mm, 1.15 -> 1.05 deg) and took 0.5-0.7 ms off the median frame
+TRACKING_ICP_ITERATIONS = 10
 
 
 class Estimator:
@@ -185,7 +189,8 @@ class Estimator:
         if not seeds:
             return self._result(frame, t0, "not_in_view", mount)
         likely = self._choose_pose(seeds, focus) if len(seeds) > 1 else 0
-        cands = [self._register(view, None, p, judge=len(seeds) > 1, short=k != likely, box=b)
+        cands = [self._register(view, None, p, judge=len(seeds) > 1, short=k != likely, box=b,
+                                iterations=TRACKING_ICP_ITERATIONS)
                  for k, (p, b) in enumerate(zip(seeds, boxes, strict=True))]
         return self._conclude(frame, t0, view, mount, cands, focus, tracking=True)
 
@@ -269,7 +274,8 @@ class Estimator:
             return pockets.best_pairs(holes, closed, view, pt, s, z0)
 
     def _register(self, view: LevelView, pair: pockets.PocketPair | None, rough: PalletPose, judge: bool = True,
-                  short: bool = False, box: tuple[int, int, int, int] | None = None) -> Candidate:
+                  short: bool = False, box: tuple[int, int, int, int] | None = None,
+                  iterations: int | None = None) -> Candidate:
         """Every candidate: crop, face-plane fit, kiss-icp, face-plane fit, floor prior, quality gate — a pose
         good to a few mm, enough to track a neighbour and to choose the target. ``judge`` False leaves the
         quality gate to :meth:`_finish` (the candidate counts as accepted until then); ``short`` registers with
@@ -290,7 +296,8 @@ class Estimator:
                                                     pixel_mm)
         with self._stage("ICP"):
             visible = quality.facing_mask(self.icp_template, start)
-            iterations = min(s.icp_max_iterations, NEIGHBOUR_ICP_ITERATIONS) if short else s.icp_max_iterations
+            budget = s.icp_max_iterations if iterations is None else min(s.icp_max_iterations, iterations)
+            iterations = min(budget, NEIGHBOUR_ICP_ITERATIONS) if short else budget
             pose = refine.refine(self.icp_template.points[visible], cloud, start, self.icp_schedule, iterations)
         with self._stage("Face plane fit"):
             pose, n_face, sigma = face_plane.fit_face_plane(self.pallet, pose,
