@@ -40,8 +40,9 @@ from appliance.geometry import Mount, PalletPose, deproject_pixels
 #: the stages of palletd's own ``estimate`` that a baseline reuses to get its rough pose (the named ones; any
 #: other stage palletd reports that is not one of ``AFTER_ROUGH`` is front end too, see :func:`front_ms`)
 FRONT_STAGES = ("Level", "Rectangle detection", "Pocket / face best fit", "Rough pose estimation")
-#: palletd's stages after the rough pose, which the baselines replace with their own cloud and ICP
-AFTER_ROUGH = ("Cropping", "PCD conversion", "Face plane fit", "ICP", "Quality")
+#: palletd's stages after the rough pose, which the baselines replace with their own cloud and ICP (the finishing
+#: steps included: a baseline's pose is its ICP's)
+AFTER_ROUGH = ("Cropping", "PCD conversion", "Face plane fit", "ICP", "Quality", "Face alignment", "Side face yaw")
 #: Open3D point-to-point ICP, as in the thesis (§3.4.2)
 OPEN3D_ITERATIONS = 30
 OPEN3D_TOLERANCE = 1e-6

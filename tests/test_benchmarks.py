@@ -164,3 +164,14 @@ def test_short_run_has_the_live_loop_full_and_tracking(short_run: tuple[str, dic
             assert t["median"] > 0 and t["p99"] >= t["median"]
         assert drive["full"]["full_search_every"] == 0 and drive["tracking"]["full_search_every"] > 0
     assert "### Live loop on a continuous drive" in text
+
+
+def test_the_baselines_front_end_stops_at_the_rough_pose() -> None:
+    """A baseline starts from palletd's rough pose: its time counts palletd's stages up to it (fallbacks
+    included), never the refinement or the finishing steps after it, which the baseline does not run."""
+    from types import SimpleNamespace
+
+    stages = {"Level": 1.0, "Rectangle detection": 2.0, "Pocket / face best fit": 3.0, "Front view match": 4.0,
+              "Rough pose estimation": 5.0, "Cropping": 100.0, "PCD conversion": 100.0, "Face plane fit": 100.0,
+              "ICP": 100.0, "Quality": 100.0, "Face alignment": 100.0, "Side face yaw": 100.0}
+    assert baselines.front_ms(SimpleNamespace(timings_ms=stages)) == pytest.approx(15.0)
