@@ -287,28 +287,34 @@ def test_deck_edges_place_samples_by_their_rays_not_their_depth():
     assert seen >= 6
 
 
+def _rack_frames_with_neighbours(est: Estimator):
+    """(frame, measurement, accepted neighbours) of the rack frames (seed 5) where the target and a neighbour
+    were accepted."""
+    with simulator.SimulatedD415("rack", seed=5, n_frames=6) as src:
+        for f in src:
+            m = est.estimate(f)
+            others = [c for c in m.candidates if c.accepted and c is not m.target]
+            if m.accepted and others:
+                yield f, m, others
+
+
 def test_focus_finishes_the_tracked_pallet_instead_of_the_rule_choice():
     """Rack scenes with neighbours: given a focus at a neighbour (what the pipeline passes for a tracked
     target), that neighbour becomes the finished, accepted target; without one the forward rule chooses."""
     est = Estimator()
     switched = 0
-    with simulator.SimulatedD415("rack", seed=5, n_frames=6) as src:
-        for f in src:
-            m = est.estimate(f)
-            others = [c for c in m.candidates if c.accepted and c is not m.target]
-            if not m.accepted or not others:
-                continue
-            other = others[0].pose
-            m2 = est.estimate(f, focus=other)
-            assert m2.accepted
-            assert math.hypot(m2.target.pose.x_mm - other.x_mm, m2.target.pose.z_mm - other.z_mm) < 100.0
-            assert math.hypot(m2.target.pose.x_mm - m.target.pose.x_mm,
-                              m2.target.pose.z_mm - m.target.pose.z_mm) > 300.0
-            # a focus far from every pallet falls back to the rule
-            far = type(other)(other.x_mm + 5000.0, other.y_mm, other.z_mm, other.yaw_deg)
-            m3 = est.estimate(f, focus=far)
-            assert m3.target.pose.x_mm == pytest.approx(m.target.pose.x_mm, abs=1e-6)
-            switched += 1
+    for f, m, others in _rack_frames_with_neighbours(est):
+        other = others[0].pose
+        m2 = est.estimate(f, focus=other)
+        assert m2.accepted
+        assert math.hypot(m2.target.pose.x_mm - other.x_mm, m2.target.pose.z_mm - other.z_mm) < 100.0
+        assert math.hypot(m2.target.pose.x_mm - m.target.pose.x_mm,
+                          m2.target.pose.z_mm - m.target.pose.z_mm) > 300.0
+        # a focus far from every pallet falls back to the rule
+        far = type(other)(other.x_mm + 5000.0, other.y_mm, other.z_mm, other.yaw_deg)
+        m3 = est.estimate(f, focus=far)
+        assert m3.target.pose.x_mm == pytest.approx(m.target.pose.x_mm, abs=1e-6)
+        switched += 1
     assert switched >= 3
 
 
@@ -358,19 +364,14 @@ def test_a_tracking_frame_measures_the_tracked_target_or_nothing():
     neighbour over as the target (the pipeline searches in full when a tracking frame is not accepted)."""
     est = Estimator()
     checked = 0
-    with simulator.SimulatedD415("rack", seed=5, n_frames=6) as src:
-        for f in src:
-            m = est.estimate(f)
-            others = [c for c in m.candidates if c.accepted and c is not m.target]
-            if not m.accepted or not others:
-                continue
-            both = est.estimate(f, focus=m.target.pose, seeds=[others[0].pose, m.target.pose])
-            assert both.accepted and both.pallets_seen == 2
-            assert math.hypot(both.target.pose.x_mm - m.target.pose.x_mm,
-                              both.target.pose.z_mm - m.target.pose.z_mm) < 30.0
-            alone = est.estimate(f, focus=m.target.pose, seeds=[others[0].pose])
-            assert not alone.accepted and alone.found and alone.reason == "target_lost"
-            checked += 1
+    for f, m, others in _rack_frames_with_neighbours(est):
+        both = est.estimate(f, focus=m.target.pose, seeds=[others[0].pose, m.target.pose])
+        assert both.accepted and both.pallets_seen == 2
+        assert math.hypot(both.target.pose.x_mm - m.target.pose.x_mm,
+                          both.target.pose.z_mm - m.target.pose.z_mm) < 30.0
+        alone = est.estimate(f, focus=m.target.pose, seeds=[others[0].pose])
+        assert not alone.accepted and alone.found and alone.reason == "target_lost"
+        checked += 1
     assert checked >= 3
 
 

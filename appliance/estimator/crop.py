@@ -45,16 +45,9 @@ def pallet_pixel_box(view: LevelView, pose: PalletPose, corners: np.ndarray) -> 
 
 def roi(pair: PocketPair, view: LevelView, settings: EstimatorSettings) -> tuple[int, int, int, int]:
     """Full-resolution pixel box (u0, v0, u1, v1) around the pockets plus the scaled margins."""
-    intr = view.intrinsics
-    scale = intr.width / 848.0
     pts = view.to_full(np.vstack([pair.left.rect.corners, pair.right.rect.corners]))
-    side = settings.crop_margin_side_px * scale
-    vert = settings.crop_margin_vertical_px * scale
-    u0 = max(math.floor(pts[:, 0].min() - side), 0)
-    u1 = min(math.ceil(pts[:, 0].max() + side) + 1, intr.width)
-    v0 = max(math.floor(pts[:, 1].min() - vert), 0)
-    v1 = min(math.ceil(pts[:, 1].max() + vert) + 1, intr.height)
-    return u0, v0, u1, v1
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    return _with_margins(view, settings, lo[0], lo[1], hi[0] + 1.0, hi[1] + 1.0)
 
 
 def seed_roi(view: LevelView, pose: PalletPose, pallet: PalletType,
@@ -69,15 +62,22 @@ def seed_roi(view: LevelView, pose: PalletPose, pallet: PalletType,
     box = pallet_pixel_box(view, pose, corners)
     if box is None:
         return None
-    scale = view.intrinsics.width / 848.0
-    side = settings.crop_margin_side_px * scale
-    vert = settings.crop_margin_vertical_px * scale
-    u0, v0, u1, v1 = box
-    u0, u1 = max(math.floor(u0 - side), 0), min(math.ceil(u1 + side), view.intrinsics.width)
-    v0, v1 = max(math.floor(v0 - vert), 0), min(math.ceil(v1 + vert), view.intrinsics.height)
+    u0, v0, u1, v1 = _with_margins(view, settings, *box)
     if u1 <= u0 or v1 <= v0:
         return None
     return u0, v0, u1, v1
+
+
+def _with_margins(view: LevelView, settings: EstimatorSettings, u_lo: float, v_lo: float, u_hi: float,
+                  v_hi: float) -> tuple[int, int, int, int]:
+    """The pixel extent [u_lo, u_hi) × [v_lo, v_hi) grown by the crop margins (Table A.1's 80 / 50 px at 848 px
+    width, scaled with the stream width) and clipped to the image."""
+    intr = view.intrinsics
+    scale = intr.width / 848.0
+    side = settings.crop_margin_side_px * scale
+    vert = settings.crop_margin_vertical_px * scale
+    return (max(math.floor(u_lo - side), 0), max(math.floor(v_lo - vert), 0),
+            min(math.ceil(u_hi + side), intr.width), min(math.ceil(v_hi + vert), intr.height))
 
 
 def crop_cloud(view: LevelView, box: tuple[int, int, int, int], pose: PalletPose,
