@@ -340,7 +340,7 @@ def test_floor_estimate_recovers_the_mount_of_a_camera_looking_at_a_floor():
 
 
 def _reference_floor_closing(mask: np.ndarray, contact: np.ndarray, max_gap_px: int, drop_px: int) -> np.ndarray:
-    """The floor closing as first written (full-image AND, component statistics, a loop over neighbours)."""
+    """The floor closing written plainly (full-image AND, component statistics, a loop over neighbours)."""
     legs = cv2.bitwise_and(mask, contact)
     _, r0, _, rh = cv2.boundingRect(legs)
     if rh == 0:
@@ -352,15 +352,21 @@ def _reference_floor_closing(mask: np.ndarray, contact: np.ndarray, max_gap_px: 
     n, labels, stats, _ = cv2.connectedComponentsWithStats(edge, connectivity=8)
     if n <= 2:
         return mask
-    order = 1 + np.argsort(stats[1:, cv2.CC_STAT_LEFT])
+    order = [k for k in 1 + np.argsort(stats[1:, cv2.CC_STAT_LEFT])
+             if stats[k, cv2.CC_STAT_WIDTH] >= face.MIN_LEG_PX]
     out = mask.copy()
     for a, b in itertools.pairwise(order):
         ax = int(stats[a, cv2.CC_STAT_LEFT] + stats[a, cv2.CC_STAT_WIDTH] - 1)
         bx = int(stats[b, cv2.CC_STAT_LEFT])
         if not 1 < bx - ax <= max_gap_px:
             continue
-        ya = r0 + int(np.nonzero(labels[:, ax] == a)[0].max())
-        yb = r0 + int(np.nonzero(labels[:, bx] == b)[0].max())
+        # anchored where each leg's bottom edge is within the tolerance of its lowest row
+        rows_a, cols_a = np.nonzero(labels == a)
+        rows_b, cols_b = np.nonzero(labels == b)
+        ax = int(cols_a[rows_a >= rows_a.max() - face.FACE_BOTTOM_TOL_PX].max())
+        bx = int(cols_b[rows_b >= rows_b.max() - face.FACE_BOTTOM_TOL_PX].min())
+        ya = r0 + int(rows_a[(cols_a == ax) & (rows_a >= rows_a.max() - face.FACE_BOTTOM_TOL_PX)].max())
+        yb = r0 + int(rows_b[(cols_b == bx) & (rows_b >= rows_b.max() - face.FACE_BOTTOM_TOL_PX)].max())
         quad = np.array([[ax, ya], [bx, yb], [bx, yb + drop_px + 1], [ax, ya + drop_px + 1]], dtype=np.int32)
         cv2.fillConvexPoly(out, quad, 255)
     return out
@@ -381,6 +387,30 @@ def test_floor_closing_from_contact_pixels_matches_the_contact_image():
         expected = _reference_floor_closing(mask, contact, gap, 2)
         assert np.array_equal(face.close_floor_contacts(mask, contact, gap, 2), expected)
         assert np.array_equal(face.close_floor_contacts(mask, contact, gap, 2, np.nonzero(contact)), expected)
+
+
+def test_floor_closing_keeps_the_pocket_height_beside_specks_and_side_walls():
+    """The strip joins the legs' bottoms on the face: not a speck a few rows above the floor line at a block's
+    edge, nor the end of a block side wall's bottom rising into the pocket (yaw) — either cut the pocket short
+    (tuning frames: 46-66 mm instead of ~80 mm measured, and the frame fell back to the front view)."""
+    mask = np.zeros((60, 120), np.uint8)
+    mask[10:41, 5:115] = 255
+    mask[20:41, 30:60] = 0                        # pocket 1: legs 5-29 | 60-84
+    mask[20:41, 85:105] = 0                       # pocket 2: legs 60-84 | 105-114
+    mask[33:35, 30] = 255                         # a speck at the first leg's edge, rows above its bottom 40
+    for k, col in enumerate(range(85, 90)):       # a side wall in pocket 2, its bottom rising a row a column
+        mask[20:40 - k, col] = 255
+    contact = np.zeros_like(mask)
+    contact[32:42] = 255
+    out = face.close_floor_contacts(mask, contact, 40, 2)
+    assert np.array_equal(out, _reference_floor_closing(mask, contact, 40, 2))
+    assert np.array_equal(out, face.close_floor_contacts(mask, contact, 40, 2, np.nonzero(contact)))
+    for cols in (slice(32, 58), slice(92, 104)):
+        # each pocket closed (a hole) and as tall as its legs: open down to row 39 or 40, the strip below
+        assert not out[20:39, cols].any()
+        assert out[41, cols].all()
+    _, parents = rectangles.contours(out)
+    assert (parents != -1).sum() >= 2
 
 
 def test_fast_helpers_equal_their_numpy_originals():

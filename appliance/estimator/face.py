@@ -27,6 +27,10 @@ from appliance.estimator.pockets import corner_depths
 from appliance.estimator.rectangles import Rect
 from appliance.pallet_types import PalletType
 
+#: a leg's bottom on the face lies within this many rows of its lowest edge pixel
+FACE_BOTTOM_TOL_PX = 1
+#: edge segments narrower than this (columns) are specks, not legs
+MIN_LEG_PX = 3
 #: a face rectangle must match the face width and height within this fraction
 FACE_TOLERANCE = 0.25
 
@@ -74,20 +78,37 @@ def close_floor_contacts(mask: np.ndarray, contact: np.ndarray, max_gap_px: int,
     np.minimum.at(left, ll, cc)
     np.maximum.at(right, ll, cc)
     order = 1 + np.argsort(left[1:].astype(np.int32))       # as the int32 statistics were sorted
+    # A segment of a column or two is no leg: the mixed pixels at a block's edge leave such specks a few rows
+    # above the floor line, and a strip joined to one cut the pocket short by as many rows.
+    order = order[right[order] - left[order] + 1 >= MIN_LEG_PX]
+    if len(order) < 2:
+        return mask
     gap = left[order[1:]] - right[order[:-1]]
     joined = np.flatnonzero((gap > 1) & (gap <= max_gap_px))
     if not len(joined):
         return mask
+    # Each leg's bottom on the face: the columns of its segment within ``FACE_BOTTOM_TOL_PX`` of its lowest row.
+    # At yaw the segment runs on along the bottom of a block's side wall seen in the pocket, which meets the
+    # floor further back and so rises in the image: joined at the segment's end, the strip cut that rise
+    # (a third of a pocket's height at 1.5 m) off the pocket.
+    low = np.zeros(n, np.int64)
+    np.maximum.at(low, ll, rr)
+    near = rr >= low[ll] - FACE_BOTTOM_TOL_PX
+    lln, ccn, rrn = ll[near], cc[near], rr[near]
+    face_r = np.full(n, -1, np.int64)
+    face_l = np.full(n, mask.shape[1], np.int64)
+    np.maximum.at(face_r, lln, ccn)
+    np.minimum.at(face_l, lln, ccn)
     bottom_r = np.zeros(n, np.int64)
     bottom_l = np.zeros(n, np.int64)
-    at = cc == right[ll]
-    np.maximum.at(bottom_r, ll[at], rr[at])
-    at = cc == left[ll]
-    np.maximum.at(bottom_l, ll[at], rr[at])
+    at = ccn == face_r[lln]
+    np.maximum.at(bottom_r, lln[at], rrn[at])
+    at = ccn == face_l[lln]
+    np.maximum.at(bottom_l, lln[at], rrn[at])
     out = mask.copy()
     for k in joined:
         a, b = order[k], order[k + 1]
-        ax, bx = int(right[a]), int(left[b])
+        ax, bx = int(face_r[a]), int(face_l[b])
         ya, yb = r0 + int(bottom_r[a]), r0 + int(bottom_l[b])
         quad = np.array([[ax, ya], [bx, yb], [bx, yb + drop_px + 1], [ax, ya + drop_px + 1]], dtype=np.int32)
         cv2.fillConvexPoly(out, quad, 255)
