@@ -111,6 +111,11 @@ class LevelView:
         """(rows, columns) of the contact pixels in row order, or None without a contact image."""
         return None if self.contact is None else nonzero(self.contact)
 
+    @functools.cached_property
+    def rotation_rows(self) -> tuple[tuple[float, float, float], ...]:
+        """``level_from_camera`` as nested float tuples, for the per-point arithmetic done in plain floats."""
+        return tuple(tuple(r) for r in self.level_from_camera.tolist())
+
     def to_full(self, uv_work: np.ndarray) -> np.ndarray:
         """Working-image pixel coordinates → full-resolution pixel coordinates."""
         return np.asarray(uv_work, dtype=np.float64) * self.step

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from appliance.estimator.level import LevelView, identity_cache, level_points
+from appliance.estimator.level import LevelView, identity_cache
 from appliance.estimator.rectangles import Rect
 from appliance.pallet_types import PalletType
 from appliance.settings import EstimatorSettings
@@ -94,32 +94,40 @@ def corner_depths(rect: Rect, mask: np.ndarray, depth_work: np.ndarray) -> np.nd
     return out
 
 
-def side_point(rect: Rect, mask: np.ndarray, view: LevelView, side: int) -> np.ndarray | None:
-    """Level-frame point on the face beside a hole (side −1 left, +1 right), or None without solid pixels.
+def side_point(rect: Rect, mask: np.ndarray, view: LevelView, side: int) -> tuple[float, float, float] | None:
+    """Level-frame point (x, y, z) on the face beside a hole (side −1 left, +1 right), or None without solid
+    pixels.
 
     Seen at an angle, the inner wall of a pocket fills part of the opening and
     lies behind the face; the nearest solid pixels in a strip beside the hole
-    (a low percentile of their depth) are the block's front face.
+    (a low percentile of their depth) are the block's front face. Plain floats
+    here and in :func:`measure`: a slice's holes are measured some 80 times a
+    frame, and numpy's per-call overhead on 4×3 arrays was most of their cost.
     """
-    c = rect.corners
+    (cx0, cy0), (cx1, cy1), (cx2, cy2), (cx3, cy3) = rect.corners.tolist()
     hgt, wid = mask.shape
     strip = max(2, round(rect.width_px * SIDE_STRIP))
-    edge = (c[0] + c[3]) / 2.0 if side < 0 else (c[1] + c[2]) / 2.0
-    x0 = round(edge[0]) - strip if side < 0 else round(edge[0]) + 1
+    x0 = round((cx0 + cx3) / 2.0) - strip if side < 0 else round((cx1 + cx2) / 2.0) + 1
     x0, x1 = max(x0, 0), min(x0 + strip, wid)
-    ys = c[:, 1]
-    y0, y1 = max(round(ys.min() + rect.height_px * 0.2), 0), min(round(ys.max() - rect.height_px * 0.2) + 1, hgt)
+    y0 = max(round(min(cy0, cy1, cy2, cy3) + rect.height_px * 0.2), 0)
+    y1 = min(round(max(cy0, cy1, cy2, cy3) - rect.height_px * 0.2) + 1, hgt)
     if x0 >= x1 or y0 >= y1:
         return None
-    sel = mask[y0:y1, x0:x1] > 0
-    vals = view.depth_work[y0:y1, x0:x1][sel]
-    if vals.size < 2:
+    rows, cols = np.nonzero(mask[y0:y1, x0:x1])
+    n = rows.size
+    if n < 2:
         return None
-    d = percentile(vals, FACE_PERCENTILE)
-    n = vals.size
-    uv = np.array([[float(sel.sum(axis=0) @ np.arange(x1 - x0)) / n + x0,
-                    float(sel.sum(axis=1) @ np.arange(y1 - y0)) / n + y0]])
-    return level_points(view, view.to_full(uv), np.array([d]))[0]
+    d = percentile(view.depth_work[y0:y1, x0:x1][rows, cols], FACE_PERCENTILE)
+    step = view.step
+    return _level_point(view, (float(cols.sum()) / n + x0) * step, (float(rows.sum()) / n + y0) * step, d)
+
+
+def _level_point(view: LevelView, u: float, v: float, d: float) -> tuple[float, float, float]:
+    """One full-resolution pixel with camera depth → level-frame point, as :func:`level_points` computes it."""
+    intr = view.intrinsics
+    x, y = (u - intr.cx) / intr.fx * d, (v - intr.cy) / intr.fy * d
+    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = view.rotation_rows
+    return r00 * x + r01 * y + r02 * d, r10 * x + r11 * y + r12 * d, r20 * x + r21 * y + r22 * d
 
 
 def measure(rect: Rect, mask: np.ndarray, view: LevelView) -> Pocket | None:
@@ -131,27 +139,32 @@ def measure(rect: Rect, mask: np.ndarray, view: LevelView) -> Pocket | None:
     left, right = side_point(rect, mask, view, -1), side_point(rect, mask, view, 1)
     if left is None or right is None:
         return None
-    along = np.array([right[0] - left[0], 0.0, right[2] - left[2]])
-    normal = np.array([-along[2], 0.0, along[0]])
-    if np.linalg.norm(normal) < 1e-6:
+    ax, az = right[0] - left[0], right[2] - left[2]
+    nx, nz = -az, ax                                       # the face plane's normal (horizontal)
+    if math.hypot(nx, nz) < 1e-6:
         return None
     intr = view.intrinsics
-    uv = view.to_full(rect.corners)
-    rays_cam = np.stack([(uv[:, 0] - intr.cx) / intr.fx, (uv[:, 1] - intr.cy) / intr.fy, np.ones(4)], axis=-1)
-    rays = rays_cam @ view.level_from_camera.T
-    denom = rays @ normal
-    if np.any(np.abs(denom) < 1e-9):
-        return None
-    t = (left @ normal) / denom
-    if np.any(t <= 0):
-        return None
-    c = rays * t[:, None]
-    top_w = math.hypot(c[1, 0] - c[0, 0], c[1, 2] - c[0, 2])
-    bot_w = math.hypot(c[2, 0] - c[3, 0], c[2, 2] - c[3, 2])
-    height = ((c[3, 1] - c[0, 1]) + (c[2, 1] - c[1, 1])) / 2.0
-    yaw = math.degrees(math.atan2(-along[2], along[0]))
-    return Pocket(rect, c, (top_w + bot_w) / 2.0, float(height), float((c[2, 1] + c[3, 1]) / 2.0),
-                  float((c[0, 1] + c[1, 1]) / 2.0), c.mean(axis=0), yaw)
+    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = view.rotation_rows
+    step = view.step
+    plane = left[0] * nx + left[2] * nz
+    corners = []
+    for u, v in rect.corners.tolist():
+        rx, ry = (u * step - intr.cx) / intr.fx, (v * step - intr.cy) / intr.fy
+        lx, ly, lz = r00 * rx + r01 * ry + r02, r10 * rx + r11 * ry + r12, r20 * rx + r21 * ry + r22
+        denom = lx * nx + lz * nz
+        if abs(denom) < 1e-9:
+            return None
+        t = plane / denom
+        if t <= 0:
+            return None
+        corners.append((lx * t, ly * t, lz * t))
+    c = np.array(corners)
+    (x0, y0, z0), (x1, y1, z1), (x2, y2, z2), (x3, y3, z3) = corners
+    top_w = math.hypot(x1 - x0, z1 - z0)
+    bot_w = math.hypot(x2 - x3, z2 - z3)
+    height = ((y3 - y0) + (y2 - y1)) / 2.0
+    yaw = math.degrees(math.atan2(-az, ax))
+    return Pocket(rect, c, (top_w + bot_w) / 2.0, height, (y2 + y3) / 2.0, (y0 + y1) / 2.0, c.mean(axis=0), yaw)
 
 
 def percentile(vals: np.ndarray, q: float) -> float:
