@@ -429,3 +429,17 @@ def test_fast_helpers_equal_their_numpy_originals():
     assert rectangles.bounding_sizes(found) is rectangles.bounding_sizes(found)
     assert [tuple(r[2:]) for r in map(cv2.boundingRect, found)] == list(zip(w.tolist(), h.tolist(), strict=True))
     assert lens.tolist() == [len(c) for c in found]
+
+
+def test_top_edge_shift_measures_the_deck_underside_to_a_fraction_of_a_pixel():
+    """Pairs are judged by their top heights within 10 mm, about one working pixel at 3 m: the hole's top edge
+    comes from the mean edge row of its middle columns, not from the rectangle's corners."""
+    mask = np.full((40, 60), 255, np.uint8)
+    mask[21:35, 10:50] = 0                                  # a hole: first hole row 21, edge at 20.5
+    mask[21, 30] = 255                                      # one ragged column
+    rect = rectangles.Rect(np.array([[10.0, 19.5], [49.0, 19.5], [49.0, 34.5], [10.0, 34.5]]), True)
+    shift = pockets.top_edge_shift(rect, mask)
+    assert shift == pytest.approx(1.0 + 1.0 / 24.0, abs=1e-9)   # 24 middle columns, one a row lower
+    exact = rectangles.Rect(np.array([[10.0, 20.5], [49.0, 20.5], [49.0, 34.5], [10.0, 34.5]]), True)
+    mask[21, 30] = 0
+    assert pockets.top_edge_shift(exact, mask) == 0.0

@@ -32,6 +32,10 @@ from appliance.settings import EstimatorSettings
 CORNER_WINDOW_PX = 2
 #: the face beside a hole is sought in a strip this fraction of the hole's width
 SIDE_STRIP = 0.4
+#: the top edge is averaged over the hole's columns but this fraction of its width at each end ...
+TOP_EDGE_MARGIN = 0.2
+#: ... within this many rows of the rectangle's top side
+TOP_EDGE_SEARCH_PX = 2
 #: the face is the near end of the strip's depths (the pocket's inner wall lies behind it)
 FACE_PERCENTILE = 10.0
 
@@ -148,7 +152,11 @@ def measure(rect: Rect, mask: np.ndarray, view: LevelView) -> Pocket | None:
     step = view.step
     plane = left[0] * nx + left[2] * nz
     corners = []
-    for u, v in rect.corners.tolist():
+    pts = rect.corners.tolist()
+    shift = top_edge_shift(rect, mask)
+    pts[0][1] += shift
+    pts[1][1] += shift
+    for u, v in pts:
         rx, ry = (u * step - intr.cx) / intr.fx, (v * step - intr.cy) / intr.fy
         lx, ly, lz = r00 * rx + r01 * ry + r02, r10 * rx + r11 * ry + r12, r20 * rx + r21 * ry + r22
         denom = lx * nx + lz * nz
@@ -165,6 +173,33 @@ def measure(rect: Rect, mask: np.ndarray, view: LevelView) -> Pocket | None:
     height = ((y3 - y0) + (y2 - y1)) / 2.0
     yaw = math.degrees(math.atan2(-az, ax))
     return Pocket(rect, c, (top_w + bot_w) / 2.0, height, (y2 + y3) / 2.0, (y0 + y1) / 2.0, c.mean(axis=0), yaw)
+
+
+def top_edge_shift(rect: Rect, mask: np.ndarray) -> float:
+    """How far (working px, down positive) the hole's top edge lies below the rectangle's top side, averaged
+    over the middle columns of the hole.
+
+    The top edge is the deck's underside, a clean depth step, and pairs are judged by the difference of the two
+    pockets' top heights (y_diff < 10 mm): at 3 m a working pixel is ~10 mm, and the rectangle's corners, from
+    the hole's border, move by half a pixel with one ragged column. The mean edge row over the columns is good
+    to a fraction of a pixel.
+    """
+    (x0, y0), (x1, y1), _, _ = rect.corners.tolist()
+    span = x1 - x0
+    ua, ub = math.ceil(x0 + TOP_EDGE_MARGIN * span), math.floor(x1 - TOP_EDGE_MARGIN * span) + 1
+    ra = max(math.floor(min(y0, y1)) - TOP_EDGE_SEARCH_PX, 0)
+    rb = min(math.ceil(max(y0, y1)) + TOP_EDGE_SEARCH_PX + 1, mask.shape[0])
+    if ub - ua < 2 or rb - ra < 2 or ua < 0 or ub > mask.shape[1]:
+        return 0.0
+    solid = mask[ra:rb, ua:ub] > 0
+    first = np.argmin(solid, axis=0)                      # the first hole row of each column
+    ok = solid[0] & ~solid[first, np.arange(ub - ua)]     # solid above it, a hole at it
+    if np.count_nonzero(ok) < 2:
+        return 0.0
+    cols = np.arange(ua, ub)[ok]
+    edge = ra + first[ok] - 0.5                           # the pixel boundary above the first hole row
+    side = y0 + (cols - x0) * ((y1 - y0) / span if span else 0.0)
+    return float(np.clip(np.mean(edge - side), -TOP_EDGE_SEARCH_PX, TOP_EDGE_SEARCH_PX))
 
 
 def percentile(vals: np.ndarray, q: float) -> float:
