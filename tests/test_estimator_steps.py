@@ -443,3 +443,19 @@ def test_top_edge_shift_measures_the_deck_underside_to_a_fraction_of_a_pixel():
     exact = rectangles.Rect(np.array([[10.0, 20.5], [49.0, 20.5], [49.0, 34.5], [10.0, 34.5]]), True)
     mask[21, 30] = 0
     assert pockets.top_edge_shift(exact, mask) == 0.0
+
+
+def test_despeckle_removes_the_noise_borders_and_keeps_a_pocket():
+    """A slice edge through a wall leaves thousands of specks, each a border to follow; a pocket survives the
+    majority filter at its size and place."""
+    rng = np.random.default_rng(5)
+    mask = ((rng.random((120, 200)) > 0.35) * 255).astype(np.uint8)    # a wall cut by the slice edge
+    mask[40:90, 20:180] = 255                                         # a face ...
+    mask[60:80, 40:90] = 0                                            # ... with a pocket
+    raw, _ = rectangles.contours(mask)
+    clean = slicing.despeckle(mask)
+    found, _ = rectangles.contours(clean)
+    assert len(found) < len(raw) / 4
+    holes = rectangles.find_rectangles(clean, 30, 10, 80, 40, holes_only=True)
+    assert len(holes) == 1
+    assert holes[0].width_px == pytest.approx(50, abs=1.0) and holes[0].height_px == pytest.approx(20, abs=1.0)

@@ -250,6 +250,7 @@ class Estimator:
             if view.contact is not None:
                 drop = round(FLOOR_MARGIN_MM * view.intrinsics.fy / view.step / max(z0 + s.slice_depth_mm / 2, 1.0))
                 mask = face.close_floor_contacts(mask, view.contact, math.ceil(lim[2]), drop, view.contact_px)
+            mask = slicing.despeckle(mask)
             borders = rectangles.contours(mask)
             self._slices[z0] = (mask, borders)
             holes = rectangles.find_rectangles(mask, *lim, holes_only=True, borders=borders)

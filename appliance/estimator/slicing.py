@@ -75,3 +75,17 @@ def slice_mask(z: np.ndarray, z0: float, depth_mm: float) -> np.ndarray:
     """Binary (0/255) image of the working pixels with level distance in [z0, z0 + d]."""
     return cv2.inRange(z, float(z0), float(z0 + depth_mm))
 
+
+
+def despeckle(mask: np.ndarray) -> np.ndarray:
+    """The slice mask with each pixel set to the majority of its 3×3 neighbourhood.
+
+    Where a slice's near or far edge cuts through a surface facing the camera
+    (a wall, a rack's back), the depth noise scatters that surface over both
+    sides of the edge: a salt-and-pepper mask of thousands of one- and
+    two-pixel specks, each one a border for the border follower (a tenth of a
+    floor scene's slices, three quarters of all borders, up to 4 ms each).
+    Pockets and faces are tens of pixels across; the majority filter keeps
+    their straight edges where they are and takes at most their corner pixels.
+    """
+    return cv2.medianBlur(mask, 3)
