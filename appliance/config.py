@@ -528,6 +528,8 @@ class _Checker:
 
         A face of width w at yaw θ spans w·sin θ in depth; with slices of depth
         d every s mm, some slice holds the whole face only if d - s >= w·sin θ.
+        Only a slice depth written in the file is refused; the default one is
+        deepened to fit by the estimator.
         """
         depth, step, yaw = (("estimator", k) for k in ("slice_depth_mm", "slice_step_mm", "max_yaw_deg"))
         if self.any_bad(depth, step, yaw, ("pallet", "type"), ("pallet", "custom")):
@@ -544,7 +546,9 @@ class _Checker:
         except (KeyError, ValueError, TypeError):
             return                                   # reported by check_pallet_type
         spread = pallet.face_width_mm * math.sin(math.radians(e.max_yaw_deg))
-        if overlap < spread:
+        # A slice depth left at its default is deepened for the pallet type by the estimator
+        # (slicing.fitted_depth_mm); one written here is what the user asked for, and is refused when too small.
+        if overlap < spread and depth in self.lines:
             self.error(depth, f"estimator.slice_depth_mm - estimator.slice_step_mm = {_show(e.slice_depth_mm)} - "
                               f"{_show(e.slice_step_mm)} = {_show(overlap)} mm of overlap is less than the "
                               f"{pallet.face_width_mm:.0f} mm face of {pallet.name!r} spans in depth at "

@@ -25,6 +25,7 @@ from appliance.config import (
     resolve_pallet_type,
     settings_to_dict,
 )
+from appliance.estimator import slicing
 from appliance.settings import Settings
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -192,10 +193,14 @@ def test_slice_overlap_must_cover_the_yawed_face() -> None:
 
 
 def test_slice_overlap_uses_the_selected_pallet() -> None:
-    # Defaults (300 mm overlap) suit EPAL from the 800 mm side but not from the 1200 mm side (311 mm).
-    msg = one_error('[pallet]\ntype = "epal-long"\n')
-    assert msg.startswith("x.toml:2: estimator.slice_depth_mm - estimator.slice_step_mm") and "= 311 mm" in msg
+    # 300 mm of overlap suits EPAL from the 800 mm side but not from the 1200 mm side (311 mm): a depth written in
+    # the file is refused for epal-long; left at its default, the estimator deepens it (slicing.fitted_depth_mm).
+    msg = one_error('[pallet]\ntype = "epal-long"\n[estimator]\nslice_depth_mm = 400\n')
+    assert msg.startswith("x.toml:4: estimator.slice_depth_mm - estimator.slice_step_mm") and "= 311 mm" in msg
     parse_config('[pallet]\ntype = "epal-long"\n[estimator]\nslice_depth_mm = 450\n', "x.toml")
+    s = parse_config('[pallet]\ntype = "epal-long"\n', "x.toml")
+    assert s.estimator.slice_depth_mm == 400.0
+    assert slicing.fitted_depth_mm(s.estimator, resolve_pallet_type(s.pallet)) == 420.0
 
 
 def test_path_required_for_recordings() -> None:

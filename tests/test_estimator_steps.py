@@ -13,7 +13,7 @@ import cv2
 import numpy as np
 import pytest
 
-from appliance.estimator import face, pockets, rectangles, rough_pose, select, slicing
+from appliance.estimator import Estimator, face, pockets, rectangles, rough_pose, select, slicing
 from appliance.estimator.level import level_frame, sanitize_depth
 from appliance.estimator.quality import measure_quality
 from appliance.estimator.template import build_template
@@ -62,14 +62,19 @@ def test_sanitize_depth_zeroes_nan_inf_and_negative():
     assert out.tolist() == [[0.0, 0.0, 0.0, 1500.0]]
 
 
-def test_slices_cover_the_range_and_overlap_check_names_the_problem():
+def test_slices_cover_the_range_and_are_deep_enough_for_the_pallet_type():
     s = EstimatorSettings()
     starts = slicing.slice_starts(s)
     assert starts[0] <= s.min_range_mm and starts[-1] + s.slice_depth_mm >= s.max_range_mm
     assert np.allclose(np.diff(starts), s.slice_step_mm)
-    assert slicing.check_overlap(s, epal()) is None
-    bad = EstimatorSettings(slice_depth_mm=200.0, slice_step_mm=100.0)
-    assert "overlap" in slicing.check_overlap(bad, epal())
+    # EPAL's 800 mm face spans 207 mm at 15 deg: Table A.1's 400/100 mm slices hold it; epal-long's 311 mm do not
+    assert slicing.fitted_depth_mm(s, epal()) == 400.0
+    assert slicing.fitted_depth_mm(s, epal_long()) == 420.0
+    assert Estimator(s, epal_long()).settings.slice_depth_mm == 420.0
+    assert Estimator(s, epal()).settings.slice_depth_mm == 400.0
+    shallow = EstimatorSettings(slice_depth_mm=200.0, slice_step_mm=100.0)
+    depth = slicing.fitted_depth_mm(shallow, epal())
+    assert depth - shallow.slice_step_mm > epal().face_width_mm * math.sin(math.radians(shallow.max_yaw_deg))
 
 
 def test_only_occupied_slices_are_searched():

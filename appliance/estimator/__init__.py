@@ -87,6 +87,13 @@ class Estimator:
                  target: TargetSettings | None = None, mount: Mount | None = None) -> None:
         self.settings = settings or EstimatorSettings()
         self.pallet = pallet or epal()
+        depth = slicing.fitted_depth_mm(self.settings, self.pallet)
+        if depth != self.settings.slice_depth_mm:
+            log.info("estimator: slice depth %.0f -> %.0f mm, so that slices %.0f mm apart overlap by more than "
+                     "the %.0f mm face of %r spans at %.0f deg yaw", self.settings.slice_depth_mm, depth,
+                     self.settings.slice_step_mm, self.pallet.face_width_mm, self.pallet.name,
+                     self.settings.max_yaw_deg)
+            self.settings = dataclasses.replace(self.settings, slice_depth_mm=depth)
         self.target = target or TargetSettings()
         self.mount = mount
         #: use a frame's own mount before the configured one (a recording knows how it was taken)
@@ -95,9 +102,6 @@ class Estimator:
         self.icp_template = build_template(self.pallet, refine.TEMPLATE_SPACING_MM)
         self.icp_schedule = refine.schedule(list(self.settings.icp_voxel_schedule_mm))
         self.starts = slicing.slice_starts(self.settings)
-        problem = slicing.check_overlap(self.settings, self.pallet)
-        if problem:
-            log.warning("estimator: %s", problem)
         self.timings: dict[str, float] = defaultdict(float)
         #: set to a list to collect (slice near edge z0, all hole and solid rectangles) per searched slice
         #: (``palletd inspect`` draws them); None in normal operation

@@ -4,7 +4,7 @@ Each slice keeps the pixels whose level forward distance lies in [z0, z0 + d),
 turning the depth map into a binary image in which a pallet face is a solid
 shape with the fork pockets as holes. The overlap d − s must exceed the depth
 spread of the pallet face at the largest yaw, or some pallets are never whole
-in any slice; :func:`check_overlap` says so at start-up. Unlike the thesis
+in any slice; :func:`fitted_depth_mm` deepens the slices where it would not. Unlike the thesis
 (which stopped at the first slice with a hit, §5.1) every slice is evaluated;
 slices with too few pixels to hold a pallet face are skipped, which is where
 most of the time is saved.
@@ -24,14 +24,18 @@ from appliance.settings import EstimatorSettings
 BIN_MM = 50.0
 
 
-def check_overlap(settings: EstimatorSettings, pallet: PalletType) -> str | None:
-    """Why the slice overlap is too small for the pallet at the maximum yaw (None when it is enough)."""
+def fitted_depth_mm(settings: EstimatorSettings, pallet: PalletType) -> float:
+    """The slice depth to use for this pallet type: the configured one, raised (to whole 10 mm) where its overlap
+    would not hold the face at the maximum yaw.
+
+    Table A.1's 400 mm with 100 mm steps fits an EPAL's 800 mm face (207 mm spread at 15°), not the 1200 mm
+    face of ``epal-long`` (311 mm): a vehicle that switches pallet type at run time, or a config that names
+    ``epal-long`` and leaves the slices at their defaults, gets 420 mm. A slice depth written in a config file
+    is checked there instead (:mod:`appliance.config` refuses one that is too small).
+    """
     spread = pallet.face_width_mm * math.sin(math.radians(settings.max_yaw_deg))
-    overlap = settings.slice_depth_mm - settings.slice_step_mm
-    if overlap <= spread:
-        return (f"slice overlap d - s = {overlap:.0f} mm must exceed the face depth spread {spread:.0f} mm "
-                f"of a {pallet.face_width_mm:.0f} mm face at {settings.max_yaw_deg:.0f} deg yaw")
-    return None
+    needed = math.floor((spread + settings.slice_step_mm) / 10.0 + 1.0) * 10.0
+    return max(float(settings.slice_depth_mm), needed)
 
 
 def slice_starts(settings: EstimatorSettings) -> list[float]:
