@@ -27,6 +27,7 @@ it, the height is taken from the floor (:func:`floor_prior`).
 
 from __future__ import annotations
 
+import functools
 import math
 
 import cv2
@@ -96,21 +97,55 @@ def _transposed(pallet: PalletType) -> np.ndarray:
     return np.ascontiguousarray(face_pattern(pallet)[0].T)
 
 
-#: the window views of the last patterns searched, by (pattern, n, step); the patterns are cached per pallet type
-_WINDOWS: dict[tuple[int, int, int], tuple[np.ndarray, np.ndarray]] = {}
+#: the packed window tables of the last patterns searched, by (pattern, n, step); the patterns are cached per
+#: pallet type
+_PACKED: dict[tuple[int, int, int], tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
 
 
-def _windows(pattern: np.ndarray, n: int, step: int) -> np.ndarray:
-    """The windows of 2n + 1 cells along the pattern's rows, every step-th of them (k ≡ n mod step), as a view."""
+def _packed(pattern: np.ndarray, n: int, step: int) -> tuple[np.ndarray, np.ndarray]:
+    """The windows of 2n + 1 cells along the pattern's rows, every step-th of them (k ≡ n mod step), packed:
+    entry [r, c] of the first (uint32) table holds, for the window starting at column c, bit 0 of the pattern at
+    its m-th searched cell in bit m, the second its bit 1.
+
+    One read per pixel and look then stands for the whole window (a gather of 2n + 1 cells from a strided
+    window view cost ~0.4 ms a pass); the searched shifts are at most 32 (25 coarse, 11 fine)."""
     key = (id(pattern), n, step)
-    hit = _WINDOWS.get(key)
+    hit = _PACKED.get(key)
     if hit is not None and hit[0] is pattern:
-        return hit[1]
-    win = np.lib.stride_tricks.sliding_window_view(pattern, 2 * n + 1, axis=1)[:, :, (2 * n) % step::step]
-    if len(_WINDOWS) > 32:
-        _WINDOWS.clear()
-    _WINDOWS[key] = (pattern, win)
-    return win
+        return hit[1], hit[2]
+    cells = range((2 * n) % step, 2 * n + 1, step)
+    assert len(cells) <= 32
+    width = pattern.shape[1] - 2 * n
+    face, box = np.zeros((pattern.shape[0], width), np.uint32), np.zeros((pattern.shape[0], width), np.uint32)
+    for m, w in enumerate(cells):
+        col = pattern[:, w:w + width].astype(np.uint32)
+        face |= (col & np.uint32(1)) << np.uint32(m)
+        box |= ((col >> np.uint32(1)) & np.uint32(1)) << np.uint32(m)
+    if len(_PACKED) > 32:
+        _PACKED.clear()
+    _PACKED[key] = (pattern, face, box)
+    return face, box
+
+
+#: the bits of each byte value as float32 (256, 8), least significant first
+_BYTE_BITS = np.unpackbits(np.arange(256, dtype=np.uint8)[:, None], axis=1, bitorder="little").astype(np.float32)
+
+
+def _bit_counts(bits: np.ndarray, m: int) -> np.ndarray:
+    """How many of the uint32 ``bits`` have each of the bits 0 … m − 1 set (int64, m ≤ 32)."""
+    nb = (m + 7) // 8
+    planes = np.take(_BYTE_BITS, bits.view(np.uint8).reshape(-1, 4)[:, :nb], axis=0)
+    # Column sums as a float32 matrix-vector product: exact (integer counts far below 2²⁴), and several times
+    # faster than an integer reduction over the first axis.
+    return (np.ones(len(bits), np.float32) @ planes.reshape(len(bits), 8 * nb))[:m].astype(np.int64)
+
+
+@functools.lru_cache(maxsize=16)
+def _lattice(stride: int, height: int, width: int) -> np.ndarray:
+    """A boolean image of height × width pixels, true where (row + column) % stride == 0 (sliced per box: a
+    view is ~15× cheaper than computing the modulo over the box)."""
+    rows, cols = np.ogrid[:height, :width]
+    return (rows + cols) % stride == 0
 
 
 def _cast(view: LevelView, pose: PalletPose, pallet: PalletType, sigma_mm: float) -> tuple[np.ndarray, ...] | None:
@@ -127,12 +162,10 @@ def _cast(view: LevelView, pose: PalletPose, pallet: PalletType, sigma_mm: float
         return None
     stride = max(1, math.ceil((u1 - u0) * (v1 - v0) / MAX_PIXELS))
     sub = view.depth[v0:v1, u0:u1]
-    vv, uu = nonzero(sub > 0)
-    if stride > 1:
-        # Every row, every stride-th column, staggered from row to row: vertical edges are still seen at every
-        # sub-pixel phase.
-        keep = (uu + vv) % stride == 0
-        vv, uu = vv[keep], uu[keep]
+    # Every row, every stride-th column, staggered from row to row: vertical edges are still seen at every
+    # sub-pixel phase. (The lattice is ANDed into the mask before the pixels are listed: a modulo and two
+    # gathers over every measured pixel of the box cost ~0.15 ms.)
+    vv, uu = nonzero(sub > 0 if stride == 1 else (sub > 0) & _lattice(stride, *view.depth.shape)[:v1 - v0, :u1 - u0])
     if vv.size == 0:
         return None
     d = sub[vv, uu].astype(np.float64)
@@ -204,7 +237,8 @@ def align(view: LevelView, pose: PalletPose, pallet: PalletType, sigma_mm: float
     hj = np.floor((qxo + axo / 2.0 - gx0) / CELL_MM).astype(np.int64) - j
     ai = np.floor((qyo + ayo - gy0) / CELL_MM).astype(np.int64) - i
     aj = np.floor((qxo + axo - gx0) / CELL_MM).astype(np.int64) - j
-    varies = {1: vary_y[i, j], 0: vary_x[i, j]}          # the pixels each search looks at
+    cell = i * nx + j                                    # flat indices: a 2-D gather costs several times more
+    varies = {1: vary_y.ravel()[cell], 0: vary_x.ravel()[cell]}   # the pixels each search looks at
     ci = cj = 0                                          # the shift found so far, in cells
     used = 0
     for axis, search_mm, step in PASSES:
@@ -219,28 +253,22 @@ def align(view: LevelView, pose: PalletPose, pallet: PalletType, sigma_mm: float
         # Along the search axis the pattern is contiguous (its transpose for the height search): rows r, window
         # starts c.
         pattern = code_t if axis == 1 else code
-        win = _windows(pattern, n, step)
-        r_max, c_max = pattern.shape[0] - 1, pattern.shape[1] - 2 * n - 1
-        costs = np.zeros(win.shape[2], dtype=np.int64)
-        sel_on = on[sel]
-        for face_depth, group in ((True, sel[sel_on]), (False, sel[~sel_on])):
-            if not len(group):
-                continue
-            if axis == 1:
-                r, c, looks = j[group] - cj, i[group] - ci - n, ((hj, hi), (aj, ai))
-            else:
-                r, c, looks = i[group] - ci, j[group] - cj - n, ((hi, hj), (ai, aj))
-            pred = win[np.minimum(np.maximum(r, 0), r_max), np.minimum(np.maximum(c, 0), c_max)]
-            at = pred.copy()
-            for lr, lc in looks:
-                pred |= win[np.minimum(np.maximum(r + lr[group], 0), r_max),
-                            np.minimum(np.maximum(c + lc[group], 0), c_max)]
-            # bit 0: predicted on the face. A face-depth pixel outside the face's box (code bit 1) may be goods on
-            # the deck or a neighbour: it counts only inside.
-            miss = (~pred & (at >> 1)) & 1 if face_depth else pred & 1
-            # Column sums as a float32 matrix-vector product: exact (integer counts far below 2²⁴), and several
-            # times faster than an integer reduction over the first axis.
-            costs += (np.ones(len(group), np.float32) @ miss.astype(np.float32)).astype(np.int64)
+        face, box = _packed(pattern, n, step)
+        width = face.shape[1]
+        r_max, c_max = face.shape[0] - 1, width - 1
+        if axis == 1:
+            r, c, looks = j[sel] - cj, i[sel] - ci - n, ((hj, hi), (aj, ai))
+        else:
+            r, c, looks = i[sel] - ci, j[sel] - cj - n, ((hi, hj), (ai, aj))
+        at = np.minimum(np.maximum(r, 0), r_max) * width + np.minimum(np.maximum(c, 0), c_max)
+        pred = face.ravel()[at]
+        for lr, lc in looks:
+            pred |= face.ravel()[np.minimum(np.maximum(r + lr[sel], 0), r_max) * width
+                                 + np.minimum(np.maximum(c + lc[sel], 0), c_max)]
+        # Predicted on the face (bit 0 of the pattern); a face-depth pixel outside the face's box (bit 1) may be
+        # goods on the deck or a neighbour: it counts only inside.
+        miss = np.where(on[sel], ~pred & box.ravel()[at], pred)
+        costs = _bit_counts(miss, len(range((2 * n) % step, 2 * n + 1, step)))
         costs = costs[::-1]                              # index m ↔ shift k = m·step − n
         best = round(_best_shift(costs) * step) - n
         if axis == 1:
