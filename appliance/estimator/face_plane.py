@@ -26,7 +26,7 @@ import numpy as np
 
 from appliance.estimator.level import LevelView, identity_cache, level_points, nonzero
 from appliance.estimator.pockets import median
-from appliance.geometry import PalletPose, project_points
+from appliance.geometry import PalletPose
 from appliance.pallet_types import PalletType
 
 #: face points keep this far from the face's border (mm), plus 1.5 pixels at the range
@@ -142,24 +142,47 @@ PREFILTER_MM = 25.0
 MAX_FACE_POINTS = 12000
 
 
+def pixel_box(view: LevelView, pose: PalletPose, corners: np.ndarray) -> tuple[int, int, int, int] | None:
+    """:func:`~appliance.estimator.crop.pallet_pixel_box` (the same values): the pixel box (u0, v0, u1, v1),
+    clipped to the image, that holds pallet-frame ``corners`` at ``pose``; None when a corner is behind the camera.
+
+    The transforms are the same numpy products; the projection and the bounds of the 4–8 corners are plain float
+    arithmetic (the same operations in the same order), where numpy's per-call overhead made ~40 of the ~60 µs
+    of a call — and the finishing steps ask for some seven boxes a frame."""
+    cam = ((corners @ pose.rotation().T + pose.translation()) @ view.level_from_camera).tolist()
+    intr = view.intrinsics
+    fx, fy, cx, cy = intr.fx, intr.fy, intr.cx, intr.cy
+    us, vs = [], []
+    for x, y, z in cam:
+        if z <= 1.0:
+            return None
+        us.append(x / z * fx + cx)
+        vs.append(y / z * fy + cy)
+    if any(u != u for u in us + vs):
+        raise ValueError("pixel box of a pose that is not finite")   # as int(nan) of numpy's minimum would
+    return (max(int(min(us)), 0), max(int(min(vs)), 0), min(math.ceil(max(us)) + 1, intr.width),
+            min(math.ceil(max(vs)) + 1, intr.height))
+
+
 def face_box(view: LevelView, pose: PalletPose, pallet: PalletType) -> tuple[int, int, int, int, int] | None:
     """(u0, v0, u1, v1, stride): the full-resolution pixel box around the face's image at ``pose`` and the stride
     that keeps it near ``MAX_FACE_POINTS``; None when the face is behind the camera or outside the image."""
-    rects = face_rects(pallet)
-    half = pallet.face_width_mm / 2.0 + 20.0
-    y0, y1 = float(rects[:, 2].min()) - 20.0, float(rects[:, 3].max()) + 20.0
-    corners = np.array([[x, y, 0.0] for x in (-half, half) for y in (y0, y1)])
-    level = corners @ pose.rotation().T + pose.translation()
-    cam = level @ view.level_from_camera          # level → camera (row vectors: p·R = Rᵀp)
-    if np.any(cam[:, 2] <= 1.0):
+    box = pixel_box(view, pose, _face_corners(pallet))
+    if box is None:
         return None
-    intr = view.intrinsics
-    uv = project_points(intr, cam)
-    u0, u1 = max(int(uv[:, 0].min()), 0), min(math.ceil(uv[:, 0].max()) + 1, intr.width)
-    v0, v1 = max(int(uv[:, 1].min()), 0), min(math.ceil(uv[:, 1].max()) + 1, intr.height)
+    u0, v0, u1, v1 = box
     if u1 <= u0 or v1 <= v0:
         return None
     return u0, v0, u1, v1, max(1, math.ceil(math.sqrt((u1 - u0) * (v1 - v0) / MAX_FACE_POINTS)))
+
+
+@identity_cache(maxsize=8)
+def _face_corners(pallet: PalletType) -> np.ndarray:
+    """The pallet-frame corners (4, 3) of the face's box, 20 mm out on every side."""
+    rects = face_rects(pallet)
+    half = pallet.face_width_mm / 2.0 + 20.0
+    y0, y1 = float(rects[:, 2].min()) - 20.0, float(rects[:, 3].max()) + 20.0
+    return np.array([[x, y, 0.0] for x in (-half, half) for y in (y0, y1)])
 
 
 def face_cloud(view: LevelView, pose: PalletPose, pallet: PalletType) -> np.ndarray:
