@@ -41,7 +41,7 @@ import numpy as np
 from appliance.estimator.face_plane import GRID_MM, face_grid, pixel_box
 from appliance.estimator.level import LevelView, identity_cache, nonzero
 from appliance.estimator.pockets import median
-from appliance.geometry import PalletPose
+from appliance.geometry import PalletPose, rot_y
 from appliance.pallet_types import PalletType
 
 #: the first depth band around the cast depth (mm), and the smallest later band
@@ -123,15 +123,14 @@ def occluded(origin: np.ndarray, rays: np.ndarray, t_hit: np.ndarray, lo: np.nda
     inv = np.float32(1.0) / np.where(np.abs(r) < 1e-9, np.float32(1e-9), r)
     o = origin.astype(np.float32)
     lo32, hi32 = lo.astype(np.float32), hi.astype(np.float32)
-    t_in = t_out = None
-    for a in range(3):                        # per axis on (rays, boxes) arrays: a reduction over 3 is slow
-        t1 = (lo32[None, :, a] - o[a]) * inv[:, a:a + 1]
-        t2 = (hi32[None, :, a] - o[a]) * inv[:, a:a + 1]
-        near, far = np.minimum(t1, t2), np.maximum(t1, t2)
-        t_in = near if t_in is None else np.maximum(t_in, near)
-        t_out = far if t_out is None else np.minimum(t_out, far)
-    before = (t_in < (t_hit - 0.5).astype(np.float32)[:, None]) & (t_out >= t_in) & (t_out > 0)
-    return before.any(axis=1)
+    # (boxes, axes, rays) arrays: the reductions over the 3 axes and over the boxes run along whole rows
+    inv = np.ascontiguousarray(inv.T)
+    t1 = (lo32 - o)[:, :, None] * inv
+    t2 = (hi32 - o)[:, :, None] * inv
+    t_in = np.minimum(t1, t2).max(axis=1)
+    t_out = np.maximum(t1, t2).min(axis=1)
+    before = (t_in < (t_hit - 0.5).astype(np.float32)) & (t_out >= t_in) & (t_out > 0)
+    return before.any(axis=0)
 
 
 def image_rays(view: LevelView, pose: PalletPose, pallet: PalletType) -> tuple[np.ndarray, ...] | None:
@@ -173,48 +172,70 @@ def wall_pixels(view: LevelView, pose: PalletPose, pallet: PalletType,
         return None
     if off.size > MAX_PIXELS:
         off = off[np.linspace(0, off.size - 1, MAX_PIXELS).astype(np.int64)]
-    uv, depth, level_rays, rays = uv[off], depth[off], level_rays[off], rays[off]
+    rays = rays[off]                                      # (the other per-pixel arrays only for the wall pixels)
     faces = wall_faces(pallet)
     faces = faces[faces[:, 1] * (origin[0] - faces[:, 0]) > 1.0]      # turned to the camera
     if len(faces) == 0:
         return None
     # float32 for the (pixels × faces) tests: they only classify (sub-µm at 5 m); the fit is float64.
     r32, o32, f32 = rays.astype(np.float32), origin.astype(np.float32), faces.astype(np.float32)
+    # Only some 15 % of the rays hit a face: the rays that can are found first against the few planes the faces
+    # lie in (each face's t, hz, hy are those of its plane), each plane's faces taken together — a test the full
+    # one below implies, on rays × planes instead of rays × faces —, and the full test runs on those rays alone.
+    planes, plane = np.unique(f32[:, 0], return_inverse=True)
+    span = np.full((4, len(planes)), np.inf, np.float32)
+    span[2:] = -np.inf
+    for row, col, ufunc in ((0, 2, np.minimum), (1, 4, np.minimum), (2, 3, np.maximum), (3, 5, np.maximum)):
+        ufunc.at(span[row], plane, f32[:, col])
     rx = r32[:, 0:1]
+    rx_safe = np.where(np.abs(rx) < 1e-9, np.float32(1e-9), rx)
+    # (planes, rays): the reduction over the planes then runs along whole rows
     with np.errstate(divide="ignore", invalid="ignore"):
-        t = (f32[None, :, 0] - o32[0]) / np.where(np.abs(rx) < 1e-9, np.float32(1e-9), rx)
+        tp = (planes[:, None] - o32[0]) / rx_safe[:, 0]
+    hz, hy = o32[2] + tp * r32[:, 2], o32[1] + tp * r32[:, 1]
+    maybe = np.flatnonzero(((tp > 0) & (hz > span[0, :, None]) & (hz < span[2, :, None]) & (hy > span[1, :, None])
+                            & (hy < span[3, :, None])).any(axis=0))
+    if maybe.size < MIN_POINTS:
+        return None
+    r32, rx = r32[maybe], rx[maybe]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = (f32[None, :, 0] - o32[0]) / rx_safe[maybe]
     hz = o32[2] + t * r32[:, 2:3]
     hy = o32[1] + t * r32[:, 1:2]
+    m = np.float32(EDGE_MARGIN_MM)
     grazing = np.abs(rx) / np.hypot(rx, r32[:, 2:3])
     pix = t * np.float32(1.0 / intr.fx)
     foot_z = pix / np.maximum(grazing, np.float32(1e-3))
-    m = np.float32(EDGE_MARGIN_MM)
     inside = ((t > 0) & (grazing > MIN_GRAZING) & (hz > f32[None, :, 2] + m + foot_z)
               & (hz < f32[None, :, 3] - m - foot_z) & (hz > FRONT_MARGIN_MM)
               & (hy > f32[None, :, 4] + m + pix) & (hy < f32[None, :, 5] - m - pix))
     t = np.where(inside, t, np.float32(np.inf))
     k = np.argmin(t, axis=1)
-    rows = np.arange(len(rays))
-    t_face = t[rows, k].astype(np.float64)
-    cand = np.flatnonzero(np.isfinite(t_face))
-    if cand.size < MIN_POINTS:
+    t_face = t[np.arange(len(t)), k].astype(np.float64)
+    hit = np.flatnonzero(np.isfinite(t_face))
+    if hit.size < MIN_POINTS:
         return None
+    cand, k, t_face = maybe[hit], k[hit], t_face[hit]     # rows of ``rays``, their face and cast depth
     # Occlusion by the pallet's other parts and by the floor (inside a floor pallet's pockets the floor hides the
     # walls' far parts from a camera above): the face must be the ray's first hit.
     lo, hi = wall_boxes(pallet)
-    hidden = occluded(origin, rays[cand], t_face[cand], lo, hi)
+    hidden = occluded(origin, rays[cand], t_face, lo, hi)
     if view.floor_y_mm is not None:
         floor_y = view.floor_y_mm - pose.y_mm                  # the floor in the pallet frame (level y is down)
         ry = rays[cand, 1]
         with np.errstate(divide="ignore", invalid="ignore"):
             t_floor = np.where(ry > 1e-9, (floor_y - origin[1]) / ry, np.inf)
-        hidden |= (t_floor > 0) & (t_floor < t_face[cand] - 0.5)
-    cand = cand[~hidden]
-    if cand.size < MIN_POINTS:
+        hidden |= (t_floor > 0) & (t_floor < t_face - 0.5)
+    shown = np.flatnonzero(~hidden)
+    if shown.size < MIN_POINTS:
         return None
-    cells = np.floor(uv[cand] / (CELL_PX * intr.width / 848.0)).astype(np.int64)
-    _, cell = np.unique(cells[:, 0] * 100003 + cells[:, 1], return_inverse=True)
-    return level_rays[cand], depth[cand], faces[k[cand]], cell
+    px = off[cand[shown]]                                 # rows of the image's pixels
+    size = CELL_PX * intr.width / 848.0
+    cells = np.floor(uv[px] / size).astype(np.int64)
+    # The cell's row-major index in the image (what the fit needs is which pixels share a cell; np.unique to number
+    # the cells 0, 1, … cost ~40 µs)
+    cell = cells[:, 1] * (math.floor((intr.width - 1) / size) + 1) + cells[:, 0]
+    return level_rays[px], depth[px], faces[k[shown]], cell
 
 
 def wall_yaw(view: LevelView, pose: PalletPose, pallet: PalletType) -> tuple[float, float, int] | None:
@@ -240,18 +261,24 @@ def fit_walls(pose: PalletPose, level_rays: np.ndarray, depth: np.ndarray, faces
               cell_id: np.ndarray) -> tuple[float, float, int] | None:
     """(yaw correction, σ, points) in degrees of the wall pixels of :func:`wall_pixels`: a common slope and
     one offset per wall, iterated with the rays re-intersected with each pixel's wall at the turned pose."""
-    # One offset per wall plane (x and side): real pallets' boards and blocks are true to a few mm only.
-    _, wall = np.unique(np.round(faces[:, 0], 1) + 1e4 * faces[:, 1], return_inverse=True)
-    n_walls = int(wall.max()) + 1
+    # One offset per wall plane (x and side): real pallets' boards and blocks are true to a few mm only. (The
+    # walls numbered in sorted order of their keys as by np.unique, which costs several times more.)
+    keys = np.round(faces[:, 0], 1) + 1e4 * faces[:, 1]
+    walls = np.sort(keys)
+    walls = walls[np.concatenate(([True], walls[1:] != walls[:-1]))]
+    wall = np.searchsorted(walls, keys)
+    n_walls = len(walls)
+    face_x = faces[:, 0].copy()
+    back = -pose.translation()
     yaw_deg = pose.yaw_deg
     result = None
     offset = np.zeros(n_walls)            # the current fit's offset of each wall along its normal (mm)
     band = START_BAND_MM
     for it in range(ITERATIONS):
-        rot = PalletPose(pose.x_mm, pose.y_mm, pose.z_mm, yaw_deg).rotation()
-        origin = rot.T @ (-pose.translation())
+        rot = rot_y(math.radians(yaw_deg))                    # PalletPose(pose … yaw_deg).rotation()
+        origin = rot.T @ back
         rays = level_rays @ rot
-        t = (faces[:, 0] - origin[0]) / rays[:, 0]            # the cast depth on the pixel's wall
+        t = (face_x - origin[0]) / rays[:, 0]                 # the cast depth on the pixel's wall
         z = origin[2] + t * rays[:, 2]                        # where along the wall (noise-free)
         res_d = depth - t                                     # measured minus cast depth along the ray
         if it == 0:
@@ -261,17 +288,24 @@ def fit_walls(pose: PalletPose, level_rays: np.ndarray, depth: np.ndarray, faces
         else:
             keep = np.abs(res_d - offset[wall] / rays[:, 0]) < band
         counts = np.bincount(wall[keep], minlength=n_walls)
-        sel = keep & (counts[wall] >= MIN_WALL_POINTS)
+        sel = np.flatnonzero(keep & (counts[wall] >= MIN_WALL_POINTS))
+        n = len(sel)
+        if n < MIN_POINTS:
+            return result
+        zs = z[sel]
         # The fitted points must span the depth: a 145 mm block side alone is no lever.
-        if sel.sum() < MIN_POINTS or np.ptp(z[sel]) < MIN_SPAN_MM:
+        if zs.max() - zs.min() < MIN_SPAN_MM:
             return result
         # The wall's offset along its normal that the depth residual means (Δd·r_x), weighted by the z² depth
         # noise reaching the normal through r_x.
-        e, zs, lab, rx = res_d[sel] * rays[sel, 0], z[sel], wall[sel], rays[sel, 0]
+        rx = rays[sel, 0]
+        e, lab = res_d[sel] * rx, wall[sel]
         w = 1.0 / (((t[sel] / 1000.0) ** 2 * np.maximum(np.abs(rx), WEIGHT_MIN_RX)) ** 2)
-        sw = np.bincount(lab, w)
-        zm = np.bincount(lab, w * zs)[lab] / sw[lab]
-        em = np.bincount(lab, w * e)[lab] / sw[lab]
+        sw = np.bincount(lab, w, minlength=n_walls)
+        swz = np.bincount(lab, w * zs, minlength=n_walls)
+        swe = np.bincount(lab, w * e, minlength=n_walls)
+        zm = swz[lab] / sw[lab]
+        em = swe[lab] / sw[lab]
         dz, de = zs - zm, e - em
         szz = float((w * dz * dz).sum())
         if szz <= 0:
@@ -284,12 +318,9 @@ def fit_walls(pose: PalletPose, level_rays: np.ndarray, depth: np.ndarray, faces
         band = max(MIN_BAND_MM, BAND_SIGMAS * 1.4826 * median(np.abs(res_depth - median(res_depth))))
         # The fit's walls for the next band (also for the dropped points, which may come back): the slope goes
         # into the yaw, the offsets stay.
-        swf = np.bincount(lab, w, minlength=n_walls)
-        seen = swf > 0
+        seen = sw > 0
         offset = np.zeros(n_walls)
-        offset[seen] = (np.bincount(lab, w * e, minlength=n_walls)[seen]
-                        - slope * np.bincount(lab, w * zs, minlength=n_walls)[seen]) / swf[seen]
-        n = int(sel.sum())
+        offset[seen] = (swe[seen] - slope * swz[seen]) / sw[seen]
         n_cells = int(np.count_nonzero(np.bincount(cell_id[sel])))
         if n_cells < MIN_CELLS:
             return result
