@@ -79,11 +79,18 @@ def deck_grid(view: LevelView, pose: PalletPose, pallet: PalletType) -> tuple[np
     if u1 - u0 < 8 or v1 - v0 < 3:
         return None
     stride = max(1, math.ceil((v1 - v0) / MAX_ROWS))
-    d = view.depth[v0:v1:stride, u0:u1]
-    vv, uu = np.mgrid[v0:v1:stride, u0:u1]
-    q = (level_points(view, np.stack([uu.ravel(), vv.ravel()], axis=-1), d.ravel()) - t) @ rot   # Rᵀ(p − t)
+    d = view.depth[v0:v1:stride, u0:u1].astype(np.float64)
+    cols, rows = np.arange(u0, u1), np.arange(v0, v1, stride)
+    # level_points of every pixel, its camera rays per column and per row (the same values, without listing and
+    # converting the pixels' coordinates: ~0.15 ms of the grid's 0.3)
+    intr = view.intrinsics
+    cam = np.empty((*d.shape, 3))
+    cam[:, :, 0] = (cols.astype(np.float64) - intr.cx) / intr.fx * d
+    cam[:, :, 1] = ((rows.astype(np.float64) - intr.cy) / intr.fy)[:, None] * d
+    cam[:, :, 2] = d
+    q = (cam.reshape(-1, 3) @ view.level_from_camera.T - t) @ rot   # Rᵀ(p − t)
     qx, qy, qz = (q[:, k].reshape(d.shape) for k in range(3))
-    return qx, qy, qz, d > 0, uu, vv
+    return qx, qy, qz, d > 0, np.broadcast_to(cols, d.shape), np.broadcast_to(rows[:, None], d.shape)
 
 
 def on_deck_plane(view: LevelView, pose: PalletPose, pallet: PalletType, u: np.ndarray,
@@ -126,8 +133,13 @@ def edge_samples(view: LevelView, pose: PalletPose, pallet: PalletType) -> dict[
         # ... and the deck goes on inward (a load overhanging the deck has a strip of its side at deck height,
         # with the load's side, not the deck, inward of it)
         inner = [c - side * k for k in range(1, INWARD_PX + 1)]
-        ok = lower[r, b] & np.all([(i >= 0) & (i < width) for i in inner], axis=0)
-        ok[ok] &= np.all([deck[r[ok], i[ok]] for i in inner], axis=0)
+        ok = lower.ravel()[r * width + b]
+        for i in inner:
+            ok &= (i >= 0) & (i < width)
+        at = np.flatnonzero(ok)
+        row = r[at] * width
+        for i in inner:
+            ok[at] &= deck.ravel()[row + i[at]]
         r, c = r[ok], c[ok]
         # The sample's place from its pixel's ray on the deck plane, not from its noisy depth (at 3 m ±22 mm along
         # the ray, which off the image centre moves it sideways too).
@@ -149,11 +161,13 @@ def fit_edge(samples: np.ndarray, x_nominal: float) -> tuple[float, float] | Non
     a, b, band = x_nominal, 0.0, START_BAND_MM
     for _ in range(ITERATIONS):
         sel = np.abs(x - a - b * z) < band
-        n = int(sel.sum())
-        if n < MIN_SAMPLES or np.ptp(z[sel]) < MIN_SPAN_MM:
+        n = int(np.count_nonzero(sel))
+        if n < MIN_SAMPLES:
             return None
         zs, xs = z[sel], x[sel]
-        zm, xm = zs.mean(), xs.mean()
+        if zs.max() - zs.min() < MIN_SPAN_MM:
+            return None
+        zm, xm = zs.sum() / n, xs.sum() / n                # ndarray.mean's values, without its overhead
         szz = float(((zs - zm) ** 2).sum())
         b = float(((zs - zm) * (xs - xm)).sum()) / szz
         a = xm - b * zm
