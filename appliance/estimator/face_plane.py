@@ -24,7 +24,7 @@ import math
 import cv2
 import numpy as np
 
-from appliance.estimator.level import LevelView, identity_cache, level_points, nonzero
+from appliance.estimator.level import LevelView, identity_cache, nonzero
 from appliance.estimator.pockets import median
 from appliance.geometry import PalletPose
 from appliance.pallet_types import PalletType
@@ -64,6 +64,8 @@ def face_grid(pallet: PalletType) -> tuple[np.ndarray, float, float]:
         j0, j1 = round((a - x0) / GRID_MM), round((b - x0) / GRID_MM)
         grid[i0:i1, j0:j1] = 1
     dist = cv2.distanceTransform(grid, cv2.DIST_L2, 3) * np.float32(GRID_MM)
+    # The outermost cells are off the face (distance 0): :func:`_face_points` reads points beyond the grid there.
+    assert not (dist[0].any() or dist[-1].any() or dist[:, 0].any() or dist[:, -1].any())
     return dist, x0, y0
 
 
@@ -86,13 +88,29 @@ def _face_points(pallet: PalletType, pose: PalletPose, cloud: np.ndarray, margin
     qz = s * dx + c * dz
     qy = cloud[:, 1] - ty
     dist, gx0, gy0 = face_grid(pallet)
+    ny, nx = dist.shape
+    if margin_mm >= 0.0:
+        # Points beyond the grid read its border, which is off the face (distance 0, never beyond a margin ≥ 0):
+        # the cell indices clamped while still floats (fmax/fmin also send NaN to the border) instead of four
+        # comparisons and the gathers and scatter of a masked look-up.
+        fj = np.floor((qx - gx0) / GRID_MM)
+        fi = np.floor((qy - gy0) / GRID_MM)
+        j = np.fmin(np.fmax(fj, 0.0, out=fj), nx - 1, out=fj).astype(np.int64)
+        i = np.fmin(np.fmax(fi, 0.0, out=fi), ny - 1, out=fi).astype(np.int64)
+        return qx, qy, qz, (np.abs(qz) < band_mm) & (dist.ravel()[i * nx + j] > margin_mm)
     j = np.floor((qx - gx0) / GRID_MM).astype(np.int64)
     i = np.floor((qy - gy0) / GRID_MM).astype(np.int64)
-    ny, nx = dist.shape
     ok = (np.abs(qz) < band_mm) & (i >= 0) & (i < ny) & (j >= 0) & (j < nx)
     keep = np.zeros(len(cloud), dtype=bool)
     keep[ok] = np.take(dist, i[ok] * nx + j[ok]) > margin_mm
     return qx, qy, qz, keep
+
+
+def _plane_offset(pose: PalletPose, cloud: np.ndarray) -> np.ndarray:
+    """The pallet-frame z of the cloud points (their offset from the face plane), as :func:`_face_points`
+    computes it."""
+    c, s = math.cos(math.radians(pose.yaw_deg)), math.sin(math.radians(pose.yaw_deg))
+    return s * (cloud[:, 0] - pose.x_mm) + c * (cloud[:, 2] - pose.z_mm)
 
 
 def fit_face_plane(pallet: PalletType, pose: PalletPose, cloud: np.ndarray,
@@ -105,16 +123,17 @@ def fit_face_plane(pallet: PalletType, pose: PalletPose, cloud: np.ndarray,
     """
     margin = MARGIN_MM + 1.0 * pixel_mm
     band = START_BAND_MM
+    # Later bands are narrower and the pose moves by millimetres: only the points near the first band matter,
+    # chosen before anything else is computed for them (the first band's face points are among them), and
+    # stored by column (the fits read the coordinates one at a time).
+    cloud = np.asfortranarray(cloud[np.abs(_plane_offset(pose, cloud)) < band + PREFILTER_MM])
     current = pose
     n, sigma = 0, math.inf
-    for it in range(ITERATIONS):
+    for _ in range(ITERATIONS):
         qx, _, qz, keep = _face_points(pallet, current, cloud, margin, band)
-        if it == 0:
-            # Later bands are narrower and the pose moves by millimetres: only the points near this band matter.
-            cloud = cloud[np.abs(qz) < band + PREFILTER_MM]
         x, z = qx[keep], qz[keep]
         n = len(x)
-        if n < MIN_POINTS or np.ptp(x) < pallet.face_width_mm * 0.3:
+        if n < MIN_POINTS or x.max() - x.min() < pallet.face_width_mm * 0.3:
             return pose, n, math.inf
         sx, sz = float(x.sum()), float(z.sum())
         sxx, sxz = float(x @ x), float(x @ z)
@@ -200,5 +219,12 @@ def face_cloud(view: LevelView, pose: PalletPose, pallet: PalletType) -> np.ndar
     vv, uu = nonzero(sub > 0)
     if vv.size == 0:
         return np.zeros((0, 3))
-    uv_full = np.stack([uu * stride + u0, vv * stride + v0], axis=-1)
-    return level_points(view, uv_full, sub[vv, uu])
+    # level_points' values, its rays' x and y read from per-column and per-row tables (the same operations on
+    # the same pixel coordinates) rather than listed, stacked and converted per pixel
+    intr = view.intrinsics
+    d = sub[vv, uu].astype(np.float64)
+    cam = np.empty((len(d), 3))
+    cam[:, 0] = ((np.arange(u0, u1, stride, dtype=np.float64) - intr.cx) / intr.fx)[uu] * d
+    cam[:, 1] = ((np.arange(v0, v1, stride, dtype=np.float64) - intr.cy) / intr.fy)[vv] * d
+    cam[:, 2] = d
+    return cam @ view.level_from_camera.T
