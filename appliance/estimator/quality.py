@@ -22,7 +22,7 @@ import numpy as np
 
 from appliance.estimator.level import LevelView
 from appliance.estimator.template import Template
-from appliance.geometry import PalletPose, project_points
+from appliance.geometry import PalletPose
 from appliance.pallet_types import PalletType
 from appliance.settings import EstimatorSettings
 
@@ -56,7 +56,8 @@ def facing_mask(template: Template, pose: PalletPose) -> np.ndarray:
 def visible_template(template: Template, pose: PalletPose) -> np.ndarray:
     """Template points facing the camera, placed at the pose, in the level frame."""
     m = pose.matrix()
-    return template.points[facing_mask(template, pose)] @ m[:3, :3].T + m[:3, 3]
+    rot, t = m[:3, :3], m[:3, 3]
+    return template.points[template.facing(rot.T @ (-t))] @ rot.T + t      # facing_mask, with the same matrix
 
 
 def measure_quality(points_level: np.ndarray, view: LevelView, inlier_mm: float) -> Quality:
@@ -67,17 +68,24 @@ def measure_quality(points_level: np.ndarray, view: LevelView, inlier_mm: float)
     rot = view.level_from_camera
     cam = points_level @ rot  # level → camera: R^T p, row-vector form
     ok = cam[:, 2] > 1.0
-    uv = project_points(intr, cam[ok])
-    best = np.full(len(cam), np.inf)
-    ui = np.round(uv[:, 0]).astype(np.int64)
-    vi = np.round(uv[:, 1]).astype(np.int64)
     p = cam[ok]
+    best = np.full(len(cam), np.inf)
+    # project_points' pixels, without stacking them
+    ui = np.round(p[:, 0] / p[:, 2] * intr.fx + intr.cx).astype(np.int64)
+    vi = np.round(p[:, 1] / p[:, 2] * intr.fy + intr.cy).astype(np.int64)
     # All window offsets at once: (offsets, points).
     du, dv = _window_offsets()
     u, v = ui[None, :] + du, vi[None, :] + dv
     inside = (u >= 0) & (u < intr.width) & (v >= 0) & (v < intr.height)
-    z = np.zeros(u.shape)
-    z[inside] = view.depth[v[inside], u[inside]]
+    # The depth read by flat index (a masked 2-D gather costs ~4× more); pixels outside the image read 0 (float32
+    # depths: the arithmetic below promotes them to float64 exactly, as the float64 buffer they were stored in).
+    flat = view.depth.reshape(-1)
+    at = v * intr.width + u
+    if inside.all():
+        z = flat[at]
+    else:
+        z = flat[np.where(inside, at, 0)]
+        z[~inside] = 0.0
     x = (u - intr.cx) / intr.fx * z
     y = (v - intr.cy) / intr.fy * z
     d2 = (x - p[:, 0]) ** 2 + (y - p[:, 1]) ** 2 + (z - p[:, 2]) ** 2
