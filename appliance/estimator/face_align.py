@@ -169,8 +169,8 @@ def _cast(view: LevelView, pose: PalletPose, pallet: PalletType, sigma_mm: float
         return None
     d = sub[vv, uu].astype(np.float64)
     intr = view.intrinsics
-    rx = (uu + u0 - intr.cx) / intr.fx
-    ry = (vv + v0 - intr.cy) / intr.fy
+    rx = ((np.arange(u0, u1) - intr.cx) / intr.fx)[uu]       # per column and per row, then read per pixel
+    ry = ((np.arange(v0, v1) - intr.cy) / intr.fy)[vv]
     r = view.level_from_camera
     lx = r[0, 0] * rx + r[0, 1] * ry + r[0, 2]         # level-frame ray per pixel (camera z = 1)
     ly = r[1, 0] * rx + r[1, 1] * ry + r[1, 2]
@@ -185,7 +185,7 @@ def _cast(view: LevelView, pose: PalletPose, pallet: PalletType, sigma_mm: float
     qx, qy = c * px - s * pz, py
     band = max(MIN_BAND_MM, BAND_SIGMAS * sigma_mm) if math.isfinite(sigma_mm) else 4.0 * MIN_BAND_MM
     on = np.abs((d - lam) * nr) < band
-    look = np.clip(band / nr, 0.0, LOOK_MM / max(np.abs(ly).max(), np.abs(dx_ray).max(), 1e-6))
+    look = np.minimum(np.maximum(band / nr, 0.0), LOOK_MM / max(np.abs(ly).max(), np.abs(dx_ray).max(), 1e-6))
     ax, ay = dx_ray * look, ly * look
     if view.floor_y_mm is not None:
         # The floor is blanked by height in the observation; a ray crossing the face that low could have seen
@@ -199,11 +199,13 @@ def _cast(view: LevelView, pose: PalletPose, pallet: PalletType, sigma_mm: float
 
 def _best_shift(costs: np.ndarray) -> float:
     """The middle of the run of minimal cost (in cells from the first shift; the first run when several)."""
-    k = np.flatnonzero(costs == costs.min())
-    run_end = k[0]
-    while run_end + 1 in k:
+    vals = costs.tolist()                                # a few dozen integers: plain Python is quicker
+    low = min(vals)
+    first = vals.index(low)
+    run_end = first
+    while run_end + 1 < len(vals) and vals[run_end + 1] == low:
         run_end += 1
-    return (k[0] + run_end) / 2.0
+    return (first + run_end) / 2.0
 
 
 def align(view: LevelView, pose: PalletPose, pallet: PalletType, sigma_mm: float) -> tuple[PalletPose, int]:
@@ -240,33 +242,31 @@ def align(view: LevelView, pose: PalletPose, pallet: PalletType, sigma_mm: float
     varies = {1: vary_y.ravel()[cell], 0: vary_x.ravel()[cell]}   # the pixels each search looks at
     ci = cj = 0                                          # the shift found so far, in cells
     used = 0
+    readers: dict[int, _Reader] = {}                     # per search axis: its pixels don't change
     for axis, search_mm, step in PASSES:
         n = round(search_mm / CELL_MM)
-        sel = np.flatnonzero(varies[axis])
-        if len(sel) < MIN_PIXELS:
-            break
-        used = len(sel)
+        if axis not in readers:
+            sel = np.flatnonzero(varies[axis])
+            if len(sel) < MIN_PIXELS:
+                break
+            # Along the search axis the pattern is contiguous (its transpose for the height search): rows r,
+            # window starts c.
+            readers[axis] = (_Reader(j[sel], i[sel], ((hj[sel], hi[sel]), (aj[sel], ai[sel])), on[sel]) if axis == 1
+                             else _Reader(i[sel], j[sel], ((hi[sel], hj[sel]), (ai[sel], aj[sel])), on[sel]))
+        reader = readers[axis]
+        used = len(reader.on)
         # The pattern moved by (ci + k) cells: pixel i reads it at i − ci − k, k = −n … n, i.e. the window of
         # 2n + 1 cells starting at i − ci − n, read backwards; of it only every step-th shift is searched
         # (k ≡ n mod step: window positions w = 2n − (k + n) ≡ 2n mod step).
-        # Along the search axis the pattern is contiguous (its transpose for the height search): rows r, window
-        # starts c.
-        pattern = code_t if axis == 1 else code
-        face, box = _packed(pattern, n, step)
-        width = face.shape[1]
-        r_max, c_max = face.shape[0] - 1, width - 1
-        if axis == 1:
-            r, c, looks = j[sel] - cj, i[sel] - ci - n, ((hj, hi), (aj, ai))
-        else:
-            r, c, looks = i[sel] - ci, j[sel] - cj - n, ((hi, hj), (ai, aj))
-        at = np.minimum(np.maximum(r, 0), r_max) * width + np.minimum(np.maximum(c, 0), c_max)
+        face, box = _packed(code_t if axis == 1 else code, n, step)
+        dr, dc = (cj, ci + n) if axis == 1 else (ci, cj + n)
+        at = reader.index(face.shape, dr, dc)
         pred = face.ravel()[at]
-        for lr, lc in looks:
-            pred |= face.ravel()[np.minimum(np.maximum(r + lr[sel], 0), r_max) * width
-                                 + np.minimum(np.maximum(c + lc[sel], 0), c_max)]
+        for look in range(len(reader.looks)):
+            pred |= face.ravel()[reader.index(face.shape, dr, dc, look)]
         # Predicted on the face (bit 0 of the pattern); a face-depth pixel outside the face's box (bit 1) may be
         # goods on the deck or a neighbour: it counts only inside.
-        miss = np.where(on[sel], ~pred & box.ravel()[at], pred)
+        miss = np.where(reader.on, ~pred & box.ravel()[at], pred)
         costs = _bit_counts(miss, len(range((2 * n) % step, 2 * n + 1, step)))
         costs = costs[::-1]                              # index m ↔ shift k = m·step − n
         best = round(_best_shift(costs) * step) - n
@@ -275,6 +275,38 @@ def align(view: LevelView, pose: PalletPose, pallet: PalletType, sigma_mm: float
         else:
             cj += best
     return _shifted(pose, cj * CELL_MM, ci * CELL_MM), used
+
+
+class _Reader:
+    """Where one search's pixels read a packed pattern table: at (r0 − dr + lr, c0 − dc + lc), clamped to the
+    table, for the crossing point (lr = lc = 0) and each look.
+
+    The pixels and their looks are the same in every pass along an axis; only the shift (dr, dc) and the table's
+    width change. So the flat indices are kept per width, and a pass subtracts the shift — unless the pixels'
+    extent says some index would leave the table, where the clamped indices are computed as they are defined.
+    """
+
+    def __init__(self, r0: np.ndarray, c0: np.ndarray, looks: tuple[tuple[np.ndarray, np.ndarray], ...],
+                 on: np.ndarray) -> None:
+        self.r0, self.c0, self.looks, self.on = r0, c0, looks, on
+        zero = np.zeros(1, np.int64)
+        #: per offset (None: the crossing point; k: look k) the offsets and (min, max) of rows and columns read
+        self._extent = {k: (lr, lc, int((r0 + lr).min()), int((r0 + lr).max()), int((c0 + lc).min()),
+                            int((c0 + lc).max()))
+                        for k, (lr, lc) in [(None, (zero, zero)), *enumerate(looks)]}
+        self._flat: dict[tuple[int | None, int], np.ndarray] = {}
+
+    def index(self, shape: tuple[int, int], dr: int, dc: int, look: int | None = None) -> np.ndarray:
+        """The flat indices into a table of ``shape`` read at shift (dr, dc) by the crossing points or by a look."""
+        height, width = shape
+        lr, lc, r_lo, r_hi, c_lo, c_hi = self._extent[look]
+        if r_lo - dr >= 0 and r_hi - dr < height and c_lo - dc >= 0 and c_hi - dc < width:
+            flat = self._flat.get((look, width))
+            if flat is None:
+                flat = self._flat[(look, width)] = (self.r0 + lr) * width + (self.c0 + lc)
+            return flat - (dr * width + dc)
+        r, c = self.r0 - dr + lr, self.c0 - dc + lc
+        return np.minimum(np.maximum(r, 0), height - 1) * width + np.minimum(np.maximum(c, 0), width - 1)
 
 
 def _shifted(pose: PalletPose, dx: float, dy: float) -> PalletPose:
