@@ -163,10 +163,14 @@ def wall_pixels(view: LevelView, pose: PalletPose, pallet: PalletType,
     dist, gx0, gy0 = face_grid(pallet)
     with np.errstate(divide="ignore", invalid="ignore"):
         t0 = -origin[2] / rays[:, 2]
-    gj = np.floor((origin[0] + t0 * rays[:, 0] - gx0) / GRID_MM).astype(np.int64)
-    gi = np.floor((origin[1] + t0 * rays[:, 1] - gy0) / GRID_MM).astype(np.int64)
-    on = (gi >= 0) & (gi < dist.shape[0]) & (gj >= 0) & (gj < dist.shape[1])
-    on[on] = dist.ravel()[gi[on] * dist.shape[1] + gj[on]] > 0
+    # The cells clamped onto the grid while still floats: its border is off the face (distance 0), as is all
+    # beyond it (fmax/fmin also send NaN there); a plain look-up instead of a masked one.
+    ny, nx = dist.shape
+    gj = np.floor((origin[0] + t0 * rays[:, 0] - gx0) / GRID_MM)
+    gi = np.floor((origin[1] + t0 * rays[:, 1] - gy0) / GRID_MM)
+    gj = np.fmin(np.fmax(gj, 0.0, out=gj), nx - 1, out=gj).astype(np.int64)
+    gi = np.fmin(np.fmax(gi, 0.0, out=gi), ny - 1, out=gi).astype(np.int64)
+    on = dist.ravel()[gi * nx + gj] > 0
     off = np.flatnonzero(~on)
     if off.size < MIN_POINTS:
         return None
