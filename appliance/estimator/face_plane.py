@@ -125,13 +125,14 @@ def fit_face_plane(pallet: PalletType, pose: PalletPose, cloud: np.ndarray,
     band = START_BAND_MM
     # Later bands are narrower and the pose moves by millimetres: only the points near the first band matter,
     # chosen before anything else is computed for them (the first band's face points are among them), and
-    # stored by column (the fits read the coordinates one at a time).
-    cloud = np.asfortranarray(cloud[np.abs(_plane_offset(pose, cloud)) < band + PREFILTER_MM])
+    # stored by column (the fits read the coordinates one at a time). (np.compress here and np.take in walls:
+    # the same elements as a boolean or a row index of a 2-D array, at a third to a half of the cost.)
+    cloud = np.asfortranarray(np.compress(np.abs(_plane_offset(pose, cloud)) < band + PREFILTER_MM, cloud, axis=0))
     current = pose
     n, sigma = 0, math.inf
     for _ in range(ITERATIONS):
         qx, _, qz, keep = _face_points(pallet, current, cloud, margin, band)
-        x, z = qx[keep], qz[keep]
+        x, z = np.compress(keep, qx), np.compress(keep, qz)
         n = len(x)
         if n < MIN_POINTS or x.max() - x.min() < pallet.face_width_mm * 0.3:
             return pose, n, math.inf

@@ -176,7 +176,7 @@ def wall_pixels(view: LevelView, pose: PalletPose, pallet: PalletType,
         return None
     if off.size > MAX_PIXELS:
         off = off[np.linspace(0, off.size - 1, MAX_PIXELS).astype(np.int64)]
-    rays = rays[off]                                      # (the other per-pixel arrays only for the wall pixels)
+    rays = np.take(rays, off, axis=0)                     # (the other per-pixel arrays only for the wall pixels)
     faces = wall_faces(pallet)
     faces = faces[faces[:, 1] * (origin[0] - faces[:, 0]) > 1.0]      # turned to the camera
     if len(faces) == 0:
@@ -201,9 +201,9 @@ def wall_pixels(view: LevelView, pose: PalletPose, pallet: PalletType,
                             & (hy < span[3, :, None])).any(axis=0))
     if maybe.size < MIN_POINTS:
         return None
-    r32, rx = r32[maybe], rx[maybe]
+    r32, rx = np.take(r32, maybe, axis=0), np.take(rx, maybe, axis=0)
     with np.errstate(divide="ignore", invalid="ignore"):
-        t = (f32[None, :, 0] - o32[0]) / rx_safe[maybe]
+        t = (f32[None, :, 0] - o32[0]) / np.take(rx_safe, maybe, axis=0)
     hz = o32[2] + t * r32[:, 2:3]
     hy = o32[1] + t * r32[:, 1:2]
     m = np.float32(EDGE_MARGIN_MM)
@@ -223,7 +223,7 @@ def wall_pixels(view: LevelView, pose: PalletPose, pallet: PalletType,
     # Occlusion by the pallet's other parts and by the floor (inside a floor pallet's pockets the floor hides the
     # walls' far parts from a camera above): the face must be the ray's first hit.
     lo, hi = wall_boxes(pallet)
-    hidden = occluded(origin, rays[cand], t_face, lo, hi)
+    hidden = occluded(origin, np.take(rays, cand, axis=0), t_face, lo, hi)
     if view.floor_y_mm is not None:
         floor_y = view.floor_y_mm - pose.y_mm                  # the floor in the pallet frame (level y is down)
         ry = rays[cand, 1]
@@ -235,11 +235,11 @@ def wall_pixels(view: LevelView, pose: PalletPose, pallet: PalletType,
         return None
     px = off[cand[shown]]                                 # rows of the image's pixels
     size = CELL_PX * intr.width / 848.0
-    cells = np.floor(uv[px] / size).astype(np.int64)
+    cells = np.floor(np.take(uv, px, axis=0) / size).astype(np.int64)
     # The cell's row-major index in the image (what the fit needs is which pixels share a cell; np.unique to number
     # the cells 0, 1, … cost ~40 µs)
     cell = cells[:, 1] * (math.floor((intr.width - 1) / size) + 1) + cells[:, 0]
-    return level_rays[px], depth[px], faces[k[shown]], cell
+    return np.take(level_rays, px, axis=0), depth[px], np.take(faces, k[shown], axis=0), cell
 
 
 def wall_yaw(view: LevelView, pose: PalletPose, pallet: PalletType) -> tuple[float, float, int] | None:
