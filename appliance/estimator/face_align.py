@@ -103,8 +103,8 @@ _PACKED: dict[tuple[int, int, int], tuple[np.ndarray, np.ndarray, np.ndarray]] =
 
 def _packed(pattern: np.ndarray, n: int, step: int) -> tuple[np.ndarray, np.ndarray]:
     """The windows of 2n + 1 cells along the pattern's rows, every step-th of them (k ≡ n mod step), packed:
-    entry [r, c] of the first (uint32) table holds, for the window starting at column c, bit 0 of the pattern at
-    its m-th searched cell in bit m, the second its bit 1.
+    entry [r, c] of the first table (uint16 for up to 16 shifts, else uint32) holds, for the window starting at
+    column c, bit 0 of the pattern at its m-th searched cell in bit m, the second its bit 1.
 
     One read per pixel and look then stands for the whole window (a gather of 2n + 1 cells from a strided
     window view cost ~0.4 ms a pass); the searched shifts are at most 32 (25 coarse, 11 fine)."""
@@ -115,11 +115,12 @@ def _packed(pattern: np.ndarray, n: int, step: int) -> tuple[np.ndarray, np.ndar
     cells = range((2 * n) % step, 2 * n + 1, step)
     assert len(cells) <= 32
     width = pattern.shape[1] - 2 * n
-    face, box = np.zeros((pattern.shape[0], width), np.uint32), np.zeros((pattern.shape[0], width), np.uint32)
+    kind = np.uint16 if len(cells) <= 16 else np.uint32     # the fine passes' tables half the size: fewer misses
+    face, box = np.zeros((pattern.shape[0], width), kind), np.zeros((pattern.shape[0], width), kind)
     for m, w in enumerate(cells):
-        col = pattern[:, w:w + width].astype(np.uint32)
-        face |= (col & np.uint32(1)) << np.uint32(m)
-        box |= ((col >> np.uint32(1)) & np.uint32(1)) << np.uint32(m)
+        col = pattern[:, w:w + width].astype(kind)
+        face |= (col & kind(1)) << kind(m)
+        box |= ((col >> kind(1)) & kind(1)) << kind(m)
     if len(_PACKED) > 32:
         _PACKED.clear()
     _PACKED[key] = (pattern, face, box)
@@ -131,9 +132,9 @@ _BYTE_BITS = np.unpackbits(np.arange(256, dtype=np.uint8)[:, None], axis=1, bito
 
 
 def _bit_counts(bits: np.ndarray, m: int) -> np.ndarray:
-    """How many of the uint32 ``bits`` have each of the bits 0 … m − 1 set (int64, m ≤ 32)."""
+    """How many of the unsigned ``bits`` have each of the bits 0 … m − 1 set (int64, m ≤ 8 · itemsize)."""
     nb = (m + 7) // 8
-    planes = np.take(_BYTE_BITS, bits.view(np.uint8).reshape(-1, 4)[:, :nb], axis=0)
+    planes = np.take(_BYTE_BITS, bits.view(np.uint8).reshape(-1, bits.itemsize)[:, :nb], axis=0)
     # Column sums as a float32 matrix-vector product: exact (integer counts far below 2²⁴), and several times
     # faster than an integer reduction over the first axis.
     return (np.ones(len(bits), np.float32) @ planes.reshape(len(bits), 8 * nb))[:m].astype(np.int64)
