@@ -31,7 +31,7 @@ import math
 import numpy as np
 
 from appliance.estimator.face_plane import pixel_box
-from appliance.estimator.level import LevelView, level_points
+from appliance.estimator.level import LevelView
 from appliance.estimator.pockets import median
 from appliance.geometry import PalletPose
 from appliance.pallet_types import PalletType
@@ -102,7 +102,13 @@ def on_deck_plane(view: LevelView, pose: PalletPose, pallet: PalletType, u: np.n
     keeps lines' directions: the edges' slope does not feel it."""
     rot, t = pose.rotation(), pose.translation()
     origin = rot.T @ (-t)
-    rays = level_points(view, np.stack([u, v], axis=-1), np.ones(len(u))) @ rot          # camera depth 1
+    # level_points at camera depth 1 (its products with the depth 1.0 are exact), without stacking the pixels
+    intr = view.intrinsics
+    cam = np.empty((len(u), 3))
+    cam[:, 0] = (np.asarray(u, dtype=np.float64) - intr.cx) / intr.fx
+    cam[:, 1] = (np.asarray(v, dtype=np.float64) - intr.cy) / intr.fy
+    cam[:, 2] = 1.0
+    rays = cam @ view.level_from_camera.T @ rot
     with np.errstate(divide="ignore", invalid="ignore"):
         depth = (pallet.y_of_height(pallet.height_mm) - origin[1]) / rays[:, 1]
     return origin[0] + depth * rays[:, 0], origin[2] + depth * rays[:, 2], depth
@@ -143,7 +149,8 @@ def edge_samples(view: LevelView, pose: PalletPose, pallet: PalletType) -> dict[
         r, c = r[ok], c[ok]
         # The sample's place from its pixel's ray on the deck plane, not from its noisy depth (at 3 m ±22 mm along
         # the ray, which off the image centre moves it sideways too).
-        x, z, depth = on_deck_plane(view, pose, pallet, uu[r, c].astype(np.float64), vv[r, c].astype(np.float64))
+        # (the pixel grid is a broadcast of its columns and rows: read them in 1-D)
+        x, z, depth = on_deck_plane(view, pose, pallet, uu[0][c].astype(np.float64), vv[:, 0][r].astype(np.float64))
         # u grows to the pallet's +x for a camera in front (the face looks at the camera), so the side at the
         # image's left is the pallet's −x side; the edge lies half a pixel outward of the pixel centre.
         x = x + side * 0.5 * depth / view.intrinsics.fx
