@@ -30,8 +30,8 @@ import math
 
 import numpy as np
 
-from appliance.estimator.crop import pallet_pixel_box
-from appliance.estimator.level import LevelView, level_points
+from appliance.estimator.face_plane import pixel_box
+from appliance.estimator.level import LevelView
 from appliance.estimator.pockets import median
 from appliance.geometry import PalletPose
 from appliance.pallet_types import PalletType
@@ -72,18 +72,25 @@ def deck_grid(view: LevelView, pose: PalletPose, pallet: PalletType) -> tuple[np
         return None
     half = pallet.face_width_mm / 2.0 + SIDE_PAD_MM
     corners = np.array([[x, y_top, z] for x in (-half, half) for z in (END_MARGIN_MM, pallet.length_mm)])
-    box = pallet_pixel_box(view, pose, corners)
+    box = pixel_box(view, pose, corners)
     if box is None:
         return None
     u0, v0, u1, v1 = box
     if u1 - u0 < 8 or v1 - v0 < 3:
         return None
     stride = max(1, math.ceil((v1 - v0) / MAX_ROWS))
-    d = view.depth[v0:v1:stride, u0:u1]
-    vv, uu = np.mgrid[v0:v1:stride, u0:u1]
-    q = (level_points(view, np.stack([uu.ravel(), vv.ravel()], axis=-1), d.ravel()) - t) @ rot   # Rᵀ(p − t)
+    d = view.depth[v0:v1:stride, u0:u1].astype(np.float64)
+    cols, rows = np.arange(u0, u1), np.arange(v0, v1, stride)
+    # level_points of every pixel, its camera rays per column and per row (the same values, without listing and
+    # converting the pixels' coordinates: ~0.15 ms of the grid's 0.3)
+    intr = view.intrinsics
+    cam = np.empty((*d.shape, 3))
+    cam[:, :, 0] = (cols.astype(np.float64) - intr.cx) / intr.fx * d
+    cam[:, :, 1] = ((rows.astype(np.float64) - intr.cy) / intr.fy)[:, None] * d
+    cam[:, :, 2] = d
+    q = (cam.reshape(-1, 3) @ view.level_from_camera.T - t) @ rot   # Rᵀ(p − t)
     qx, qy, qz = (q[:, k].reshape(d.shape) for k in range(3))
-    return qx, qy, qz, d > 0, uu, vv
+    return qx, qy, qz, d > 0, np.broadcast_to(cols, d.shape), np.broadcast_to(rows[:, None], d.shape)
 
 
 def on_deck_plane(view: LevelView, pose: PalletPose, pallet: PalletType, u: np.ndarray,
@@ -95,7 +102,13 @@ def on_deck_plane(view: LevelView, pose: PalletPose, pallet: PalletType, u: np.n
     keeps lines' directions: the edges' slope does not feel it."""
     rot, t = pose.rotation(), pose.translation()
     origin = rot.T @ (-t)
-    rays = level_points(view, np.stack([u, v], axis=-1), np.ones(len(u))) @ rot          # camera depth 1
+    # level_points at camera depth 1 (its products with the depth 1.0 are exact), without stacking the pixels
+    intr = view.intrinsics
+    cam = np.empty((len(u), 3))
+    cam[:, 0] = (np.asarray(u, dtype=np.float64) - intr.cx) / intr.fx
+    cam[:, 1] = (np.asarray(v, dtype=np.float64) - intr.cy) / intr.fy
+    cam[:, 2] = 1.0
+    rays = cam @ view.level_from_camera.T @ rot
     with np.errstate(divide="ignore", invalid="ignore"):
         depth = (pallet.y_of_height(pallet.height_mm) - origin[1]) / rays[:, 1]
     return origin[0] + depth * rays[:, 0], origin[2] + depth * rays[:, 2], depth
@@ -126,12 +139,18 @@ def edge_samples(view: LevelView, pose: PalletPose, pallet: PalletType) -> dict[
         # ... and the deck goes on inward (a load overhanging the deck has a strip of its side at deck height,
         # with the load's side, not the deck, inward of it)
         inner = [c - side * k for k in range(1, INWARD_PX + 1)]
-        ok = lower[r, b] & np.all([(i >= 0) & (i < width) for i in inner], axis=0)
-        ok[ok] &= np.all([deck[r[ok], i[ok]] for i in inner], axis=0)
+        ok = lower.ravel()[r * width + b]
+        for i in inner:
+            ok &= (i >= 0) & (i < width)
+        at = np.flatnonzero(ok)
+        row = r[at] * width
+        for i in inner:
+            ok[at] &= deck.ravel()[row + i[at]]
         r, c = r[ok], c[ok]
         # The sample's place from its pixel's ray on the deck plane, not from its noisy depth (at 3 m ±22 mm along
         # the ray, which off the image centre moves it sideways too).
-        x, z, depth = on_deck_plane(view, pose, pallet, uu[r, c].astype(np.float64), vv[r, c].astype(np.float64))
+        # (the pixel grid is a broadcast of its columns and rows: read them in 1-D)
+        x, z, depth = on_deck_plane(view, pose, pallet, uu[0][c].astype(np.float64), vv[:, 0][r].astype(np.float64))
         # u grows to the pallet's +x for a camera in front (the face looks at the camera), so the side at the
         # image's left is the pallet's −x side; the edge lies half a pixel outward of the pixel centre.
         x = x + side * 0.5 * depth / view.intrinsics.fx
@@ -149,11 +168,13 @@ def fit_edge(samples: np.ndarray, x_nominal: float) -> tuple[float, float] | Non
     a, b, band = x_nominal, 0.0, START_BAND_MM
     for _ in range(ITERATIONS):
         sel = np.abs(x - a - b * z) < band
-        n = int(sel.sum())
-        if n < MIN_SAMPLES or np.ptp(z[sel]) < MIN_SPAN_MM:
+        n = int(np.count_nonzero(sel))
+        if n < MIN_SAMPLES:
             return None
         zs, xs = z[sel], x[sel]
-        zm, xm = zs.mean(), xs.mean()
+        if zs.max() - zs.min() < MIN_SPAN_MM:
+            return None
+        zm, xm = zs.sum() / n, xs.sum() / n                # ndarray.mean's values, without its overhead
         szz = float(((zs - zm) ** 2).sum())
         b = float(((zs - zm) * (xs - xm)).sum()) / szz
         a = xm - b * zm

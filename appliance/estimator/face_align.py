@@ -27,13 +27,13 @@ it, the height is taken from the floor (:func:`floor_prior`).
 
 from __future__ import annotations
 
+import functools
 import math
 
 import cv2
 import numpy as np
 
-from appliance.estimator.crop import pallet_pixel_box
-from appliance.estimator.face_plane import face_rects
+from appliance.estimator.face_plane import face_rects, pixel_box
 from appliance.estimator.level import LevelView, identity_cache, nonzero
 from appliance.geometry import PalletPose
 from appliance.pallet_types import PalletType
@@ -96,21 +96,56 @@ def _transposed(pallet: PalletType) -> np.ndarray:
     return np.ascontiguousarray(face_pattern(pallet)[0].T)
 
 
-#: the window views of the last patterns searched, by (pattern, n, step); the patterns are cached per pallet type
-_WINDOWS: dict[tuple[int, int, int], tuple[np.ndarray, np.ndarray]] = {}
+#: the packed window tables of the last patterns searched, by (pattern, n, step); the patterns are cached per
+#: pallet type
+_PACKED: dict[tuple[int, int, int], tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
 
 
-def _windows(pattern: np.ndarray, n: int, step: int) -> np.ndarray:
-    """The windows of 2n + 1 cells along the pattern's rows, every step-th of them (k ≡ n mod step), as a view."""
+def _packed(pattern: np.ndarray, n: int, step: int) -> tuple[np.ndarray, np.ndarray]:
+    """The windows of 2n + 1 cells along the pattern's rows, every step-th of them (k ≡ n mod step), packed:
+    entry [r, c] of the first table (uint16 for up to 16 shifts, else uint32) holds, for the window starting at
+    column c, bit 0 of the pattern at its m-th searched cell in bit m, the second its bit 1.
+
+    One read per pixel and look then stands for the whole window (a gather of 2n + 1 cells from a strided
+    window view cost ~0.4 ms a pass); the searched shifts are at most 32 (25 coarse, 11 fine)."""
     key = (id(pattern), n, step)
-    hit = _WINDOWS.get(key)
+    hit = _PACKED.get(key)
     if hit is not None and hit[0] is pattern:
-        return hit[1]
-    win = np.lib.stride_tricks.sliding_window_view(pattern, 2 * n + 1, axis=1)[:, :, (2 * n) % step::step]
-    if len(_WINDOWS) > 32:
-        _WINDOWS.clear()
-    _WINDOWS[key] = (pattern, win)
-    return win
+        return hit[1], hit[2]
+    cells = range((2 * n) % step, 2 * n + 1, step)
+    assert len(cells) <= 32
+    width = pattern.shape[1] - 2 * n
+    kind = np.uint16 if len(cells) <= 16 else np.uint32     # the fine passes' tables half the size: fewer misses
+    face, box = np.zeros((pattern.shape[0], width), kind), np.zeros((pattern.shape[0], width), kind)
+    for m, w in enumerate(cells):
+        col = pattern[:, w:w + width].astype(kind)
+        face |= (col & kind(1)) << kind(m)
+        box |= ((col >> kind(1)) & kind(1)) << kind(m)
+    if len(_PACKED) > 32:
+        _PACKED.clear()
+    _PACKED[key] = (pattern, face, box)
+    return face, box
+
+
+#: the bits of each byte value as float32 (256, 8), least significant first
+_BYTE_BITS = np.unpackbits(np.arange(256, dtype=np.uint8)[:, None], axis=1, bitorder="little").astype(np.float32)
+
+
+def _bit_counts(bits: np.ndarray, m: int) -> np.ndarray:
+    """How many of the unsigned ``bits`` have each of the bits 0 … m − 1 set (int64, m ≤ 8 · itemsize)."""
+    nb = (m + 7) // 8
+    planes = np.take(_BYTE_BITS, bits.view(np.uint8).reshape(-1, bits.itemsize)[:, :nb], axis=0)
+    # Column sums as a float32 matrix-vector product: exact (integer counts far below 2²⁴), and several times
+    # faster than an integer reduction over the first axis.
+    return (np.ones(len(bits), np.float32) @ planes.reshape(len(bits), 8 * nb))[:m].astype(np.int64)
+
+
+@functools.lru_cache(maxsize=16)
+def _lattice(stride: int, height: int, width: int) -> np.ndarray:
+    """A boolean image of height × width pixels, true where (row + column) % stride == 0 (sliced per box: a
+    view is ~15× cheaper than computing the modulo over the box)."""
+    rows, cols = np.ogrid[:height, :width]
+    return (rows + cols) % stride == 0
 
 
 def _cast(view: LevelView, pose: PalletPose, pallet: PalletType, sigma_mm: float) -> tuple[np.ndarray, ...] | None:
@@ -119,7 +154,7 @@ def _cast(view: LevelView, pose: PalletPose, pallet: PalletType, sigma_mm: float
     bx0, bx1, by0, by1 = face_pattern(pallet)[5]
     pad = SEARCH_MM + 4.0
     corners = np.array([[x, y, 0.0] for x in (bx0 - pad, bx1 + pad) for y in (by0 - pad, by1 + pad)])
-    box = pallet_pixel_box(view, pose, corners)
+    box = pixel_box(view, pose, corners)
     if box is None:
         return None
     u0, v0, u1, v1 = box
@@ -127,18 +162,16 @@ def _cast(view: LevelView, pose: PalletPose, pallet: PalletType, sigma_mm: float
         return None
     stride = max(1, math.ceil((u1 - u0) * (v1 - v0) / MAX_PIXELS))
     sub = view.depth[v0:v1, u0:u1]
-    vv, uu = nonzero(sub > 0)
-    if stride > 1:
-        # Every row, every stride-th column, staggered from row to row: vertical edges are still seen at every
-        # sub-pixel phase.
-        keep = (uu + vv) % stride == 0
-        vv, uu = vv[keep], uu[keep]
+    # Every row, every stride-th column, staggered from row to row: vertical edges are still seen at every
+    # sub-pixel phase. (The lattice is ANDed into the mask before the pixels are listed: a modulo and two
+    # gathers over every measured pixel of the box cost ~0.15 ms.)
+    vv, uu = nonzero(sub > 0 if stride == 1 else (sub > 0) & _lattice(stride, *view.depth.shape)[:v1 - v0, :u1 - u0])
     if vv.size == 0:
         return None
     d = sub[vv, uu].astype(np.float64)
     intr = view.intrinsics
-    rx = (uu + u0 - intr.cx) / intr.fx
-    ry = (vv + v0 - intr.cy) / intr.fy
+    rx = ((np.arange(u0, u1) - intr.cx) / intr.fx)[uu]       # per column and per row, then read per pixel
+    ry = ((np.arange(v0, v1) - intr.cy) / intr.fy)[vv]
     r = view.level_from_camera
     lx = r[0, 0] * rx + r[0, 1] * ry + r[0, 2]         # level-frame ray per pixel (camera z = 1)
     ly = r[1, 0] * rx + r[1, 1] * ry + r[1, 2]
@@ -153,7 +186,7 @@ def _cast(view: LevelView, pose: PalletPose, pallet: PalletType, sigma_mm: float
     qx, qy = c * px - s * pz, py
     band = max(MIN_BAND_MM, BAND_SIGMAS * sigma_mm) if math.isfinite(sigma_mm) else 4.0 * MIN_BAND_MM
     on = np.abs((d - lam) * nr) < band
-    look = np.clip(band / nr, 0.0, LOOK_MM / max(np.abs(ly).max(), np.abs(dx_ray).max(), 1e-6))
+    look = np.minimum(np.maximum(band / nr, 0.0), LOOK_MM / max(np.abs(ly).max(), np.abs(dx_ray).max(), 1e-6))
     ax, ay = dx_ray * look, ly * look
     if view.floor_y_mm is not None:
         # The floor is blanked by height in the observation; a ray crossing the face that low could have seen
@@ -167,11 +200,13 @@ def _cast(view: LevelView, pose: PalletPose, pallet: PalletType, sigma_mm: float
 
 def _best_shift(costs: np.ndarray) -> float:
     """The middle of the run of minimal cost (in cells from the first shift; the first run when several)."""
-    k = np.flatnonzero(costs == costs.min())
-    run_end = k[0]
-    while run_end + 1 in k:
+    vals = costs.tolist()                                # a few dozen integers: plain Python is quicker
+    low = min(vals)
+    first = vals.index(low)
+    run_end = first
+    while run_end + 1 < len(vals) and vals[run_end + 1] == low:
         run_end += 1
-    return (k[0] + run_end) / 2.0
+    return (first + run_end) / 2.0
 
 
 def align(view: LevelView, pose: PalletPose, pallet: PalletType, sigma_mm: float) -> tuple[PalletPose, int]:
@@ -204,43 +239,36 @@ def align(view: LevelView, pose: PalletPose, pallet: PalletType, sigma_mm: float
     hj = np.floor((qxo + axo / 2.0 - gx0) / CELL_MM).astype(np.int64) - j
     ai = np.floor((qyo + ayo - gy0) / CELL_MM).astype(np.int64) - i
     aj = np.floor((qxo + axo - gx0) / CELL_MM).astype(np.int64) - j
-    varies = {1: vary_y[i, j], 0: vary_x[i, j]}          # the pixels each search looks at
+    cell = i * nx + j                                    # flat indices: a 2-D gather costs several times more
+    varies = {1: vary_y.ravel()[cell], 0: vary_x.ravel()[cell]}   # the pixels each search looks at
     ci = cj = 0                                          # the shift found so far, in cells
     used = 0
+    readers: dict[int, _Reader] = {}                     # per search axis: its pixels don't change
     for axis, search_mm, step in PASSES:
         n = round(search_mm / CELL_MM)
-        sel = np.flatnonzero(varies[axis])
-        if len(sel) < MIN_PIXELS:
-            break
-        used = len(sel)
+        if axis not in readers:
+            sel = np.flatnonzero(varies[axis])
+            if len(sel) < MIN_PIXELS:
+                break
+            # Along the search axis the pattern is contiguous (its transpose for the height search): rows r,
+            # window starts c.
+            readers[axis] = (_Reader(j[sel], i[sel], ((hj[sel], hi[sel]), (aj[sel], ai[sel])), on[sel]) if axis == 1
+                             else _Reader(i[sel], j[sel], ((hi[sel], hj[sel]), (ai[sel], aj[sel])), on[sel]))
+        reader = readers[axis]
+        used = len(reader.on)
         # The pattern moved by (ci + k) cells: pixel i reads it at i − ci − k, k = −n … n, i.e. the window of
         # 2n + 1 cells starting at i − ci − n, read backwards; of it only every step-th shift is searched
         # (k ≡ n mod step: window positions w = 2n − (k + n) ≡ 2n mod step).
-        # Along the search axis the pattern is contiguous (its transpose for the height search): rows r, window
-        # starts c.
-        pattern = code_t if axis == 1 else code
-        win = _windows(pattern, n, step)
-        r_max, c_max = pattern.shape[0] - 1, pattern.shape[1] - 2 * n - 1
-        costs = np.zeros(win.shape[2], dtype=np.int64)
-        sel_on = on[sel]
-        for face_depth, group in ((True, sel[sel_on]), (False, sel[~sel_on])):
-            if not len(group):
-                continue
-            if axis == 1:
-                r, c, looks = j[group] - cj, i[group] - ci - n, ((hj, hi), (aj, ai))
-            else:
-                r, c, looks = i[group] - ci, j[group] - cj - n, ((hi, hj), (ai, aj))
-            pred = win[np.minimum(np.maximum(r, 0), r_max), np.minimum(np.maximum(c, 0), c_max)]
-            at = pred.copy()
-            for lr, lc in looks:
-                pred |= win[np.minimum(np.maximum(r + lr[group], 0), r_max),
-                            np.minimum(np.maximum(c + lc[group], 0), c_max)]
-            # bit 0: predicted on the face. A face-depth pixel outside the face's box (code bit 1) may be goods on
-            # the deck or a neighbour: it counts only inside.
-            miss = (~pred & (at >> 1)) & 1 if face_depth else pred & 1
-            # Column sums as a float32 matrix-vector product: exact (integer counts far below 2²⁴), and several
-            # times faster than an integer reduction over the first axis.
-            costs += (np.ones(len(group), np.float32) @ miss.astype(np.float32)).astype(np.int64)
+        face, box = _packed(code_t if axis == 1 else code, n, step)
+        dr, dc = (cj, ci + n) if axis == 1 else (ci, cj + n)
+        at = reader.index(face.shape, dr, dc)
+        pred = face.ravel()[at]
+        for look in range(len(reader.looks)):
+            pred |= face.ravel()[reader.index(face.shape, dr, dc, look)]
+        # Predicted on the face (bit 0 of the pattern); a face-depth pixel outside the face's box (bit 1) may be
+        # goods on the deck or a neighbour: it counts only inside.
+        miss = np.where(reader.on, ~pred & box.ravel()[at], pred)
+        costs = _bit_counts(miss, len(range((2 * n) % step, 2 * n + 1, step)))
         costs = costs[::-1]                              # index m ↔ shift k = m·step − n
         best = round(_best_shift(costs) * step) - n
         if axis == 1:
@@ -248,6 +276,38 @@ def align(view: LevelView, pose: PalletPose, pallet: PalletType, sigma_mm: float
         else:
             cj += best
     return _shifted(pose, cj * CELL_MM, ci * CELL_MM), used
+
+
+class _Reader:
+    """Where one search's pixels read a packed pattern table: at (r0 − dr + lr, c0 − dc + lc), clamped to the
+    table, for the crossing point (lr = lc = 0) and each look.
+
+    The pixels and their looks are the same in every pass along an axis; only the shift (dr, dc) and the table's
+    width change. So the flat indices are kept per width, and a pass subtracts the shift — unless the pixels'
+    extent says some index would leave the table, where the clamped indices are computed as they are defined.
+    """
+
+    def __init__(self, r0: np.ndarray, c0: np.ndarray, looks: tuple[tuple[np.ndarray, np.ndarray], ...],
+                 on: np.ndarray) -> None:
+        self.r0, self.c0, self.looks, self.on = r0, c0, looks, on
+        zero = np.zeros(1, np.int64)
+        #: per offset (None: the crossing point; k: look k) the offsets and (min, max) of rows and columns read
+        self._extent = {k: (lr, lc, int((r0 + lr).min()), int((r0 + lr).max()), int((c0 + lc).min()),
+                            int((c0 + lc).max()))
+                        for k, (lr, lc) in [(None, (zero, zero)), *enumerate(looks)]}
+        self._flat: dict[tuple[int | None, int], np.ndarray] = {}
+
+    def index(self, shape: tuple[int, int], dr: int, dc: int, look: int | None = None) -> np.ndarray:
+        """The flat indices into a table of ``shape`` read at shift (dr, dc) by the crossing points or by a look."""
+        height, width = shape
+        lr, lc, r_lo, r_hi, c_lo, c_hi = self._extent[look]
+        if r_lo - dr >= 0 and r_hi - dr < height and c_lo - dc >= 0 and c_hi - dc < width:
+            flat = self._flat.get((look, width))
+            if flat is None:
+                flat = self._flat[(look, width)] = (self.r0 + lr) * width + (self.c0 + lc)
+            return flat - (dr * width + dc)
+        r, c = self.r0 - dr + lr, self.c0 - dc + lc
+        return np.minimum(np.maximum(r, 0), height - 1) * width + np.minimum(np.maximum(c, 0), width - 1)
 
 
 def _shifted(pose: PalletPose, dx: float, dy: float) -> PalletPose:

@@ -24,9 +24,9 @@ import math
 import cv2
 import numpy as np
 
-from appliance.estimator.level import LevelView, identity_cache, level_points, nonzero
+from appliance.estimator.level import LevelView, identity_cache, nonzero
 from appliance.estimator.pockets import median
-from appliance.geometry import PalletPose, project_points
+from appliance.geometry import PalletPose
 from appliance.pallet_types import PalletType
 
 #: face points keep this far from the face's border (mm), plus 1.5 pixels at the range
@@ -64,6 +64,8 @@ def face_grid(pallet: PalletType) -> tuple[np.ndarray, float, float]:
         j0, j1 = round((a - x0) / GRID_MM), round((b - x0) / GRID_MM)
         grid[i0:i1, j0:j1] = 1
     dist = cv2.distanceTransform(grid, cv2.DIST_L2, 3) * np.float32(GRID_MM)
+    # The outermost cells are off the face (distance 0): :func:`_face_points` reads points beyond the grid there.
+    assert not (dist[0].any() or dist[-1].any() or dist[:, 0].any() or dist[:, -1].any())
     return dist, x0, y0
 
 
@@ -86,13 +88,29 @@ def _face_points(pallet: PalletType, pose: PalletPose, cloud: np.ndarray, margin
     qz = s * dx + c * dz
     qy = cloud[:, 1] - ty
     dist, gx0, gy0 = face_grid(pallet)
+    ny, nx = dist.shape
+    if margin_mm >= 0.0:
+        # Points beyond the grid read its border, which is off the face (distance 0, never beyond a margin ≥ 0):
+        # the cell indices clamped while still floats (fmax/fmin also send NaN to the border) instead of four
+        # comparisons and the gathers and scatter of a masked look-up.
+        fj = np.floor((qx - gx0) / GRID_MM)
+        fi = np.floor((qy - gy0) / GRID_MM)
+        j = np.fmin(np.fmax(fj, 0.0, out=fj), nx - 1, out=fj).astype(np.int64)
+        i = np.fmin(np.fmax(fi, 0.0, out=fi), ny - 1, out=fi).astype(np.int64)
+        return qx, qy, qz, (np.abs(qz) < band_mm) & (dist.ravel()[i * nx + j] > margin_mm)
     j = np.floor((qx - gx0) / GRID_MM).astype(np.int64)
     i = np.floor((qy - gy0) / GRID_MM).astype(np.int64)
-    ny, nx = dist.shape
     ok = (np.abs(qz) < band_mm) & (i >= 0) & (i < ny) & (j >= 0) & (j < nx)
     keep = np.zeros(len(cloud), dtype=bool)
     keep[ok] = np.take(dist, i[ok] * nx + j[ok]) > margin_mm
     return qx, qy, qz, keep
+
+
+def _plane_offset(pose: PalletPose, cloud: np.ndarray) -> np.ndarray:
+    """The pallet-frame z of the cloud points (their offset from the face plane), as :func:`_face_points`
+    computes it."""
+    c, s = math.cos(math.radians(pose.yaw_deg)), math.sin(math.radians(pose.yaw_deg))
+    return s * (cloud[:, 0] - pose.x_mm) + c * (cloud[:, 2] - pose.z_mm)
 
 
 def fit_face_plane(pallet: PalletType, pose: PalletPose, cloud: np.ndarray,
@@ -105,16 +123,18 @@ def fit_face_plane(pallet: PalletType, pose: PalletPose, cloud: np.ndarray,
     """
     margin = MARGIN_MM + 1.0 * pixel_mm
     band = START_BAND_MM
+    # Later bands are narrower and the pose moves by millimetres: only the points near the first band matter,
+    # chosen before anything else is computed for them (the first band's face points are among them), and
+    # stored by column (the fits read the coordinates one at a time). (np.compress here and np.take in walls:
+    # the same elements as a boolean or a row index of a 2-D array, at a third to a half of the cost.)
+    cloud = np.asfortranarray(np.compress(np.abs(_plane_offset(pose, cloud)) < band + PREFILTER_MM, cloud, axis=0))
     current = pose
     n, sigma = 0, math.inf
-    for it in range(ITERATIONS):
+    for _ in range(ITERATIONS):
         qx, _, qz, keep = _face_points(pallet, current, cloud, margin, band)
-        if it == 0:
-            # Later bands are narrower and the pose moves by millimetres: only the points near this band matter.
-            cloud = cloud[np.abs(qz) < band + PREFILTER_MM]
-        x, z = qx[keep], qz[keep]
+        x, z = np.compress(keep, qx), np.compress(keep, qz)
         n = len(x)
-        if n < MIN_POINTS or np.ptp(x) < pallet.face_width_mm * 0.3:
+        if n < MIN_POINTS or x.max() - x.min() < pallet.face_width_mm * 0.3:
             return pose, n, math.inf
         sx, sz = float(x.sum()), float(z.sum())
         sxx, sxz = float(x @ x), float(x @ z)
@@ -142,24 +162,47 @@ PREFILTER_MM = 25.0
 MAX_FACE_POINTS = 12000
 
 
+def pixel_box(view: LevelView, pose: PalletPose, corners: np.ndarray) -> tuple[int, int, int, int] | None:
+    """:func:`~appliance.estimator.crop.pallet_pixel_box` (the same values): the pixel box (u0, v0, u1, v1),
+    clipped to the image, that holds pallet-frame ``corners`` at ``pose``; None when a corner is behind the camera.
+
+    The transforms are the same numpy products; the projection and the bounds of the 4–8 corners are plain float
+    arithmetic (the same operations in the same order), where numpy's per-call overhead made ~40 of the ~60 µs
+    of a call — and the finishing steps ask for some seven boxes a frame."""
+    cam = ((corners @ pose.rotation().T + pose.translation()) @ view.level_from_camera).tolist()
+    intr = view.intrinsics
+    fx, fy, cx, cy = intr.fx, intr.fy, intr.cx, intr.cy
+    us, vs = [], []
+    for x, y, z in cam:
+        if z <= 1.0:
+            return None
+        us.append(x / z * fx + cx)
+        vs.append(y / z * fy + cy)
+    if any(u != u for u in us + vs):
+        raise ValueError("pixel box of a pose that is not finite")   # as int(nan) of numpy's minimum would
+    return (max(int(min(us)), 0), max(int(min(vs)), 0), min(math.ceil(max(us)) + 1, intr.width),
+            min(math.ceil(max(vs)) + 1, intr.height))
+
+
 def face_box(view: LevelView, pose: PalletPose, pallet: PalletType) -> tuple[int, int, int, int, int] | None:
     """(u0, v0, u1, v1, stride): the full-resolution pixel box around the face's image at ``pose`` and the stride
     that keeps it near ``MAX_FACE_POINTS``; None when the face is behind the camera or outside the image."""
-    rects = face_rects(pallet)
-    half = pallet.face_width_mm / 2.0 + 20.0
-    y0, y1 = float(rects[:, 2].min()) - 20.0, float(rects[:, 3].max()) + 20.0
-    corners = np.array([[x, y, 0.0] for x in (-half, half) for y in (y0, y1)])
-    level = corners @ pose.rotation().T + pose.translation()
-    cam = level @ view.level_from_camera          # level → camera (row vectors: p·R = Rᵀp)
-    if np.any(cam[:, 2] <= 1.0):
+    box = pixel_box(view, pose, _face_corners(pallet))
+    if box is None:
         return None
-    intr = view.intrinsics
-    uv = project_points(intr, cam)
-    u0, u1 = max(int(uv[:, 0].min()), 0), min(math.ceil(uv[:, 0].max()) + 1, intr.width)
-    v0, v1 = max(int(uv[:, 1].min()), 0), min(math.ceil(uv[:, 1].max()) + 1, intr.height)
+    u0, v0, u1, v1 = box
     if u1 <= u0 or v1 <= v0:
         return None
     return u0, v0, u1, v1, max(1, math.ceil(math.sqrt((u1 - u0) * (v1 - v0) / MAX_FACE_POINTS)))
+
+
+@identity_cache(maxsize=8)
+def _face_corners(pallet: PalletType) -> np.ndarray:
+    """The pallet-frame corners (4, 3) of the face's box, 20 mm out on every side."""
+    rects = face_rects(pallet)
+    half = pallet.face_width_mm / 2.0 + 20.0
+    y0, y1 = float(rects[:, 2].min()) - 20.0, float(rects[:, 3].max()) + 20.0
+    return np.array([[x, y, 0.0] for x in (-half, half) for y in (y0, y1)])
 
 
 def face_cloud(view: LevelView, pose: PalletPose, pallet: PalletType) -> np.ndarray:
@@ -177,5 +220,12 @@ def face_cloud(view: LevelView, pose: PalletPose, pallet: PalletType) -> np.ndar
     vv, uu = nonzero(sub > 0)
     if vv.size == 0:
         return np.zeros((0, 3))
-    uv_full = np.stack([uu * stride + u0, vv * stride + v0], axis=-1)
-    return level_points(view, uv_full, sub[vv, uu])
+    # level_points' values, its rays' x and y read from per-column and per-row tables (the same operations on
+    # the same pixel coordinates) rather than listed, stacked and converted per pixel
+    intr = view.intrinsics
+    d = sub[vv, uu].astype(np.float64)
+    cam = np.empty((len(d), 3))
+    cam[:, 0] = ((np.arange(u0, u1, stride, dtype=np.float64) - intr.cx) / intr.fx)[uu] * d
+    cam[:, 1] = ((np.arange(v0, v1, stride, dtype=np.float64) - intr.cy) / intr.fy)[vv] * d
+    cam[:, 2] = d
+    return cam @ view.level_from_camera.T
