@@ -3,8 +3,8 @@
 - :func:`kiss_full_frame` — the thesis' "ICP only" row: the **whole** frame is
   deprojected (every measured pixel, floor included, no crop) and registered
   with exactly the kiss-icp refinement palletd uses
-  (:func:`appliance.estimator.refine.refine`: same template, same voxel
-  schedule, same iteration limit).
+  (:func:`appliance.estimator.refine.refine_coarse_to_fine`: same templates,
+  same voxel schedule, same iteration limit).
 - :func:`open3d_point_to_point` — the thesis' own tool: Open3D point-to-point
   ICP, 30 iterations, relative fitness/RMSE tolerance 1e-6 (thesis §3.4.2),
   on the same whole-frame cloud.
@@ -76,14 +76,16 @@ def full_cloud(frame: Any, mount: Mount) -> np.ndarray:
     return cam @ mount.level_from_camera().T
 
 
-@functools.lru_cache(maxsize=4)
-def _icp_template(est: Estimator) -> Template:
-    return build_template(est.pallet, refine.TEMPLATE_SPACING_MM)
+@functools.lru_cache(maxsize=8)
+def _icp_template(est: Estimator, spacing_mm: float) -> Template:
+    return build_template(est.pallet, spacing_mm)
 
 
-def template_points(est: Estimator, pose: PalletPose) -> np.ndarray:
-    """The ICP template palletd registers (30 mm spacing), the part facing the camera at ``pose``."""
-    tpl = _icp_template(est)
+def template_points(est: Estimator, pose: PalletPose,
+                    spacing_mm: float = refine.TEMPLATE_SPACING_MM) -> np.ndarray:
+    """The ICP template palletd registers (30 mm spacing; its coarse one at
+    ``refine.COARSE_TEMPLATE_SPACING_MM``), the part facing the camera at ``pose``."""
+    tpl = _icp_template(est, spacing_mm)
     return tpl.points[quality.facing_mask(tpl, pose)]
 
 
@@ -95,9 +97,10 @@ def kiss_full_frame(est: Estimator, frame: Any, m: Measurement) -> BaselineResul
     t0 = time.perf_counter()
     cloud = full_cloud(frame, m.mount)
     t1 = time.perf_counter()
-    src = template_points(est, rough)
-    pose = refine.refine(src, cloud, rough, refine.schedule(list(est.settings.icp_voxel_schedule_mm)),
-                         est.settings.icp_max_iterations)
+    pose = refine.refine_coarse_to_fine(template_points(est, rough),
+                                        template_points(est, rough, refine.COARSE_TEMPLATE_SPACING_MM), cloud,
+                                        rough, refine.schedule(list(est.settings.icp_voxel_schedule_mm)),
+                                        est.settings.icp_max_iterations)
     t2 = time.perf_counter()
     return BaselineResult(pose, {"PCD conversion": (t1 - t0) * 1e3, "ICP": (t2 - t1) * 1e3}, len(cloud))
 

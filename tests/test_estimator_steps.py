@@ -13,7 +13,7 @@ import cv2
 import numpy as np
 import pytest
 
-from appliance.estimator import Estimator, face, pockets, rectangles, rough_pose, select, slicing
+from appliance.estimator import Estimator, face, pockets, quality, rectangles, rough_pose, select, slicing
 from appliance.estimator.level import level_frame, sanitize_depth
 from appliance.estimator.quality import measure_quality
 from appliance.estimator.template import build_template
@@ -464,3 +464,26 @@ def test_despeckle_removes_the_noise_borders_and_keeps_a_pocket():
     holes = rectangles.find_rectangles(clean, 30, 10, 80, 40, holes_only=True)
     assert len(holes) == 1
     assert holes[0].width_px == pytest.approx(50, abs=1.0) and holes[0].height_px == pytest.approx(20, abs=1.0)
+
+
+def test_kiss_icp_refinement_coarse_to_fine_recovers_a_rough_pose():
+    """kiss-icp from a rough pose ~30 mm and 2 deg off, on a noise-free dense cloud of the pallet's visible
+    front: the coarse-then-fine templates land where the fine template alone does, near the true pose (the one
+    40 mm voxel stage leaves ~5 mm along the face's edges, which the face alignment takes out)."""
+    from appliance.estimator import refine
+    pallet = epal()
+    truth = PalletPose(120.0, 300.0, 2200.0, 6.0)
+    dense = build_template(pallet, 10.0)
+    cloud = dense.points[quality.facing_mask(dense, truth)] @ truth.rotation().T + truth.translation()
+    rough = PalletPose(truth.x_mm + 25.0, truth.y_mm - 15.0, truth.z_mm + 10.0, truth.yaw_deg - 2.0)
+    fine, coarse = build_template(pallet, refine.TEMPLATE_SPACING_MM), build_template(pallet, 60.0)
+    schedule = refine.schedule([40.0, 20.0, 10.0])
+    got = refine.refine_coarse_to_fine(fine.points[quality.facing_mask(fine, rough)],
+                                       coarse.points[quality.facing_mask(coarse, rough)], cloud, rough, schedule, 30)
+    alone = refine.refine(fine.points[quality.facing_mask(fine, rough)], cloud, rough, schedule, 30)
+    assert math.dist((got.x_mm, got.y_mm, got.z_mm), (alone.x_mm, alone.y_mm, alone.z_mm)) < 1.0
+    assert abs(got.yaw_deg - alone.yaw_deg) < 0.1
+    for pose in (got, alone):
+        err = math.dist((pose.x_mm, pose.y_mm, pose.z_mm), (truth.x_mm, truth.y_mm, truth.z_mm))
+        assert err < 8.0 and abs(pose.yaw_deg - truth.yaw_deg) < 0.3, pose
+    assert math.dist((rough.x_mm, rough.y_mm, rough.z_mm), (truth.x_mm, truth.y_mm, truth.z_mm)) > 25.0

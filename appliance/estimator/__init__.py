@@ -100,6 +100,7 @@ class Estimator:
         self.frame_mount_first = True
         self.template = build_template(self.pallet)
         self.icp_template = build_template(self.pallet, refine.TEMPLATE_SPACING_MM)
+        self.icp_coarse = build_template(self.pallet, refine.COARSE_TEMPLATE_SPACING_MM)
         self.icp_schedule = refine.schedule(list(self.settings.icp_voxel_schedule_mm))
         self.starts = slicing.slice_starts(self.settings)
         self.timings: dict[str, float] = defaultdict(float)
@@ -303,7 +304,9 @@ class Estimator:
             visible = quality.facing_mask(self.icp_template, start)
             budget = s.icp_max_iterations if iterations is None else min(s.icp_max_iterations, iterations)
             iterations = min(budget, NEIGHBOUR_ICP_ITERATIONS) if short else budget
-            pose = refine.refine(self.icp_template.points[visible], cloud, start, self.icp_schedule, iterations)
+            coarse = quality.facing_mask(self.icp_coarse, start)
+            pose = refine.refine_coarse_to_fine(self.icp_template.points[visible], self.icp_coarse.points[coarse],
+                                                cloud, start, self.icp_schedule, iterations)
         with self._stage("Face plane fit"):
             pose, n_face, sigma = face_plane.fit_face_plane(self.pallet, pose,
                                                             face_plane.face_cloud(view, pose, self.pallet), pixel_mm)

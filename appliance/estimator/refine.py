@@ -10,6 +10,9 @@ cloud (target) from the rough pose. Facts of kiss-icp 1.3.0 that shape this:
   ``STAGE_RANGE_MM``): the face-plane fit and the face alignment after ICP do
   the fine work, and ICP sliding along the face's long horizontal edges was
   the cause of the ±6 mm height biases of round 3;
+- its cost per iteration grows with the template's points, however far the
+  pose moves: all but the last ``FINE_ITERATIONS`` iterations use a template
+  sampled twice as coarsely (:func:`refine_coarse_to_fine`);
 - it returns only the 4×4 matrix (fitness and RMSE are computed by
   :mod:`appliance.estimator.quality`);
 - its thread pool size is fixed process-wide by the first ``Registration``, so
@@ -37,8 +40,16 @@ CONVERGENCE = 0.5
 #: kiss-icp weighs residuals by th²/(th + r²)²: th is a squared distance (mm²), ~ (voxel/2)²
 KERNEL_FACTOR = 0.25
 MAX_POINTS_PER_VOXEL = 3
-#: the template registered by ICP is sampled this coarsely (the quality check uses the finer one)
+#: the template registered by ICP is sampled this coarsely (the quality check uses the finer one) ...
 TEMPLATE_SPACING_MM = 30.0
+#: ... and, for all but its last ``FINE_ITERATIONS`` iterations, this coarsely: an iteration costs kiss-icp
+#: about the same per template point however far the pose moves, and the first ones move it tens of mm, which
+#: a third of the points (183 of 499 for an EPAL) do as well. Pooled over 780 accepted frames of 13 tuning
+#: recordings, against 30 iterations on the 30 mm template: position mean 1.670 -> 1.670 mm, p95 5.35 -> 5.30;
+#: yaw mean 0.128 -> 0.124 deg, p95 0.455 -> 0.431; frame median -2.6 ms (10 fine iterations: as accurate,
+#: -1.4 ms)
+COARSE_TEMPLATE_SPACING_MM = 60.0
+FINE_ITERATIONS = 5
 #: the face-plane fit runs before ICP and fixes yaw and distance; the stages coarser than 40 mm are not needed,
 #: and the finer ones no longer pay: the face-plane fit after ICP sets yaw and distance and the face alignment
 #: height and lateral position, to better than ICP's 20 mm stage did (evaluated on tuning seeds 150/151: same
@@ -75,3 +86,14 @@ def refine(template: np.ndarray, cloud: np.ndarray, initial: PalletPose, schedul
         pose = PalletPose.from_matrix(t)
         pose = PalletPose(pose.x_mm, pose.y_mm, pose.z_mm, pose.yaw_deg)
     return pose
+
+
+def refine_coarse_to_fine(fine: np.ndarray, coarse: np.ndarray, cloud: np.ndarray, initial: PalletPose,
+                          schedule_mm: list[float], max_iterations: int) -> PalletPose:
+    """:func:`refine` with the ``coarse`` template points (``COARSE_TEMPLATE_SPACING_MM``) for all but the last
+    ``FINE_ITERATIONS`` of ``max_iterations``, then the ``fine`` ones (both: the part facing the camera)."""
+    pose = initial
+    if max_iterations > FINE_ITERATIONS:
+        pose = refine(coarse, cloud, initial, schedule_mm, max_iterations - FINE_ITERATIONS)
+        max_iterations = FINE_ITERATIONS
+    return refine(fine, cloud, pose, schedule_mm, max_iterations)
