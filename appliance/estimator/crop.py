@@ -18,7 +18,7 @@ import numpy as np
 
 from appliance.estimator.level import FLOOR_MARGIN_MM, LevelView, level_points, nonzero
 from appliance.estimator.pockets import PocketPair
-from appliance.geometry import PalletPose, project_points
+from appliance.geometry import PalletPose
 from appliance.pallet_types import PalletType
 from appliance.settings import EstimatorSettings
 
@@ -32,15 +32,24 @@ ABOVE_DECK_MM = 25.0
 
 def pallet_pixel_box(view: LevelView, pose: PalletPose, corners: np.ndarray) -> tuple[int, int, int, int] | None:
     """Pixel box (u0, v0, u1, v1), clipped to the image, that holds pallet-frame ``corners`` at ``pose``;
-    None when a corner is behind the camera. The box may be empty (u1 <= u0): callers decide what is too small."""
-    cam = (corners @ pose.rotation().T + pose.translation()) @ view.level_from_camera
-    if np.any(cam[:, 2] <= 1.0):
-        return None
+    None when a corner is behind the camera. The box may be empty (u1 <= u0): callers decide what is too small.
+
+    The transforms are numpy products; the projection and the bounds of the 4–8 corners are plain float
+    arithmetic (as :func:`~appliance.geometry.project_points` computes them), where numpy's per-call overhead
+    made ~40 of the ~60 µs of a call — and a frame asks for some eight boxes."""
+    cam = ((corners @ pose.rotation().T + pose.translation()) @ view.level_from_camera).tolist()
     intr = view.intrinsics
-    uv = project_points(intr, cam)
-    u0, u1 = max(int(uv[:, 0].min()), 0), min(math.ceil(uv[:, 0].max()) + 1, intr.width)
-    v0, v1 = max(int(uv[:, 1].min()), 0), min(math.ceil(uv[:, 1].max()) + 1, intr.height)
-    return u0, v0, u1, v1
+    fx, fy, cx, cy = intr.fx, intr.fy, intr.cx, intr.cy
+    us, vs = [], []
+    for x, y, z in cam:
+        if z <= 1.0:
+            return None
+        us.append(x / z * fx + cx)
+        vs.append(y / z * fy + cy)
+    if any(u != u for u in us + vs):
+        raise ValueError("pixel box of a pose that is not finite")   # as int(nan) of numpy's minimum would
+    return (max(int(min(us)), 0), max(int(min(vs)), 0), min(math.ceil(max(us)) + 1, intr.width),
+            min(math.ceil(max(vs)) + 1, intr.height))
 
 
 def roi(pair: PocketPair, view: LevelView, settings: EstimatorSettings) -> tuple[int, int, int, int]:
@@ -101,4 +110,4 @@ def crop_cloud(view: LevelView, box: tuple[int, int, int, int], pose: PalletPose
     keep &= pts[:, 1] > pose.y_mm + pallet.y_of_height(pallet.height_mm) - ABOVE_DECK_MM
     if view.floor_y_mm is not None:
         keep &= pts[:, 1] < view.floor_y_mm - FLOOR_MARGIN_MM / 2.0
-    return pts[keep]
+    return np.compress(keep, pts, axis=0)           # 2-3x faster than boolean indexing of an N×3 array

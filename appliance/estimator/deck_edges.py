@@ -30,7 +30,7 @@ import math
 
 import numpy as np
 
-from appliance.estimator.face_plane import pixel_box
+from appliance.estimator.crop import pallet_pixel_box
 from appliance.estimator.level import LevelView
 from appliance.estimator.pockets import median
 from appliance.geometry import PalletPose
@@ -72,7 +72,7 @@ def deck_grid(view: LevelView, pose: PalletPose, pallet: PalletType) -> tuple[np
         return None
     half = pallet.face_width_mm / 2.0 + SIDE_PAD_MM
     corners = np.array([[x, y_top, z] for x in (-half, half) for z in (END_MARGIN_MM, pallet.length_mm)])
-    box = pixel_box(view, pose, corners)
+    box = pallet_pixel_box(view, pose, corners)
     if box is None:
         return None
     u0, v0, u1, v1 = box

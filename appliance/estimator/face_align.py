@@ -33,7 +33,8 @@ import math
 import cv2
 import numpy as np
 
-from appliance.estimator.face_plane import face_rects, pixel_box
+from appliance.estimator.crop import pallet_pixel_box
+from appliance.estimator.face_plane import face_rects
 from appliance.estimator.level import LevelView, identity_cache, nonzero
 from appliance.geometry import PalletPose
 from appliance.pallet_types import PalletType
@@ -154,7 +155,7 @@ def _cast(view: LevelView, pose: PalletPose, pallet: PalletType, sigma_mm: float
     bx0, bx1, by0, by1 = face_pattern(pallet)[5]
     pad = SEARCH_MM + 4.0
     corners = np.array([[x, y, 0.0] for x in (bx0 - pad, bx1 + pad) for y in (by0 - pad, by1 + pad)])
-    box = pixel_box(view, pose, corners)
+    box = pallet_pixel_box(view, pose, corners)
     if box is None:
         return None
     u0, v0, u1, v1 = box

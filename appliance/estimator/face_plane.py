@@ -24,6 +24,7 @@ import math
 import cv2
 import numpy as np
 
+from appliance.estimator.crop import pallet_pixel_box
 from appliance.estimator.level import LevelView, identity_cache, nonzero
 from appliance.estimator.pockets import median
 from appliance.geometry import PalletPose
@@ -162,32 +163,10 @@ PREFILTER_MM = 25.0
 MAX_FACE_POINTS = 12000
 
 
-def pixel_box(view: LevelView, pose: PalletPose, corners: np.ndarray) -> tuple[int, int, int, int] | None:
-    """:func:`~appliance.estimator.crop.pallet_pixel_box` (the same values): the pixel box (u0, v0, u1, v1),
-    clipped to the image, that holds pallet-frame ``corners`` at ``pose``; None when a corner is behind the camera.
-
-    The transforms are the same numpy products; the projection and the bounds of the 4–8 corners are plain float
-    arithmetic (the same operations in the same order), where numpy's per-call overhead made ~40 of the ~60 µs
-    of a call — and the finishing steps ask for some seven boxes a frame."""
-    cam = ((corners @ pose.rotation().T + pose.translation()) @ view.level_from_camera).tolist()
-    intr = view.intrinsics
-    fx, fy, cx, cy = intr.fx, intr.fy, intr.cx, intr.cy
-    us, vs = [], []
-    for x, y, z in cam:
-        if z <= 1.0:
-            return None
-        us.append(x / z * fx + cx)
-        vs.append(y / z * fy + cy)
-    if any(u != u for u in us + vs):
-        raise ValueError("pixel box of a pose that is not finite")   # as int(nan) of numpy's minimum would
-    return (max(int(min(us)), 0), max(int(min(vs)), 0), min(math.ceil(max(us)) + 1, intr.width),
-            min(math.ceil(max(vs)) + 1, intr.height))
-
-
 def face_box(view: LevelView, pose: PalletPose, pallet: PalletType) -> tuple[int, int, int, int, int] | None:
     """(u0, v0, u1, v1, stride): the full-resolution pixel box around the face's image at ``pose`` and the stride
     that keeps it near ``MAX_FACE_POINTS``; None when the face is behind the camera or outside the image."""
-    box = pixel_box(view, pose, _face_corners(pallet))
+    box = pallet_pixel_box(view, pose, _face_corners(pallet))
     if box is None:
         return None
     u0, v0, u1, v1 = box

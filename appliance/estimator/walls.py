@@ -38,7 +38,8 @@ import math
 
 import numpy as np
 
-from appliance.estimator.face_plane import GRID_MM, face_grid, pixel_box
+from appliance.estimator.crop import pallet_pixel_box
+from appliance.estimator.face_plane import GRID_MM, face_grid
 from appliance.estimator.level import LevelView, identity_cache, nonzero
 from appliance.estimator.pockets import median
 from appliance.geometry import PalletPose, rot_y
@@ -102,7 +103,7 @@ def _pixels(view: LevelView, pose: PalletPose, pallet: PalletType) -> tuple[np.n
     half = pallet.face_width_mm / 2.0
     y0, y1 = pallet.y_of_height(pallet.height_mm), pallet.y_of_height(0.0)
     corners = np.array([[x, y, z] for x in (-half, half) for y in (y0, y1) for z in (0.0, pallet.length_mm)])
-    box = pixel_box(view, pose, corners)
+    box = pallet_pixel_box(view, pose, corners)
     if box is None:
         return None
     u0, v0, u1, v1 = box
