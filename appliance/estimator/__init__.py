@@ -296,10 +296,16 @@ class Estimator:
             cloud = crop.crop_cloud(view, box, rough, self.pallet)
         if len(cloud) < MIN_CLOUD_POINTS:
             return Candidate(pair, rough, rough, quality.Quality(0.0, math.inf, 0.0), "sparse_cloud", box)
-        with self._stage("Face plane fit"):
-            pixel_mm = rough.z_mm / view.intrinsics.fx
-            start, _, _ = face_plane.fit_face_plane(self.pallet, rough, face_plane.face_cloud(view, rough, self.pallet),
-                                                    pixel_mm)
+        pixel_mm = rough.z_mm / view.intrinsics.fx
+        start = rough
+        if pair is not None:
+            # A rough pose from pockets is ~30 mm and a few degrees off: the face plane puts kiss-icp within a voxel.
+            # A tracked pallet's predicted pose (no pair) is good to a few mm already (tuning drives: median frame
+            # -0.6 ms on approaches, -3 ms on rack approaches, where every neighbour is registered; tracked
+            # accuracy unchanged).
+            with self._stage("Face plane fit"):
+                start, _, _ = face_plane.fit_face_plane(self.pallet, rough,
+                                                        face_plane.face_cloud(view, rough, self.pallet), pixel_mm)
         with self._stage("ICP"):
             visible = quality.facing_mask(self.icp_template, start)
             budget = s.icp_max_iterations if iterations is None else min(s.icp_max_iterations, iterations)
