@@ -487,3 +487,11 @@ def test_kiss_icp_refinement_coarse_to_fine_recovers_a_rough_pose():
         err = math.dist((pose.x_mm, pose.y_mm, pose.z_mm), (truth.x_mm, truth.y_mm, truth.z_mm))
         assert err < 8.0 and abs(pose.yaw_deg - truth.yaw_deg) < 0.3, pose
     assert math.dist((rough.x_mm, rough.y_mm, rough.z_mm), (truth.x_mm, truth.y_mm, truth.z_mm)) > 25.0
+
+
+def test_face_alignment_lattice_is_the_staggered_stride_pattern():
+    from appliance.estimator.face_align import _lattice
+    rows, cols = np.ogrid[:48, :85]
+    for stride in (1, 2, 3, 7):
+        assert np.array_equal(_lattice(stride, 48, 85), (rows + cols) % stride == 0)
+        assert not _lattice(stride, 48, 85).flags.writeable

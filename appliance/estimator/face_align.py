@@ -143,10 +143,15 @@ def _bit_counts(bits: np.ndarray, m: int) -> np.ndarray:
 
 @functools.lru_cache(maxsize=16)
 def _lattice(stride: int, height: int, width: int) -> np.ndarray:
-    """A boolean image of height × width pixels, true where (row + column) % stride == 0 (sliced per box: a
-    view is ~15× cheaper than computing the modulo over the box)."""
-    rows, cols = np.ogrid[:height, :width]
-    return (rows + cols) % stride == 0
+    """A read-only boolean image of height × width pixels, true where (row + column) % stride == 0 (sliced per
+    box: a view is ~15× cheaper than computing the modulo over the box).
+
+    Row r is the 1-D pattern ``j % stride == 0`` from j = r on, so the image is a strided view of one
+    height + width long line: microseconds to make, where the modulo over a whole 848 × 480 image took ~4.5 ms
+    the first time each stride came up (a frame's worst case)."""
+    line = np.arange(height + width) % stride == 0
+    return np.lib.stride_tricks.as_strided(line, shape=(height, width), strides=(line.strides[0],) * 2,
+                                           writeable=False)
 
 
 def _cast(view: LevelView, pose: PalletPose, pallet: PalletType, sigma_mm: float) -> tuple[np.ndarray, ...] | None:
