@@ -101,6 +101,8 @@ class Estimator:
         self.template = build_template(self.pallet)
         self.icp_template = build_template(self.pallet, refine.TEMPLATE_SPACING_MM)
         self.icp_coarse = build_template(self.pallet, refine.COARSE_TEMPLATE_SPACING_MM)
+        if self.settings.face_alignment:
+            face_align.warm(self.pallet)
         self.icp_schedule = refine.schedule(list(self.settings.icp_voxel_schedule_mm))
         self.starts = slicing.slice_starts(self.settings)
         self.timings: dict[str, float] = defaultdict(float)

@@ -204,6 +204,14 @@ def _cast(view: LevelView, pose: PalletPose, pallet: PalletType, sigma_mm: float
     return qx, qy, on, ax, ay
 
 
+def warm(pallet: PalletType) -> None:
+    """Build the pallet type's face pattern and its packed window tables now (~85 ms), so that the first frame
+    that finishes a target does not pay for them."""
+    code, code_t = face_pattern(pallet)[0], _transposed(pallet)
+    for axis, search_mm, step in PASSES:
+        _packed(code_t if axis == 1 else code, round(search_mm / CELL_MM), step)
+
+
 def _best_shift(costs: np.ndarray) -> float:
     """The middle of the run of minimal cost (in cells from the first shift; the first run when several)."""
     vals = costs.tolist()                                # a few dozen integers: plain Python is quicker
