@@ -327,9 +327,9 @@ def test_a_seeded_frame_registers_from_the_seed_and_never_accepts_where_no_palle
     searched = []
     orig = est._pockets_in_slice
 
-    def count(view, z0):
+    def count(view, z0, *args):
         searched.append(z0)
-        return orig(view, z0)
+        return orig(view, z0, *args)
     est._pockets_in_slice = count
     checked = 0
     with simulator.SimulatedD415("floor", seed=914, n_frames=5) as src:

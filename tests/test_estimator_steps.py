@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from appliance.estimator import Estimator, face, pockets, quality, rectangles, rough_pose, select, slicing
-from appliance.estimator.level import level_frame, sanitize_depth
+from appliance.estimator.level import contact_index, level_frame, sanitize_depth
 from appliance.estimator.quality import measure_quality
 from appliance.estimator.template import build_template
 from appliance.geometry import Mount, PalletPose, d415_intrinsics
@@ -391,7 +391,33 @@ def test_floor_closing_from_contact_pixels_matches_the_contact_image():
         gap = int(rng.integers(5, 30))
         expected = _reference_floor_closing(mask, contact, gap, 2)
         assert np.array_equal(face.close_floor_contacts(mask, contact, gap, 2), expected)
-        assert np.array_equal(face.close_floor_contacts(mask, contact, gap, 2, np.nonzero(contact)), expected)
+        assert np.array_equal(face.close_floor_contacts(mask, contact, gap, 2, contact_index(contact)), expected)
+
+
+def test_floor_closing_of_stacked_slices_matches_each_slice_closed_alone():
+    """All of a frame's slices closed at once (one labelling of their stacked edge bands, the order of equal left
+    columns as np.argsort gives it per slice) join the same legs as the first version, slice by slice."""
+    rng = np.random.default_rng(11)
+    ties = 0
+    for _ in range(60):
+        h, w = int(rng.integers(20, 60)), int(rng.integers(20, 120))
+        contact = np.zeros((h, w), np.uint8)
+        contact[int(rng.integers(0, h - 5)):] = 255
+        contact[rng.integers(0, h, size=20), rng.integers(0, w, size=20)] = 0
+        masks = []
+        for _ in range(int(rng.integers(1, 7))):
+            mask = np.zeros((h, w), np.uint8)
+            for _ in range(int(rng.integers(1, 15))):
+                y, x = int(rng.integers(0, h)), int(rng.integers(0, w))
+                mask[y:y + int(rng.integers(1, 8)), x:x + int(rng.integers(1, 20))] = 255
+            masks.append(mask)
+        gaps = [int(rng.integers(2, 40)) for _ in masks]
+        closed = face.close_floor_contacts_slices(np.stack(masks), contact_index(contact), gaps, [2] * len(masks))
+        for mask, gap, out in zip(masks, gaps, closed, strict=True):
+            assert np.array_equal(out, _reference_floor_closing(mask, contact, gap, 2))
+            _, _, stats, _ = cv2.connectedComponentsWithStats(mask & contact, connectivity=8)
+            ties += len(set(stats[1:, 0].tolist())) < len(stats) - 1
+    assert ties > 10                                   # legs with equal left columns were among the cases
 
 
 def test_floor_closing_keeps_the_pocket_height_beside_specks_and_side_walls():
@@ -409,7 +435,7 @@ def test_floor_closing_keeps_the_pocket_height_beside_specks_and_side_walls():
     contact[32:42] = 255
     out = face.close_floor_contacts(mask, contact, 40, 2)
     assert np.array_equal(out, _reference_floor_closing(mask, contact, 40, 2))
-    assert np.array_equal(out, face.close_floor_contacts(mask, contact, 40, 2, np.nonzero(contact)))
+    assert np.array_equal(out, face.close_floor_contacts(mask, contact, 40, 2, contact_index(contact)))
     for cols in (slice(32, 58), slice(92, 104)):
         # each pocket closed (a hole) and as tall as its legs: open down to row 39 or 40, the strip below
         assert not out[20:39, cols].any()

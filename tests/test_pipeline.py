@@ -69,9 +69,9 @@ def test_tracking_frames_between_full_searches_keep_every_measurement() -> None:
         searched: list[int] = []
         orig = p.estimator._pockets_in_slice
 
-        def count(view, z0):
+        def count(view, z0, *args):
             searched[-1] += 1
-            return orig(view, z0)
+            return orig(view, z0, *args)
         p.estimator._pockets_in_slice = count
         out = []
         for f in frames:

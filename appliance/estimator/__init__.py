@@ -152,8 +152,11 @@ class Estimator:
         pairs = []
         self._slices: dict[float, tuple[np.ndarray, rectangles.Contours]] = {}
         occupied = slicing.occupied_slices(view.z, self.starts, self.settings.slice_depth_mm, self._min_pixels(view))
-        for z0 in occupied:
-            pairs += self._pockets_in_slice(view, z0)
+        with self._stage("Rectangle detection"):
+            lims = [pockets.pixel_limits(view, self.pallet, self.settings, z0) for z0 in occupied]
+        masks = self._slice_masks(view, occupied, lims)
+        for z0, lim, mask in zip(occupied, lims, masks, strict=True):
+            pairs += self._pockets_in_slice(view, z0, lim, mask)
         if not pairs:
             # No slice held rectangular pockets (yawed faces, floor-cut or blob-bitten holes): look for whole faces
             # in rectified front views instead.
@@ -239,22 +242,32 @@ class Estimator:
                 return k
         return None if only_focus else select.choose(poses, self.target)
 
-    def _pockets_in_slice(self, view: LevelView, z0: float) -> list[pockets.PocketPair]:
-        """Pocket pairs of one slice, with the floor/face closings of §3.3.4.
+    def _slice_masks(self, view: LevelView, starts: list[float],
+                     lims: list[tuple[float, float, float, float]]) -> list[np.ndarray]:
+        """The masks of the slices to search, with the floor closing of §3.3.4.
 
         Where the floor is known, the legs standing on it are joined *before* the borders are followed: from the
         800 mm side a floor pallet's pockets are open to the (blanked) floor in every slice, so the plain mask
         almost never holds them, and one border pass over the closed mask does the work of two. The joining
         strips run only between leg bottoms on the floor, so pockets already closed (a bottom board, a rack
-        beam) keep their shape.
+        beam) keep their shape. All slices are closed at once (they share the frame's contact pixels).
         """
+        s = self.settings
+        with self._stage("Rectangle detection"):
+            masks = slicing.slice_masks(view.z, starts, s.slice_depth_mm)
+            if view.contacts is None:
+                return list(masks)
+            drops = [round(FLOOR_MARGIN_MM * view.intrinsics.fy / view.step / max(z0 + s.slice_depth_mm / 2, 1.0))
+                     for z0 in starts]
+            return face.close_floor_contacts_slices(masks, view.contacts, [math.ceil(lim[2]) for lim in lims],
+                                                    drops)
+
+    def _pockets_in_slice(self, view: LevelView, z0: float, lim: tuple[float, float, float, float],
+                          mask: np.ndarray) -> list[pockets.PocketPair]:
+        """Pocket pairs of one slice, from its (floor-closed) mask and its pocket size limits in pixels; where no
+        pair is found, the face closing of §3.3.4."""
         s, pt = self.settings, self.pallet
         with self._stage("Rectangle detection"):
-            mask = slicing.slice_mask(view.z, z0, s.slice_depth_mm)
-            lim = pockets.pixel_limits(view, pt, s, z0)
-            if view.contact is not None:
-                drop = round(FLOOR_MARGIN_MM * view.intrinsics.fy / view.step / max(z0 + s.slice_depth_mm / 2, 1.0))
-                mask = face.close_floor_contacts(mask, view.contact, math.ceil(lim[2]), drop, view.contact_px)
             mask = slicing.despeckle(mask)
             borders = rectangles.contours(mask)
             self._slices[z0] = (mask, borders)

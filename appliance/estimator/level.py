@@ -89,6 +89,38 @@ CONTACT_BAND_MM = 45.0
 
 
 @dataclass(frozen=True)
+class ContactIndex:
+    """A frame's floor-contact pixels as the floor closing of each slice reads them.
+
+    The contact pixels are the same for all of a frame's ~15 slices (a slice's leg pixels are those of them in
+    the slice), so their flat indices, and whether the pixel below each is a contact pixel too, are found once
+    per frame: a slice then reads its legs and their bottom edges from the mask at these indices, ~1000 pixels,
+    instead of building images of the band.
+    """
+
+    #: the image's width (columns)
+    width: int
+    #: flat indices of the contact pixels, in row order
+    flat: np.ndarray
+    #: flat index of the pixel below each contact pixel (the pixel itself in the last row)
+    below: np.ndarray
+    #: 255 where the pixel below is a contact pixel too, 0 where it is not (uint8, to mask the mask's 0/255)
+    contact_below: np.ndarray
+
+
+def contact_index(contact: np.ndarray) -> ContactIndex:
+    """The :class:`ContactIndex` of a 0/255 contact image."""
+    height, width = contact.shape
+    rows, cols = nonzero(contact)
+    flat = rows * width + cols
+    below = flat + width
+    inside = below < height * width
+    below = np.where(inside, below, flat)
+    contact_below = np.where(inside & (contact.reshape(-1)[below] > 0), 255, 0).astype(np.uint8)
+    return ContactIndex(width, flat, below, contact_below)
+
+
+@dataclass(frozen=True)
 class LevelView:
     """A depth frame expressed in the level frame, at working and full resolution.
 
@@ -107,9 +139,9 @@ class LevelView:
     floor_y_mm: float | None
 
     @functools.cached_property
-    def contact_px(self) -> tuple[np.ndarray, np.ndarray] | None:
-        """(rows, columns) of the contact pixels in row order, or None without a contact image."""
-        return None if self.contact is None else nonzero(self.contact)
+    def contacts(self) -> ContactIndex | None:
+        """The contact pixels indexed for the floor closing of every slice, or None without a contact image."""
+        return None if self.contact is None else contact_index(self.contact)
 
     @functools.cached_property
     def rotation_rows(self) -> tuple[tuple[float, float, float], ...]:

@@ -80,6 +80,14 @@ def slice_mask(z: np.ndarray, z0: float, depth_mm: float) -> np.ndarray:
     return cv2.inRange(z, float(z0), float(z0 + depth_mm))
 
 
+def slice_masks(z: np.ndarray, starts: list[float], depth_mm: float) -> np.ndarray:
+    """The :func:`slice_mask` of each slice start, as one K×H×W stack (the floor closing reads all at once)."""
+    out = np.empty((len(starts), *z.shape), np.uint8)
+    for k, z0 in enumerate(starts):
+        cv2.inRange(z, float(z0), float(z0 + depth_mm), dst=out[k])
+    return out
+
+
 
 def despeckle(mask: np.ndarray) -> np.ndarray:
     """The slice mask with each pixel set to the majority of its 3×3 neighbourhood.
