@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import functools
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import cv2
@@ -71,6 +72,8 @@ def contours(mask: np.ndarray) -> Contours:
     return tuple(found), hierarchy[0][:, 3]
 
 
+#: border sets up to this size are searched with a bounding box per border, larger ones with all boxes at once
+FEW_BORDERS = 24
 #: the bounding sizes of the last border sets (a slice's borders are searched for holes, solids and, after all
 #: slices, for faces: enough for a frame's slices)
 _SIZES_CACHE: list[tuple[tuple[np.ndarray, ...], tuple[np.ndarray, np.ndarray, np.ndarray]]] = []
@@ -113,12 +116,7 @@ def find_rectangles(mask: np.ndarray, min_w: float, min_h: float, max_w: float, 
     out: list[Rect] = []
     if not found:
         return out
-    # Bounding boxes of all borders at once; a simple chain of < 4 points is a speck or a line, never a rectangle.
-    lens, w, h = bounding_sizes(found)
-    cand = (lens >= 4) & (w >= min_w) & (h >= min_h) & (w <= max_w * 1.5) & (h <= max_h * 1.5)
-    if holes_only:
-        cand &= parents != -1
-    for k in np.flatnonzero(cand):
+    for k in _candidates(found, parents, min_w, min_h, max_w * 1.5, max_h * 1.5, holes_only):
         contour = found[k]
         hole = parents[k] != -1
         (cx, cy), (rw, rh), angle = cv2.minAreaRect(contour)
@@ -132,3 +130,28 @@ def find_rectangles(mask: np.ndarray, min_w: float, min_h: float, max_w: float, 
             out.append(rect)
     return out
 
+
+
+def _candidates(found: tuple[np.ndarray, ...], parents: np.ndarray, min_w: float, min_h: float, max_w: float,
+                max_h: float, holes_only: bool) -> list[int]:
+    """Indices of the borders (the holes' alone for ``holes_only``) whose bounding box lies within the limits, in
+    order; a simple chain of < 4 points is a speck or a line, never a rectangle.
+
+    A slice has a few borders, often no hole: up to ``FEW_BORDERS`` of them, ``cv2.boundingRect`` of each costs
+    less than the vectorised boxes of all (:func:`bounding_sizes`, ~25 µs), which the larger sets take.
+    """
+    ks: Sequence[int] = np.flatnonzero(parents != -1).tolist() if holes_only else range(len(found))
+    if len(ks) > FEW_BORDERS:
+        lens, w, h = bounding_sizes(found)
+        cand = (lens >= 4) & (w >= min_w) & (h >= min_h) & (w <= max_w) & (h <= max_h)
+        if holes_only:
+            cand &= parents != -1
+        return np.flatnonzero(cand).tolist()
+    out = []
+    for k in ks:
+        contour = found[k]
+        if len(contour) >= 4:
+            _, _, w, h = cv2.boundingRect(contour)
+            if min_w <= w <= max_w and min_h <= h <= max_h:
+                out.append(k)
+    return out
