@@ -476,20 +476,24 @@ def test_top_edge_shift_measures_the_deck_underside_to_a_fraction_of_a_pixel():
     assert pockets.top_edge_shift(exact, mask) == 0.0
 
 
-def test_despeckle_removes_the_noise_borders_and_keeps_a_pocket():
-    """A slice edge through a wall leaves thousands of specks, each a border to follow; a pocket survives the
-    majority filter at its size and place."""
+def test_despeckle_fills_the_pinholes_and_keeps_pockets_and_thin_boards():
+    """A slice edge through a wall leaves thousands of pinholes, each a border to follow: they are filled. A
+    pocket keeps its size and place, and a board one pixel high between a pocket and a gap above it stays (a full
+    majority filter opened it and merged the two)."""
     rng = np.random.default_rng(5)
-    mask = ((rng.random((120, 200)) > 0.35) * 255).astype(np.uint8)    # a wall cut by the slice edge
+    mask = np.full((120, 200), 255, np.uint8)
+    mask[rng.random((120, 200)) > 0.85] = 0                          # a wall cut by the slice edge: pinholes
     mask[40:90, 20:180] = 255                                         # a face ...
     mask[60:80, 40:90] = 0                                            # ... with a pocket
+    mask[52:59, 100:150] = 0                                          # a gap above a second pocket,
+    mask[60:80, 100:150] = 0                                          # one solid row (59) between them
     raw, _ = rectangles.contours(mask)
     clean = slicing.despeckle(mask)
     found, _ = rectangles.contours(clean)
     assert len(found) < len(raw) / 4
+    assert np.all(clean[59, 101:149] == 255) and np.all(clean >= mask)
     holes = rectangles.find_rectangles(clean, 30, 10, 80, 40, holes_only=True)
-    assert len(holes) == 1
-    assert holes[0].width_px == pytest.approx(50, abs=1.0) and holes[0].height_px == pytest.approx(20, abs=1.0)
+    assert sum(abs(h.width_px - 50) <= 1 and abs(h.height_px - 20) <= 1 for h in holes) == 2   # both pockets
 
 
 def test_kiss_icp_refinement_coarse_to_fine_recovers_a_rough_pose():

@@ -90,14 +90,16 @@ def slice_masks(z: np.ndarray, starts: list[float], depth_mm: float) -> np.ndarr
 
 
 def despeckle(mask: np.ndarray) -> np.ndarray:
-    """The slice mask with each pixel set to the majority of its 3×3 neighbourhood.
+    """The slice mask with its pinholes filled: a pixel outside the slice becomes solid where most of its 3×3
+    neighbourhood is solid (the majority filter, applied to holes only).
 
     Where a slice's near or far edge cuts through a surface facing the camera
     (a wall, a rack's back), the depth noise scatters that surface over both
-    sides of the edge: a salt-and-pepper mask of thousands of one- and
-    two-pixel specks, each one a border for the border follower (a tenth of a
-    floor scene's slices, three quarters of all borders, up to 4 ms each).
-    Pockets and faces are tens of pixels across; the majority filter keeps
-    their straight edges where they are and takes at most their corner pixels.
+    sides of the edge: a mask pocked with thousands of one- and two-pixel
+    specks, each one a border for the border follower (a tenth of a floor
+    scene's slices, three quarters of all borders, up to 4 ms each; filled,
+    2422 borders become 768). Solid pixels are never removed: at 2-3 m the
+    board between a pocket and the gap above it is a few pixels high, and a
+    full majority filter could open it and merge the two.
     """
-    return cv2.medianBlur(mask, 3)
+    return cv2.max(mask, cv2.medianBlur(mask, 3))
