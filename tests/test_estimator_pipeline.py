@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from appliance.estimator import Estimator
-from appliance.geometry import CameraPose, Mount, d415_intrinsics
+from appliance.geometry import CameraPose, Mount, PalletPose, d415_intrinsics
 from appliance.pallet_types import custom
 from drivers.base import Frame
 
@@ -238,6 +238,28 @@ def test_walls_yaw_of_noise_free_frames_matches_the_truth(scenario):
                 turned += 1
                 assert abs(corr[0] + turn) < 0.1, (turn, corr)
     assert seen >= 8 and turned >= 2 * seen - 3
+
+
+def test_pocket_top_edges_turn_a_yaw_error_back():
+    """Noise-free loaded floor pallets (a load hides the deck): the pockets' top edges, read as the last face row
+    per column, bound the yaw; at the truth they say ~0 within their σ, and a pose turned by ±1° is turned back."""
+    from appliance.estimator import pocket_tops
+    from appliance.pallet_types import epal
+    seen = turned = 0
+    for view, t in _noise_free_views("loaded", 150, 10):
+        at_truth = pocket_tops.pocket_top_yaw(view, t, epal())
+        if at_truth is None:
+            continue
+        seen += 1
+        assert abs(at_truth[0]) < max(0.1, 2.0 * at_truth[1]) and at_truth[1] > 0, at_truth
+        for turn in (-1.0, 1.0):
+            corr = pocket_tops.pocket_top_yaw(view, PalletPose(t.x_mm, t.y_mm, t.z_mm, t.yaw_deg + turn), epal())
+            if corr is not None and corr[1] < 0.2:        # where the edges cross enough pixel rows to tell
+                turned += 1
+                assert abs(corr[0] + turn) < 0.2, (turn, corr)
+    assert seen >= 8 and turned >= 8
+    below = pocket_tops.pocket_top_yaw(view, PalletPose(t.x_mm, -800.0, t.z_mm, t.yaw_deg), epal())
+    assert below is None                                   # a camera below the edges: no depth step to read
 
 
 def test_yaw_consensus_keeps_the_sensors_that_agree():

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import math
 
-from appliance.estimator import deck_edges, face_plane, walls
+from appliance.estimator import deck_edges, face_plane, pocket_tops, walls
 from appliance.estimator.level import LevelView
 from appliance.geometry import PalletPose
 from appliance.pallet_types import PalletType
@@ -66,7 +66,8 @@ def combine(view: LevelView, pose: PalletPose, pallet: PalletType, face_n: int, 
     # The walls cost ~1.4 ms; where the face alone is this precise (nearer than ~1.7 m) they add little.
     wall = walls.wall_yaw(view, pose, pallet) if s_face > WALLS_FROM_DEG else None
     sensors = [(0.0, s_face)] + [e for e in (None if wall is None else wall[:2],
-                                             deck_edges.deck_yaw(view, pose, pallet))
+                                             deck_edges.deck_yaw(view, pose, pallet),
+                                             pocket_tops.pocket_top_yaw(view, pose, pallet))
                                  if e is not None and e[1] > 0 and abs(e[0]) <= MAX_DIFF_DEG]
     shift = consensus(sensors)
     return PalletPose(pose.x_mm, pose.y_mm, pose.z_mm, pose.yaw_deg + shift)

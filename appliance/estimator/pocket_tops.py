@@ -1,0 +1,177 @@
+"""Step 9g: yaw from the pockets' top edges — where in the image they lie, not how deep their pixels are.
+
+The pockets' top edges (the deck's underside at the face) are one straight
+3-D line, horizontal and along the face, at a known height. Seen from a camera
+above or below it, its image tilts with yaw: the face's near end is bigger, so
+the line's image row there lies further from the horizon (v − c_y = f·Δy/z,
+with z changing along the face as x·sin yaw). At a depth step that large (the
+face against the pocket's inside, hundreds of mm behind) which pixel is face
+and which is pocket is set by the geometry alone: the D415's depth noise
+(±22 mm at 3 m) decides nothing, and the flying pixels it mixes lie on the far
+side, between the two depths, so they still read as pocket.
+
+The renderer (and a real sensor, to first order) shows a pixel as face when
+its centre ray meets the face: per column, the last face row r bounds the
+line's row to r < v ≤ r + 1. These are exact bounds, not noisy samples, so
+they are solved as such: with the line's rows linear in the yaw correction δψ
+and a small height offset δh, every column bounds δψ for each δh; the
+correction is the middle of the δψ that some δh keeps consistent with all
+columns but a few (an odd dropout or speckle), and its σ that interval's
+width over √12 (a uniform spread over what the pixels allow) — wide where the
+line's image crosses few pixel rows (a yaw near 0 at 3 m), a few hundredths
+of a degree where it crosses many. A least-squares fit of the edge rows threw
+this away: the rows are quantised, not noisy, and at 3 m their tilt per
+degree (~0.2 px over the pockets) is below the quantisation.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from appliance.estimator.level import LevelView
+from appliance.geometry import PalletPose
+from appliance.pallet_types import PalletType
+
+#: keep this far inside a pocket's sides (mm): the blocks' corners and their stereo shadow are not on the edge
+SIDE_MARGIN_MM = 15.0
+#: face and pocket rows read above and below the predicted edge row
+WINDOW_PX = 4
+#: a face pixel's depth lies within this many depth-noise σ (plus PLANE_TOL_MM) of the face plane at the pose
+FACE_SIGMAS = 3.0
+PLANE_TOL_MM = 10.0
+#: the D415's depth noise σ = z²·SUBPIXEL/(f·BASELINE) (Intel's RMS formula, the simulator's model)
+SUBPIXEL_PX, BASELINE_MM = 0.08, 55.0
+#: a pocket pixel is this much deeper than the face (mm) or has no depth
+STEP_MM = 40.0
+#: the camera must be this far above the edge (mm); near it the line's image is flat and tells nothing
+MIN_HEIGHT_MM = 40.0
+#: each pocket needs this many clean columns
+MIN_COLUMNS = 8
+#: at most this share of the columns may disagree with the rest (dropouts, a speckle at the edge)
+OUTLIER_SHARE = 0.06
+#: the corrections and height offsets searched (°, mm) and the height offsets' step (mm)
+MAX_CORRECTION_DEG = 2.0
+HEIGHT_RANGE_MM, HEIGHT_STEP_MM = 3.0, 0.25
+#: the σ never said smaller than this (°): the pose's position and the linearisation are not exact
+MIN_SIGMA_DEG = 0.05
+#: finite-difference steps of the line's rows in yaw (°) and height (mm)
+D_YAW_DEG, D_HEIGHT_MM = 0.05, 1.0
+
+
+def edge_rows(view: LevelView, pose: PalletPose, y_line: float, cols: np.ndarray) -> np.ndarray:
+    """The image row where the pallet-frame line {y = ``y_line``, z = 0} crosses each pixel column ``cols`` at
+    ``pose`` (NaN where it does not)."""
+    rot, t = pose.rotation(), pose.translation()
+    lc = view.level_from_camera
+    p0 = (np.array([0.0, y_line, 0.0]) @ rot.T + t) @ lc           # camera frame, as face_plane.pixel_box
+    d = np.array([1.0, 0.0, 0.0]) @ rot.T @ lc
+    intr = view.intrinsics
+    tu = (cols - intr.cx) / intr.fx
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s = (tu * p0[2] - p0[0]) / (d[0] - tu * d[2])
+        z = p0[2] + s * d[2]
+        v = intr.fy * (p0[1] + s * d[1]) / z + intr.cy
+    return np.where(z > 1.0, v, np.nan)
+
+
+def last_face_rows(view: LevelView, pose: PalletPose, cols: np.ndarray, v_pred: np.ndarray) -> np.ndarray:
+    """Per column, the last row that shows the face above the pocket (the face's rows over the pocket's, one
+    change in the window around ``v_pred``), or −1 where the column is not that clean."""
+    intr = view.intrinsics
+    rows = np.floor(v_pred).astype(np.int64)[:, None] + np.arange(-WINDOW_PX + 1, WINDOW_PX + 1)[None, :]
+    ok = (rows.min(axis=1) >= 0) & (rows.max(axis=1) < intr.height)
+    rows = rows.clip(0, intr.height - 1)
+    depth = view.depth[rows, cols[:, None]].astype(np.float64)
+    # The face plane's depth along each pixel's ray (pallet frame z = 0): only the rays' pallet-frame z is needed.
+    rot, t = pose.rotation(), pose.translation()
+    m = view.level_from_camera.T @ rot[:, 2]
+    rz = ((cols - intr.cx) * (m[0] / intr.fx) + m[2])[:, None] + (rows - intr.cy) * (m[1] / intr.fy)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        plane = float(t @ rot[:, 2]) / rz
+    tol = FACE_SIGMAS * plane**2 * SUBPIXEL_PX / (intr.fx * BASELINE_MM) + PLANE_TOL_MM
+    face = (depth > 0) & (np.abs(depth - plane) < tol)
+    # A pocket pixel is clearly behind the face: between the two (a flying pixel mixed little, the inside of a
+    # block seen at a slant) the column tells nothing.
+    pocket = (depth <= 0) | (depth > plane + np.maximum(2.0 * tol, STEP_MM))
+    n_face = face.sum(axis=1)
+    k = np.arange(rows.shape[1])[None, :]
+    clean = np.where(k < n_face[:, None], face, pocket).all(axis=1)
+    ok &= clean & (n_face >= 2) & (n_face <= rows.shape[1] - 2)
+    return np.where(ok, rows[:, 0] + n_face - 1, -1)
+
+
+def pocket_top_yaw(view: LevelView, pose: PalletPose, pallet: PalletType) -> tuple[float, float] | None:
+    """(yaw correction in degrees, its σ in degrees) from the pockets' top edges, or None when not seen well
+    enough (the camera near their height, a pocket hidden, the columns disagreeing)."""
+    y_line = pallet.y_of_height(pallet.pocket_bottom_mm + pallet.pocket_height_mm)
+    cam_y = float((pose.rotation().T @ (-pose.translation()))[1])
+    # From above, the pocket's first row below the edge looks down to the floor, far behind the face; from below it
+    # would meet the deck's underside just behind the edge, a crease with no depth step to tell it from the face.
+    if cam_y > y_line - MIN_HEIGHT_MM:
+        return None
+    half = pallet.pocket_width_mm / 2.0 - SIDE_MARGIN_MM
+    ends = edge_rows_u(view, pose, y_line, np.array([[c - half, c + half] for c in pallet.pocket_centres_x_mm]).ravel())
+    if ends is None:
+        return None
+    spans = []
+    for u0, u1 in zip(ends[::2], ends[1::2], strict=True):
+        lo, hi = max(math.ceil(min(u0, u1)), 0), min(math.floor(max(u0, u1)), view.intrinsics.width - 1)
+        if hi - lo + 1 < MIN_COLUMNS:
+            return None
+        spans.append(np.arange(lo, hi + 1))
+    cols = np.concatenate(spans)
+    v0 = edge_rows(view, pose, y_line, cols.astype(np.float64))
+    if not np.all(np.isfinite(v0)):
+        return None
+    r = last_face_rows(view, pose, cols, v0)
+    seen = r >= 0
+    start = 0
+    for span in spans:                                  # every pocket must show its edge
+        if np.count_nonzero(seen[start:start + len(span)]) < MIN_COLUMNS:
+            return None
+        start += len(span)
+    cols, r, v0 = cols[seen].astype(np.float64), r[seen].astype(np.float64), v0[seen]
+    a = (edge_rows(view, PalletPose(pose.x_mm, pose.y_mm, pose.z_mm, pose.yaw_deg + D_YAW_DEG), y_line, cols)
+         - v0) / D_YAW_DEG
+    b = (edge_rows(view, PalletPose(pose.x_mm, pose.y_mm + D_HEIGHT_MM, pose.z_mm, pose.yaw_deg), y_line, cols)
+         - v0) / D_HEIGHT_MM
+    return solve_bounds(r - v0, r + 1.0 - v0, a, b)
+
+
+def edge_rows_u(view: LevelView, pose: PalletPose, y_line: float, xs: np.ndarray) -> list[float] | None:
+    """Image columns of the pallet-frame points (x, ``y_line``, 0), or None when one is behind the camera."""
+    pts = np.stack([xs, np.full(len(xs), y_line), np.zeros(len(xs))], axis=-1)
+    cam = (pts @ pose.rotation().T + pose.translation()) @ view.level_from_camera
+    if np.any(cam[:, 2] <= 1.0):
+        return None
+    return (cam[:, 0] / cam[:, 2] * view.intrinsics.fx + view.intrinsics.cx).tolist()
+
+
+def solve_bounds(lo: np.ndarray, hi: np.ndarray, a: np.ndarray, b: np.ndarray) -> tuple[float, float] | None:
+    """(middle, σ) of the corrections δψ with lo < a·δψ + b·δh ≤ hi for all columns but a few, for some δh
+    within ±HEIGHT_RANGE_MM; None when no δh keeps them (within ±MAX_CORRECTION_DEG)."""
+    keep = np.abs(a) > 1e-6
+    lo, hi, a, b = lo[keep], hi[keep], a[keep], b[keep]
+    n = len(a)
+    if n < 2 * MIN_COLUMNS:
+        return None
+    dh = np.arange(-HEIGHT_RANGE_MM, HEIGHT_RANGE_MM + 1e-9, HEIGHT_STEP_MM)[:, None]
+    p = (lo[None, :] - b[None, :] * dh) / a[None, :]
+    q = (hi[None, :] - b[None, :] * dh) / a[None, :]
+    low, high = -np.minimum(p, q), np.maximum(p, q)
+    # The fewest columns left out that make the bounds agree: the tightest bounds are the few columns where the
+    # line crosses a row, so none is given up unless the columns disagree (a dropout, a speckle at the edge).
+    kmax = int(OUTLIER_SHARE * n)
+    low.partition(kmax, axis=1)
+    high.partition(kmax, axis=1)
+    low, high = -np.sort(low[:, : kmax + 1], axis=1), np.sort(high[:, : kmax + 1], axis=1)
+    for k in range(kmax + 1):
+        lower = np.maximum(low[:, k], -MAX_CORRECTION_DEG)
+        upper = np.minimum(high[:, k], MAX_CORRECTION_DEG)
+        feasible = lower <= upper
+        if feasible.any():
+            left, right = float(lower[feasible].min()), float(upper[feasible].max())
+            return 0.5 * (left + right), max((right - left) / math.sqrt(12.0), MIN_SIGMA_DEG)
+    return None
