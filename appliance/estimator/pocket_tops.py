@@ -80,26 +80,26 @@ def last_face_rows(view: LevelView, pose: PalletPose, cols: np.ndarray, v_pred: 
     """Per column, the last row that shows the face above the pocket (the face's rows over the pocket's, one
     change in the window around ``v_pred``), or −1 where the column is not that clean."""
     intr = view.intrinsics
-    rows = np.floor(v_pred).astype(np.int64)[:, None] + np.arange(-WINDOW_PX + 1, WINDOW_PX + 1)[None, :]
-    ok = (rows.min(axis=1) >= 0) & (rows.max(axis=1) < intr.height)
-    rows = rows.clip(0, intr.height - 1)
-    depth = view.depth[rows, cols[:, None]].astype(np.float64)
-    # The face plane's depth along each pixel's ray (pallet frame z = 0): only the rays' pallet-frame z is needed.
+    first = np.floor(v_pred).astype(np.int64) - (WINDOW_PX - 1)
+    ok = (first >= 0) & (first + 2 * WINDOW_PX <= intr.height)
+    rows = first.clip(0, intr.height - 2 * WINDOW_PX)[:, None] + np.arange(2 * WINDOW_PX)
+    depth = view.depth[rows, cols[:, None]]
+    # The face plane's depth along each column's ray at the predicted edge (pallet frame z = 0; over the window's
+    # few rows it changes by well under a millimetre): only the rays' pallet-frame z is needed.
     rot, t = pose.rotation(), pose.translation()
     m = view.level_from_camera.T @ rot[:, 2]
-    rz = ((cols - intr.cx) * (m[0] / intr.fx) + m[2])[:, None] + (rows - intr.cy) * (m[1] / intr.fy)
+    rz = (cols - intr.cx) * (m[0] / intr.fx) + (v_pred - intr.cy) * (m[1] / intr.fy) + m[2]
     with np.errstate(divide="ignore", invalid="ignore"):
         plane = float(t @ rot[:, 2]) / rz
     tol = FACE_SIGMAS * plane**2 * SUBPIXEL_PX / (intr.fx * BASELINE_MM) + PLANE_TOL_MM
-    face = (depth > 0) & (np.abs(depth - plane) < tol)
+    face = (depth > (plane - tol)[:, None]) & (depth < (plane + tol)[:, None])
     # A pocket pixel is clearly behind the face: between the two (a flying pixel mixed little, the inside of a
     # block seen at a slant) the column tells nothing.
-    pocket = (depth <= 0) | (depth > plane + np.maximum(2.0 * tol, STEP_MM))
+    pocket = (depth == 0) | (depth > (plane + np.maximum(2.0 * tol, STEP_MM))[:, None])
     n_face = face.sum(axis=1)
-    k = np.arange(rows.shape[1])[None, :]
-    clean = np.where(k < n_face[:, None], face, pocket).all(axis=1)
-    ok &= clean & (n_face >= 2) & (n_face <= rows.shape[1] - 2)
-    return np.where(ok, rows[:, 0] + n_face - 1, -1)
+    clean = np.where(np.arange(2 * WINDOW_PX) < n_face[:, None], face, pocket).all(axis=1)
+    ok &= clean & (n_face >= 2) & (n_face <= 2 * WINDOW_PX - 2)
+    return np.where(ok, first + n_face - 1, -1)
 
 
 def pocket_top_yaw(view: LevelView, pose: PalletPose, pallet: PalletType) -> tuple[float, float] | None:
@@ -112,7 +112,7 @@ def pocket_top_yaw(view: LevelView, pose: PalletPose, pallet: PalletType) -> tup
     if cam_y > y_line - MIN_HEIGHT_MM:
         return None
     half = pallet.pocket_width_mm / 2.0 - SIDE_MARGIN_MM
-    ends = edge_rows_u(view, pose, y_line, np.array([[c - half, c + half] for c in pallet.pocket_centres_x_mm]).ravel())
+    ends = edge_columns(view, pose, y_line, np.array([[c - half, c + half] for c in pallet.pocket_centres_x_mm]).ravel())
     if ends is None:
         return None
     spans = []
@@ -140,7 +140,7 @@ def pocket_top_yaw(view: LevelView, pose: PalletPose, pallet: PalletType) -> tup
     return solve_bounds(r - v0, r + 1.0 - v0, a, b)
 
 
-def edge_rows_u(view: LevelView, pose: PalletPose, y_line: float, xs: np.ndarray) -> list[float] | None:
+def edge_columns(view: LevelView, pose: PalletPose, y_line: float, xs: np.ndarray) -> list[float] | None:
     """Image columns of the pallet-frame points (x, ``y_line``, 0), or None when one is behind the camera."""
     pts = np.stack([xs, np.full(len(xs), y_line), np.zeros(len(xs))], axis=-1)
     cam = (pts @ pose.rotation().T + pose.translation()) @ view.level_from_camera
@@ -161,17 +161,27 @@ def solve_bounds(lo: np.ndarray, hi: np.ndarray, a: np.ndarray, b: np.ndarray) -
     p = (lo[None, :] - b[None, :] * dh) / a[None, :]
     q = (hi[None, :] - b[None, :] * dh) / a[None, :]
     low, high = -np.minimum(p, q), np.maximum(p, q)
+    lower = np.maximum(-low.min(axis=1), -MAX_CORRECTION_DEG)     # all columns kept (the common case)
+    upper = np.minimum(high.min(axis=1), MAX_CORRECTION_DEG)
+    feasible = lower <= upper
+    if feasible.any():
+        return _middle(lower[feasible], upper[feasible])
     # The fewest columns left out that make the bounds agree: the tightest bounds are the few columns where the
     # line crosses a row, so none is given up unless the columns disagree (a dropout, a speckle at the edge).
     kmax = int(OUTLIER_SHARE * n)
     low.partition(kmax, axis=1)
     high.partition(kmax, axis=1)
     low, high = -np.sort(low[:, : kmax + 1], axis=1), np.sort(high[:, : kmax + 1], axis=1)
-    for k in range(kmax + 1):
+    for k in range(1, kmax + 1):
         lower = np.maximum(low[:, k], -MAX_CORRECTION_DEG)
         upper = np.minimum(high[:, k], MAX_CORRECTION_DEG)
         feasible = lower <= upper
         if feasible.any():
-            left, right = float(lower[feasible].min()), float(upper[feasible].max())
-            return 0.5 * (left + right), max((right - left) / math.sqrt(12.0), MIN_SIGMA_DEG)
+            return _middle(lower[feasible], upper[feasible])
     return None
+
+
+def _middle(lower: np.ndarray, upper: np.ndarray) -> tuple[float, float]:
+    """(middle, σ) of the hull of the feasible intervals, σ that of a uniform spread over it."""
+    left, right = float(lower.min()), float(upper.max())
+    return 0.5 * (left + right), max((right - left) / math.sqrt(12.0), MIN_SIGMA_DEG)

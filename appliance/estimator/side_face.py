@@ -5,7 +5,9 @@ noise: at 3 m the ~800 mm face holds only some fifteen independent noise cells
 and its yaw scatters by about 0.7° (0.5° even for a fit of every true face
 pixel). Where they are seen, the walls along the pallet's depth axis (the side
 face and the pockets' side walls, :mod:`~appliance.estimator.walls`) and the
-top deck's long edges (:mod:`~appliance.estimator.deck_edges`) measure the
+top deck's long edges (:mod:`~appliance.estimator.deck_edges`) and the
+pockets' top edges (:mod:`~appliance.estimator.pocket_tops`: where a load
+hides the deck, the camera still looks down onto the pockets) measure the
 same yaw with other noise; the estimates are combined by their variances, each
 σ counting independent noise cells, not points, and only those that agree with
 the rest are used.
@@ -52,7 +54,8 @@ def face_yaw_sigma_deg(n: int, sigma_mm: float, pallet: PalletType, stride_px: i
 
 def combine(view: LevelView, pose: PalletPose, pallet: PalletType, face_n: int, face_sigma_mm: float) -> PalletPose:
     """The pose with its yaw the variance-weighted mean of the face's and of the other yaw sensors that see the
-    pallet (the walls along its depth axis, the top deck's long edges), turned about the reference point.
+    pallet (the walls along its depth axis, the top deck's long edges, the pockets' top edges), turned about the
+    reference point.
 
     The sensors are checked against each other, not against the face alone: at 3 m the face plane is the
     noisiest of them (σ ≈ 0.7°), and a gate around it threw the better sensors away exactly where the face was
