@@ -112,7 +112,8 @@ def pocket_top_yaw(view: LevelView, pose: PalletPose, pallet: PalletType) -> tup
     if cam_y > y_line - MIN_HEIGHT_MM:
         return None
     half = pallet.pocket_width_mm / 2.0 - SIDE_MARGIN_MM
-    ends = edge_columns(view, pose, y_line, np.array([[c - half, c + half] for c in pallet.pocket_centres_x_mm]).ravel())
+    xs = np.array([[c - half, c + half] for c in pallet.pocket_centres_x_mm]).ravel()
+    ends = edge_columns(view, pose, y_line, xs)
     if ends is None:
         return None
     spans = []
