@@ -183,6 +183,9 @@ def solve_bounds(lo: np.ndarray, hi: np.ndarray, a: np.ndarray, b: np.ndarray) -
 
 
 def _middle(lower: np.ndarray, upper: np.ndarray) -> tuple[float, float]:
-    """(middle, σ) of the hull of the feasible intervals, σ that of a uniform spread over it."""
+    """(middle, σ) of the hull of the feasible intervals, σ that of a uniform spread over it.
+
+    A hull clipped at ±MAX_CORRECTION_DEG is kept: its bounded side is what the pixels say (returning None for
+    those instead raised the tuning recordings' pooled yaw p95 from 0.332° to 0.343°, loaded 0.384° → 0.408°)."""
     left, right = float(lower.min()), float(upper.max())
     return 0.5 * (left + right), max((right - left) / math.sqrt(12.0), MIN_SIGMA_DEG)
