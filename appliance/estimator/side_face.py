@@ -5,7 +5,9 @@ noise: at 3 m the ~800 mm face holds only some fifteen independent noise cells
 and its yaw scatters by about 0.7° (0.5° even for a fit of every true face
 pixel). Where they are seen, the walls along the pallet's depth axis (the side
 face and the pockets' side walls, :mod:`~appliance.estimator.walls`) and the
-top deck's long edges (:mod:`~appliance.estimator.deck_edges`) measure the
+top deck's long edges (:mod:`~appliance.estimator.deck_edges`) and the
+pockets' top edges (:mod:`~appliance.estimator.pocket_tops`: where a load
+hides the deck, the camera still looks down onto the pockets) measure the
 same yaw with other noise; the estimates are combined by their variances, each
 σ counting independent noise cells, not points, and only those that agree with
 the rest are used.
@@ -17,7 +19,7 @@ from __future__ import annotations
 
 import math
 
-from appliance.estimator import deck_edges, face_plane, walls
+from appliance.estimator import deck_edges, face_plane, pocket_tops, walls
 from appliance.estimator.level import LevelView
 from appliance.geometry import PalletPose
 from appliance.pallet_types import PalletType
@@ -52,7 +54,8 @@ def face_yaw_sigma_deg(n: int, sigma_mm: float, pallet: PalletType, stride_px: i
 
 def combine(view: LevelView, pose: PalletPose, pallet: PalletType, face_n: int, face_sigma_mm: float) -> PalletPose:
     """The pose with its yaw the variance-weighted mean of the face's and of the other yaw sensors that see the
-    pallet (the walls along its depth axis, the top deck's long edges), turned about the reference point.
+    pallet (the walls along its depth axis, the top deck's long edges, the pockets' top edges), turned about the
+    reference point.
 
     The sensors are checked against each other, not against the face alone: at 3 m the face plane is the
     noisiest of them (σ ≈ 0.7°), and a gate around it threw the better sensors away exactly where the face was
@@ -66,7 +69,8 @@ def combine(view: LevelView, pose: PalletPose, pallet: PalletType, face_n: int, 
     # The walls cost ~1.4 ms; where the face alone is this precise (nearer than ~1.7 m) they add little.
     wall = walls.wall_yaw(view, pose, pallet) if s_face > WALLS_FROM_DEG else None
     sensors = [(0.0, s_face)] + [e for e in (None if wall is None else wall[:2],
-                                             deck_edges.deck_yaw(view, pose, pallet))
+                                             deck_edges.deck_yaw(view, pose, pallet),
+                                             pocket_tops.pocket_top_yaw(view, pose, pallet))
                                  if e is not None and e[1] > 0 and abs(e[0]) <= MAX_DIFF_DEG]
     shift = consensus(sensors)
     return PalletPose(pose.x_mm, pose.y_mm, pose.z_mm, pose.yaw_deg + shift)
