@@ -88,7 +88,6 @@ def slice_masks(z: np.ndarray, starts: list[float], depth_mm: float) -> np.ndarr
     return out
 
 
-
 def despeckle(mask: np.ndarray) -> np.ndarray:
     """The slice mask with its pinholes filled: a pixel outside the slice becomes solid where most of its 3×3
     neighbourhood is solid (the majority filter, applied to holes only).
