@@ -74,9 +74,13 @@ def deproject_pixels(intr: Intrinsics, u: np.ndarray, v: np.ndarray, z_mm: np.nd
 
 def project_points(intr: Intrinsics, points_mm: np.ndarray) -> np.ndarray:
     """N×3 camera points (mm) → N×2 pixel coordinates (u, v); z must be > 0."""
+    return np.stack(project_uv(intr, points_mm), axis=-1)
+
+
+def project_uv(intr: Intrinsics, points_mm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`project_points` as separate u and v arrays (callers that read them apart skip the stacking)."""
     p = np.asarray(points_mm, dtype=np.float64)
-    return np.stack([p[:, 0] / p[:, 2] * intr.fx + intr.cx,
-                     p[:, 1] / p[:, 2] * intr.fy + intr.cy], axis=-1)
+    return p[:, 0] / p[:, 2] * intr.fx + intr.cx, p[:, 1] / p[:, 2] * intr.fy + intr.cy
 
 
 def rot_x(angle_rad: float) -> np.ndarray:

@@ -31,7 +31,7 @@ import math
 import numpy as np
 
 from appliance.estimator.crop import pallet_pixel_box
-from appliance.estimator.level import LevelView
+from appliance.estimator.level import LevelView, level_points_from_rays
 from appliance.estimator.pockets import median
 from appliance.geometry import PalletPose
 from appliance.pallet_types import PalletType
@@ -79,16 +79,13 @@ def deck_grid(view: LevelView, pose: PalletPose, pallet: PalletType) -> tuple[np
     if u1 - u0 < 8 or v1 - v0 < 3:
         return None
     stride = max(1, math.ceil((v1 - v0) / MAX_ROWS))
-    d = view.depth[v0:v1:stride, u0:u1].astype(np.float64)
+    d = view.depth[v0:v1:stride, u0:u1]
     cols, rows = np.arange(u0, u1), np.arange(v0, v1, stride)
-    # level_points of every pixel, its camera rays per column and per row (the same values, without listing and
-    # converting the pixels' coordinates: ~0.15 ms of the grid's 0.3)
+    # every pixel's camera ray from its column's and its row's (~0.15 ms of the grid's 0.3 saved)
     intr = view.intrinsics
-    cam = np.empty((*d.shape, 3))
-    cam[:, :, 0] = (cols.astype(np.float64) - intr.cx) / intr.fx * d
-    cam[:, :, 1] = ((rows.astype(np.float64) - intr.cy) / intr.fy)[:, None] * d
-    cam[:, :, 2] = d
-    q = (cam.reshape(-1, 3) @ view.level_from_camera.T - t) @ rot   # Rᵀ(p − t)
+    rx = np.broadcast_to((cols.astype(np.float64) - intr.cx) / intr.fx, d.shape).ravel()
+    ry = np.broadcast_to(((rows.astype(np.float64) - intr.cy) / intr.fy)[:, None], d.shape).ravel()
+    q = (level_points_from_rays(view, rx, ry, d) - t) @ rot   # Rᵀ(p − t)
     qx, qy, qz = (q[:, k].reshape(d.shape) for k in range(3))
     return qx, qy, qz, d > 0, np.broadcast_to(cols, d.shape), np.broadcast_to(rows[:, None], d.shape)
 
@@ -102,13 +99,9 @@ def on_deck_plane(view: LevelView, pose: PalletPose, pallet: PalletType, u: np.n
     keeps lines' directions: the edges' slope does not feel it."""
     rot, t = pose.rotation(), pose.translation()
     origin = rot.T @ (-t)
-    # level_points at camera depth 1 (its products with the depth 1.0 are exact), without stacking the pixels
     intr = view.intrinsics
-    cam = np.empty((len(u), 3))
-    cam[:, 0] = (np.asarray(u, dtype=np.float64) - intr.cx) / intr.fx
-    cam[:, 1] = (np.asarray(v, dtype=np.float64) - intr.cy) / intr.fy
-    cam[:, 2] = 1.0
-    rays = cam @ view.level_from_camera.T @ rot
+    rays = level_points_from_rays(view, (np.asarray(u, dtype=np.float64) - intr.cx) / intr.fx,
+                                  (np.asarray(v, dtype=np.float64) - intr.cy) / intr.fy, np.ones(len(u))) @ rot
     with np.errstate(divide="ignore", invalid="ignore"):
         depth = (pallet.y_of_height(pallet.height_mm) - origin[1]) / rays[:, 1]
     return origin[0] + depth * rays[:, 0], origin[2] + depth * rays[:, 2], depth

@@ -25,7 +25,7 @@ import cv2
 import numpy as np
 
 from appliance.estimator.crop import pallet_pixel_box
-from appliance.estimator.level import LevelView, identity_cache, nonzero
+from appliance.estimator.level import LevelView, identity_cache, level_points_from_rays, nonzero
 from appliance.estimator.pockets import median
 from appliance.geometry import PalletPose
 from appliance.pallet_types import PalletType
@@ -199,12 +199,7 @@ def face_cloud(view: LevelView, pose: PalletPose, pallet: PalletType) -> np.ndar
     vv, uu = nonzero(sub > 0)
     if vv.size == 0:
         return np.zeros((0, 3))
-    # level_points' values, its rays' x and y read from per-column and per-row tables (the same operations on
-    # the same pixel coordinates) rather than listed, stacked and converted per pixel
     intr = view.intrinsics
-    d = sub[vv, uu].astype(np.float64)
-    cam = np.empty((len(d), 3))
-    cam[:, 0] = ((np.arange(u0, u1, stride, dtype=np.float64) - intr.cx) / intr.fx)[uu] * d
-    cam[:, 1] = ((np.arange(v0, v1, stride, dtype=np.float64) - intr.cy) / intr.fy)[vv] * d
-    cam[:, 2] = d
-    return cam @ view.level_from_camera.T
+    return level_points_from_rays(view, ((np.arange(u0, u1, stride, dtype=np.float64) - intr.cx) / intr.fx)[uu],
+                                  ((np.arange(v0, v1, stride, dtype=np.float64) - intr.cy) / intr.fy)[vv],
+                                  sub[vv, uu])

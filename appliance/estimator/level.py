@@ -201,12 +201,28 @@ def level_points(view: LevelView, uv_full: np.ndarray, depth_mm: np.ndarray) -> 
     """Full-resolution pixels with camera depth → N×3 level-frame points (mm)."""
     intr = view.intrinsics
     uv = np.asarray(uv_full, dtype=np.float64).reshape(-1, 2)
+    return level_points_from_rays(view, (uv[:, 0] - intr.cx) / intr.fx, (uv[:, 1] - intr.cy) / intr.fy, depth_mm)
+
+
+def level_points_from_rays(view: LevelView, ray_x: np.ndarray, ray_y: np.ndarray, depth_mm: np.ndarray) -> np.ndarray:
+    """:func:`level_points` from the pixels' camera rays (x, y at camera depth 1: (u − cx)/fx, (v − cy)/fy), N
+    each. Callers with a pixel grid compute the rays once per column and per row and read them per pixel: the
+    same values, without listing, stacking and converting every pixel's coordinates."""
     d = np.asarray(depth_mm, dtype=np.float64).reshape(-1)
     cam = np.empty((len(d), 3))
-    cam[:, 0] = (uv[:, 0] - intr.cx) / intr.fx * d
-    cam[:, 1] = (uv[:, 1] - intr.cy) / intr.fy * d
+    cam[:, 0] = ray_x * d
+    cam[:, 1] = ray_y * d
     cam[:, 2] = d
     return cam @ view.level_from_camera.T
+
+
+def level_point(view: LevelView, u: float, v: float, d: float) -> tuple[float, float, float]:
+    """One full-resolution pixel with camera depth → level-frame point, as :func:`level_points` computes it, in
+    plain floats (for the handful of points a pocket measurement needs, numpy's per-call cost was most of it)."""
+    intr = view.intrinsics
+    x, y = (u - intr.cx) / intr.fx * d, (v - intr.cy) / intr.fy * d
+    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = view.rotation_rows
+    return r00 * x + r01 * y + r02 * d, r10 * x + r11 * y + r12 * d, r20 * x + r21 * y + r22 * d
 
 
 #: floor search (no mount given): the lower image part holding the floor, and the RANSAC parameters

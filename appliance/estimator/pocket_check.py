@@ -26,7 +26,7 @@ import numpy as np
 
 from appliance.estimator.face_plane import face_rects
 from appliance.estimator.level import LevelView, identity_cache
-from appliance.geometry import PalletPose
+from appliance.geometry import PalletPose, project_uv
 from appliance.pallet_types import PalletType
 
 #: sample spacing and inset from the rectangles' edges (mm): mixed pixels and the shadow band stay out
@@ -76,14 +76,12 @@ def _read(view: LevelView, pose: PalletPose, pts: np.ndarray) -> tuple[np.ndarra
     """(measured depth, the depth the pose predicts, in view) at the sample points; depth 0 out of view."""
     cam = (pts @ pose.rotation().T + pose.translation()) @ view.level_from_camera
     seen = cam[:, 2] > 1.0
-    # project_points' pixels (without stacking them), the depth read by flat index
     intr = view.intrinsics
-    p = np.where(seen[:, None], cam, 1.0)
-    u = np.round(p[:, 0] / p[:, 2] * intr.fx + intr.cx).astype(np.int64)
-    v = np.round(p[:, 1] / p[:, 2] * intr.fy + intr.cy).astype(np.int64)
+    u_px, v_px = project_uv(intr, np.where(seen[:, None], cam, 1.0))
+    u, v = np.round(u_px).astype(np.int64), np.round(v_px).astype(np.int64)
     seen &= (u >= 0) & (u < intr.width) & (v >= 0) & (v < intr.height)
     d = np.zeros(len(pts))
-    d[seen] = view.depth.reshape(-1)[(v * intr.width + u)[seen]]
+    d[seen] = view.depth.reshape(-1)[(v * intr.width + u)[seen]]          # read by flat index
     return d, cam[:, 2], seen
 
 

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from appliance.estimator.level import LevelView, identity_cache
+from appliance.estimator.level import LevelView, identity_cache, level_point
 from appliance.estimator.rectangles import Rect
 from appliance.pallet_types import PalletType
 from appliance.settings import EstimatorSettings
@@ -123,15 +123,7 @@ def side_point(rect: Rect, mask: np.ndarray, view: LevelView, side: int) -> tupl
         return None
     d = percentile(view.depth_work[y0:y1, x0:x1][rows, cols], FACE_PERCENTILE)
     step = view.step
-    return _level_point(view, (float(cols.sum()) / n + x0) * step, (float(rows.sum()) / n + y0) * step, d)
-
-
-def _level_point(view: LevelView, u: float, v: float, d: float) -> tuple[float, float, float]:
-    """One full-resolution pixel with camera depth → level-frame point, as :func:`level_points` computes it."""
-    intr = view.intrinsics
-    x, y = (u - intr.cx) / intr.fx * d, (v - intr.cy) / intr.fy * d
-    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = view.rotation_rows
-    return r00 * x + r01 * y + r02 * d, r10 * x + r11 * y + r12 * d, r20 * x + r21 * y + r22 * d
+    return level_point(view, (float(cols.sum()) / n + x0) * step, (float(rows.sum()) / n + y0) * step, d)
 
 
 def measure(rect: Rect, mask: np.ndarray, view: LevelView) -> Pocket | None:

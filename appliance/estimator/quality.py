@@ -22,7 +22,7 @@ import numpy as np
 
 from appliance.estimator.level import LevelView
 from appliance.estimator.template import Template
-from appliance.geometry import PalletPose
+from appliance.geometry import PalletPose, project_uv
 from appliance.pallet_types import PalletType
 from appliance.settings import EstimatorSettings
 
@@ -70,9 +70,8 @@ def measure_quality(points_level: np.ndarray, view: LevelView, inlier_mm: float)
     ok = cam[:, 2] > 1.0
     p = cam[ok]
     best = np.full(len(cam), np.inf)
-    # project_points' pixels, without stacking them
-    ui = np.round(p[:, 0] / p[:, 2] * intr.fx + intr.cx).astype(np.int64)
-    vi = np.round(p[:, 1] / p[:, 2] * intr.fy + intr.cy).astype(np.int64)
+    u_px, v_px = project_uv(intr, p)
+    ui, vi = np.round(u_px).astype(np.int64), np.round(v_px).astype(np.int64)
     # All window offsets at once: (offsets, points).
     du, dv = _window_offsets()
     u, v = ui[None, :] + du, vi[None, :] + dv

@@ -131,7 +131,6 @@ def find_rectangles(mask: np.ndarray, min_w: float, min_h: float, max_w: float, 
     return out
 
 
-
 def _candidates(found: tuple[np.ndarray, ...], parents: np.ndarray, min_w: float, min_h: float, max_w: float,
                 max_h: float, holes_only: bool) -> list[int]:
     """Indices of the borders (the holes' alone for ``holes_only``) whose bounding box lies within the limits, in
