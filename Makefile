@@ -7,7 +7,7 @@ VENV   := .venv
 STAMP  := $(VENV)/.installed-stamp
 CONFIG ?= configs/demo.toml
 
-.PHONY: run test lint bench deps deb clean
+.PHONY: run test lint bench accuracy deps deb clean
 
 $(STAMP): pyproject.toml packaging/system-deps.sh
 	bash packaging/system-deps.sh
@@ -32,6 +32,10 @@ test: $(STAMP)
 
 bench: $(STAMP)
 	$(VENV)/bin/python -m benchmarks $(BENCH_ARGS)
+
+# The estimator's accuracy targets on simulator scenarios (seeds never tuned on); docs/accuracy.md from its JSON.
+accuracy: $(STAMP)
+	$(VENV)/bin/python -m benchmarks.accuracy $(ACCURACY_ARGS)
 
 # dist/palletd_<version>_<arch>.deb: the app in its own venv under /opt/palletd (packaging/build-deb.sh).
 deb: $(STAMP)
