@@ -78,6 +78,12 @@ NEIGHBOUR_ICP_ITERATIONS = 10
 #: not ~30 mm like a rough pose): on 9 tuning drives 10 instead of 30 left the tracked position and yaw p95 equal
 #: (sums 11.5 -> 11.3 mm, 1.15 -> 1.05 deg) and took 0.5-0.7 ms off the median frame
 TRACKING_ICP_ITERATIONS = 10
+#: the face-plane fits of a short-registered candidate (a neighbour) use a face cloud capped near this many points
+#: (a pixel stride of 2 where the target's cap of ``face_plane.MAX_FACE_POINTS`` keeps every pixel): on 6 rack
+#: tuning recordings (730 accepted candidates) no candidate's acceptance changed, the neighbours' position error
+#: stayed p50 5.8 / p95 19.8 -> 20.2 mm and their yaw error p50 0.30 -> 0.28 / p95 1.28 -> 1.30 deg (the targets
+#: are untouched); rack frames 1-1.5 ms faster at the median (2000 points: as accurate, no faster within noise)
+NEIGHBOUR_FACE_POINTS = 4000
 
 
 class Estimator:
@@ -300,8 +306,9 @@ class Estimator:
         """Every candidate: crop, face-plane fit, kiss-icp, face-plane fit, floor prior, quality gate — a pose
         good to a few mm, enough to track a neighbour and to choose the target. ``judge`` False leaves the
         quality gate to :meth:`_finish` (the candidate counts as accepted until then); ``short`` registers with
-        ``NEIGHBOUR_ICP_ITERATIONS`` (a candidate that is not the likely target). ``box`` (the ROI) is the
-        pockets' when not given; a tracking frame's seeds have no pockets (``pair`` None)."""
+        ``NEIGHBOUR_ICP_ITERATIONS`` and ``NEIGHBOUR_FACE_POINTS`` (a candidate that is not the likely target).
+        ``box`` (the ROI) is the pockets' when not given; a tracking frame's seeds have no pockets (``pair``
+        None)."""
         s = self.settings
         with self._stage("Cropping"):
             if box is None:
@@ -312,6 +319,7 @@ class Estimator:
         if len(cloud) < MIN_CLOUD_POINTS:
             return Candidate(pair, rough, rough, quality.Quality(0.0, math.inf, 0.0), "sparse_cloud", box)
         pixel_mm = rough.z_mm / view.intrinsics.fx
+        face_cap = NEIGHBOUR_FACE_POINTS if short else face_plane.MAX_FACE_POINTS
         start = rough
         if pair is not None:
             # A rough pose from pockets is ~30 mm and a few degrees off: the face plane puts kiss-icp within a voxel.
@@ -320,7 +328,8 @@ class Estimator:
             # accuracy unchanged).
             with self._stage("Face plane fit"):
                 start, _, _ = face_plane.fit_face_plane(self.pallet, rough,
-                                                        face_plane.face_cloud(view, rough, self.pallet), pixel_mm)
+                                                        face_plane.face_cloud(view, rough, self.pallet, face_cap),
+                                                        pixel_mm)
         with self._stage("ICP"):
             visible = quality.facing_mask(self.icp_template, start)
             budget = s.icp_max_iterations if iterations is None else min(s.icp_max_iterations, iterations)
@@ -330,7 +339,8 @@ class Estimator:
                                                 cloud, start, self.icp_schedule, iterations)
         with self._stage("Face plane fit"):
             pose, n_face, sigma = face_plane.fit_face_plane(self.pallet, pose,
-                                                            face_plane.face_cloud(view, pose, self.pallet), pixel_mm)
+                                                            face_plane.face_cloud(view, pose, self.pallet, face_cap),
+                                                            pixel_mm)
         with self._stage("Face alignment"):
             snapped = face_align.floor_prior(view, pose, self.pallet, s.floor_snap_mm)
         cand = Candidate(pair, rough, snapped, quality.Quality(0.0, math.inf, 0.0), None, box, n_face, sigma, pose,

@@ -163,16 +163,17 @@ PREFILTER_MM = 25.0
 MAX_FACE_POINTS = 12000
 
 
-def face_box(view: LevelView, pose: PalletPose, pallet: PalletType) -> tuple[int, int, int, int, int] | None:
+def face_box(view: LevelView, pose: PalletPose, pallet: PalletType,
+             max_points: int = MAX_FACE_POINTS) -> tuple[int, int, int, int, int] | None:
     """(u0, v0, u1, v1, stride): the full-resolution pixel box around the face's image at ``pose`` and the stride
-    that keeps it near ``MAX_FACE_POINTS``; None when the face is behind the camera or outside the image."""
+    that keeps it near ``max_points``; None when the face is behind the camera or outside the image."""
     box = pallet_pixel_box(view, pose, _face_corners(pallet))
     if box is None:
         return None
     u0, v0, u1, v1 = box
     if u1 <= u0 or v1 <= v0:
         return None
-    return u0, v0, u1, v1, max(1, math.ceil(math.sqrt((u1 - u0) * (v1 - v0) / MAX_FACE_POINTS)))
+    return u0, v0, u1, v1, max(1, math.ceil(math.sqrt((u1 - u0) * (v1 - v0) / max_points)))
 
 
 @identity_cache(maxsize=8)
@@ -184,14 +185,16 @@ def _face_corners(pallet: PalletType) -> np.ndarray:
     return np.array([[x, y, 0.0] for x in (-half, half) for y in (y0, y1)])
 
 
-def face_cloud(view: LevelView, pose: PalletPose, pallet: PalletType) -> np.ndarray:
+def face_cloud(view: LevelView, pose: PalletPose, pallet: PalletType,
+               max_points: int = MAX_FACE_POINTS) -> np.ndarray:
     """Level-frame points (N×3, mm) of the full-resolution pixels around the face's image at ``pose``.
 
     Unlike the ICP cloud (strided over the whole ROI) this keeps every pixel of
-    the face up to ``MAX_FACE_POINTS``: the plane fit's precision grows with
-    the square root of their number.
+    the face up to ``max_points``: the plane fit's precision grows with
+    the square root of their number (a neighbour's fit, which only has to
+    judge and track it, is given fewer).
     """
-    box = face_box(view, pose, pallet)
+    box = face_box(view, pose, pallet, max_points)
     if box is None:
         return np.zeros((0, 3))
     u0, v0, u1, v1, stride = box
