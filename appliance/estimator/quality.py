@@ -72,25 +72,33 @@ def measure_quality(points_level: np.ndarray, view: LevelView, inlier_mm: float)
     best = np.full(len(cam), np.inf)
     u_px, v_px = project_uv(intr, p)
     ui, vi = np.round(u_px).astype(np.int64), np.round(v_px).astype(np.int64)
-    # All window offsets at once: (offsets, points).
-    du, dv = _window_offsets()
-    u, v = ui[None, :] + du, vi[None, :] + dv
-    inside = (u >= 0) & (u < intr.width) & (v >= 0) & (v < intr.height)
+    # The window as (dv, du, points): its 2·WINDOW_PX + 1 columns and rows per point, their rays computed once
+    # each (not once per pixel) and broadcast; the squared distances summed in place (a third less time than
+    # the (offsets, points) form with a temporary per operation, the same values).
+    off = _window_offsets()
+    u, v = ui + off, vi + off
     # The depth read by flat index (a masked 2-D gather costs ~4× more); pixels outside the image read 0 (float32
-    # depths: the arithmetic below promotes them to float64 exactly, as the float64 buffer they were stored in).
+    # depths: converted to float64 exactly, as the float64 buffer they were stored in).
     flat = view.depth.reshape(-1)
-    at = v * intr.width + u
-    if inside.all():
-        z = flat[at]
+    at = (v * intr.width)[:, None, :] + u[None, :, :]
+    if u.min() >= 0 and u.max() < intr.width and v.min() >= 0 and v.max() < intr.height:
+        z = flat[at].astype(np.float64)
     else:
-        z = flat[np.where(inside, at, 0)]
+        inside = ((v >= 0) & (v < intr.height))[:, None, :] & ((u >= 0) & (u < intr.width))[None, :, :]
+        z = flat[np.where(inside, at, 0)].astype(np.float64)
         z[~inside] = 0.0
-    x = (u - intr.cx) / intr.fx * z
-    y = (v - intr.cy) / intr.fy * z
-    d2 = (x - p[:, 0]) ** 2 + (y - p[:, 1]) ** 2 + (z - p[:, 2]) ** 2
+    d2 = ((u - intr.cx) / intr.fx)[None, :, :] * z
+    d2 -= np.ascontiguousarray(p[:, 0])
+    d2 *= d2
+    term = ((v - intr.cy) / intr.fy)[:, None, :] * z
+    term -= np.ascontiguousarray(p[:, 1])
+    term *= term
+    d2 += term
+    np.subtract(z, np.ascontiguousarray(p[:, 2]), out=term)
+    term *= term
+    d2 += term
     d2[z <= 0] = np.inf
-    best_ok = d2.min(axis=0, initial=np.inf)
-    best[ok] = best_ok
+    best[ok] = d2.reshape(-1, len(p)).min(axis=0, initial=np.inf)
     inl = best < inlier_mm * inlier_mm
     r = float(inl.mean())
     if not inl.any():
@@ -100,10 +108,9 @@ def measure_quality(points_level: np.ndarray, view: LevelView, inlier_mm: float)
 
 
 @functools.lru_cache(maxsize=1)
-def _window_offsets() -> tuple[np.ndarray, np.ndarray]:
-    """(du, dv) of the search window's pixels, as (offsets, 1) columns, rows in the order dv, then du."""
-    dv, du = np.meshgrid(np.arange(-WINDOW_PX, WINDOW_PX + 1), np.arange(-WINDOW_PX, WINDOW_PX + 1), indexing="ij")
-    return du.reshape(-1, 1), dv.reshape(-1, 1)
+def _window_offsets() -> np.ndarray:
+    """The search window's pixel offsets along one axis, as a (2·WINDOW_PX + 1, 1) column."""
+    return np.arange(-WINDOW_PX, WINDOW_PX + 1).reshape(-1, 1)
 
 
 def gate(pose: PalletPose, rough: PalletPose, quality: Quality, view: LevelView, pallet: PalletType,
