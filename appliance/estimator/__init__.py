@@ -185,11 +185,11 @@ class Estimator:
         with self._stage("Rough pose estimation"):
             roughs = {id(p): rough_pose.rough_pose(p) for p in pairs}
             pairs = select.merge(pairs, lambda p: roughs[id(p)], lambda p: p.score)[: self.settings.max_candidates]
-        # A lone candidate is judged once, after its finishing steps; several are judged first, to choose among.
-        # Of several, the likely target (chosen on the rough poses) gets the full ICP budget, the others a short
-        # one; should the refined poses choose another, it is registered again in full before it is finished.
+        # The likely target (chosen on the rough poses; a lone candidate) gets the full ICP budget and is judged
+        # once, after its finishing steps, the others a short one and are judged first, to choose among; should
+        # the refined poses choose another, it is registered again in full before it is finished.
         likely = self._choose_pose([roughs[id(p)] for p in pairs], focus) if len(pairs) > 1 else 0
-        cands = [self._register(view, p, roughs[id(p)], judge=len(pairs) > 1, short=k != likely)
+        cands = [self._register(view, p, roughs[id(p)], judge=k != likely, short=k != likely)
                  for k, p in enumerate(pairs)]
         return self._conclude(frame, t0, view, mount, cands, focus)
 
@@ -205,14 +205,19 @@ class Estimator:
         if not seeds:
             return self._result(frame, t0, "not_in_view", mount)
         likely = self._choose_pose(seeds, focus) if len(seeds) > 1 else 0
-        cands = [self._register(view, None, p, judge=len(seeds) > 1, short=k != likely, box=b,
+        cands = [self._register(view, None, p, judge=k != likely, short=k != likely, box=b,
                                 iterations=TRACKING_ICP_ITERATIONS)
                  for k, (p, b) in enumerate(zip(seeds, boxes, strict=True))]
         return self._conclude(frame, t0, view, mount, cands, focus, tracking=True)
 
     def _conclude(self, frame: Any, t0: float, view: LevelView, mount: Mount, cands: list[Candidate],
                   focus: PalletPose | None, tracking: bool = False) -> Measurement:
-        """Duplicates merged, the target chosen and finished, the measurement made."""
+        """Duplicates merged, the target chosen and finished, the measurement made.
+
+        The likely target is judged only after its finishing steps when it is chosen (one quality gate less a
+        frame: on the 296 frames with several candidates of the 21 tuning recordings it always passed the gate
+        before them too); a choice of another waits until it has been judged, as the rule may count it."""
+        cands = [self._gated(c, view) if not c.judged and _has_duplicate(c, cands) else c for c in cands]
         cands = select.merge(cands, lambda c: c.pose, lambda c: (not c.accepted, -c.quality.q))
         target = None
         while target is None:
@@ -221,12 +226,18 @@ class Estimator:
             if idx is None:
                 break
             k = accepted[idx]
+            if cands[k].judged and not all(cands[j].judged for j in accepted):
+                cands = [c if c.judged else self._gated(c, view) for c in cands]
+                continue
             if cands[k].short:
                 cands[k] = self._register(view, cands[k].pair, cands[k].rough, box=cands[k].roi)
                 if not cands[k].accepted:
                     continue
             cands[k] = self._finish(view, cands[k])
             target = cands[k] if cands[k].accepted else None
+        # Accepted first, each part best first (the order of the merge, which ran before the target was judged).
+        cands = sorted((c if c.judged else self._gated(c, view) for c in cands),
+                       key=lambda c: (not c.accepted, -c.quality.q))
         if target is None:
             best = max(cands, key=lambda c: c.quality.q)
             # A tracking frame that accepts only neighbours has lost the target (the caller searches again).
@@ -305,10 +316,10 @@ class Estimator:
                   iterations: int | None = None) -> Candidate:
         """Every candidate: crop, face-plane fit, kiss-icp, face-plane fit, floor prior, quality gate — a pose
         good to a few mm, enough to track a neighbour and to choose the target. ``judge`` False leaves the
-        quality gate to :meth:`_finish` (the candidate counts as accepted until then); ``short`` registers with
-        ``NEIGHBOUR_ICP_ITERATIONS`` and ``NEIGHBOUR_FACE_POINTS`` (a candidate that is not the likely target).
-        ``box`` (the ROI) is the pockets' when not given; a tracking frame's seeds have no pockets (``pair``
-        None)."""
+        quality gate to :meth:`_finish` or :meth:`_conclude` (the candidate counts as accepted until then);
+        ``short`` registers with ``NEIGHBOUR_ICP_ITERATIONS`` and ``NEIGHBOUR_FACE_POINTS`` (a candidate that
+        is not the likely target). ``box`` (the ROI) is the pockets' when not given; a tracking frame's seeds
+        have no pockets (``pair`` None)."""
         s = self.settings
         with self._stage("Cropping"):
             if box is None:
@@ -317,7 +328,8 @@ class Estimator:
         with self._stage("PCD conversion"):
             cloud = crop.crop_cloud(view, box, rough, self.pallet)
         if len(cloud) < MIN_CLOUD_POINTS:
-            return Candidate(pair, rough, rough, quality.Quality(0.0, math.inf, 0.0), "sparse_cloud", box)
+            return Candidate(pair, rough, rough, quality.Quality(0.0, math.inf, 0.0), "sparse_cloud", box,
+                             judged=True)
         pixel_mm = rough.z_mm / view.intrinsics.fx
         face_cap = NEIGHBOUR_FACE_POINTS if short else face_plane.MAX_FACE_POINTS
         start = rough
@@ -368,7 +380,7 @@ class Estimator:
             if reason is None and cand.pair is None:
                 # Registered from a tracked pose: nothing else has seen its pockets.
                 reason = pocket_check.check(view, cand.pose, self.pallet, cand.face_sigma_mm)
-        return dataclasses.replace(cand, quality=q, reason=reason)
+        return dataclasses.replace(cand, quality=q, reason=reason, judged=True)
 
     def _mount(self, frame: Any) -> Mount:
         if self.frame_mount_first and getattr(frame, "mount", None) is not None:
@@ -413,6 +425,11 @@ class _Stage:
         dt = (time.perf_counter() - self.t) * 1000.0
         self.est._frame_timings[self.name] += dt
         self.est.timings[self.name] += dt
+
+
+def _has_duplicate(cand: Candidate, cands: list[Candidate]) -> bool:
+    """Whether another candidate lies within ``select.MERGE_MM`` of it (the merge keeps the better judged one)."""
+    return any(o is not cand and select.same_pallet(o.pose, cand.pose) for o in cands)
 
 
 def _is_int(v: Any) -> bool:

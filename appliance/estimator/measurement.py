@@ -34,6 +34,8 @@ class Candidate:
     #: registered with the neighbours' short ICP budget (``NEIGHBOUR_ICP_ITERATIONS``); a target is registered
     #: again in full before it is finished
     short: bool = False
+    #: the quality gate has run (``reason`` and ``quality`` are its verdict); until then it counts as accepted
+    judged: bool = False
 
     @property
     def accepted(self) -> bool:

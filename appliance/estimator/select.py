@@ -29,9 +29,14 @@ def merge(items: Sequence[T], pose_of: Callable[[T], PalletPose], better: Callab
     out: list[T] = []
     for item in sorted(items, key=better):
         p = pose_of(item)
-        if all(math.hypot(p.x_mm - pose_of(o).x_mm, p.z_mm - pose_of(o).z_mm) >= MERGE_MM for o in out):
+        if not any(same_pallet(p, pose_of(o)) for o in out):
             out.append(item)
     return out
+
+
+def same_pallet(a: PalletPose, b: PalletPose) -> bool:
+    """Whether two level-frame poses are one pallet (closer than ``MERGE_MM`` in x, z)."""
+    return math.hypot(a.x_mm - b.x_mm, a.z_mm - b.z_mm) < MERGE_MM
 
 
 def choose(poses: Sequence[PalletPose], rule: TargetSettings) -> int | None:
