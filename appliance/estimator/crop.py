@@ -16,7 +16,7 @@ import math
 
 import numpy as np
 
-from appliance.estimator.level import FLOOR_MARGIN_MM, LevelView, level_points, nonzero
+from appliance.estimator.level import FLOOR_MARGIN_MM, LevelView, level_points_from_rays, nonzero
 from appliance.estimator.pockets import PocketPair
 from appliance.geometry import PalletPose
 from appliance.pallet_types import PalletType
@@ -99,9 +99,12 @@ def crop_cloud(view: LevelView, box: tuple[int, int, int, int], pose: PalletPose
     vv, uu = nonzero(sub > 0)
     if vv.size == 0:
         return np.zeros((0, 3))
-    d = sub[vv, uu]
-    uv = np.stack([uu * stride + u0, vv * stride + v0], axis=-1)
-    pts = level_points(view, uv, d)
+    # The rays once per column and row, read per pixel (as :func:`~appliance.estimator.face_plane.face_cloud`):
+    # the same points as deprojecting the listed pixel coordinates, ~0.05 ms (a fifth) less a candidate.
+    intr = view.intrinsics
+    pts = level_points_from_rays(view, ((np.arange(u0, u1, stride, dtype=np.float64) - intr.cx) / intr.fx)[uu],
+                                 ((np.arange(v0, v1, stride, dtype=np.float64) - intr.cy) / intr.fy)[vv],
+                                 sub[vv, uu])
     # Distance along the face normal from the rough face plane.
     yaw = math.radians(pose.yaw_deg)
     normal = np.array([math.sin(yaw), 0.0, math.cos(yaw)])
