@@ -397,6 +397,28 @@ def test_a_tracking_frame_measures_the_tracked_target_or_nothing():
     assert checked >= 3
 
 
+def test_every_reported_candidate_has_been_through_the_quality_gate():
+    """The likely target of several candidates is gated only after its finishing steps; every candidate a
+    measurement reports — the target, the neighbours, one that was the likely target but not chosen — has been
+    judged, and an accepted one passed the gate (Q above τ), in a pocket-search and in a tracking frame."""
+    est = Estimator()
+    tau = est.settings.quality_threshold
+    checked = 0
+    for f, m, others in _rack_frames_with_neighbours(est):
+        seeds = [others[0].pose, m.target.pose]
+        seeded = est.estimate(f, focus=m.target.pose, seeds=seeds)
+        # a tracked target far from both (none finished: the likely one is judged all the same)
+        far = type(m.target.pose)(m.target.pose.x_mm + 5000.0, m.target.pose.y_mm, m.target.pose.z_mm, 0.0)
+        lost = est.estimate(f, focus=far, seeds=seeds)
+        assert lost.reason == "target_lost"
+        for meas in (m, est.estimate(f, focus=others[0].pose), seeded, lost):
+            assert meas.pallets_seen >= 2
+            assert all(c.judged for c in meas.candidates)
+            assert all(c.quality.q > tau for c in meas.candidates if c.accepted)
+        checked += 1
+    assert checked >= 3
+
+
 def test_deck_edges_give_the_yaw_of_an_empty_floor_pallet_seen_from_above():
     """Noise-free floor frames (camera above the deck): at the true pose the deck edges ask for no correction, a
     pose turned by 1° is turned back, a pallet above the camera says nothing, and a load does not mislead it."""
