@@ -285,8 +285,9 @@ class Estimator:
             far, near = z0 + s.slice_depth_mm, max(z0, 200.0)
             solids = rectangles.find_rectangles(
                 mask, pt.face_width_mm * 0.7 * f / far, pt.height_mm * 0.7 * f / far,
-                pt.face_width_mm * 1.3 * f / near, pt.height_mm * 1.3 * f / near, solid_fill=0.45, borders=borders)
-            found = face.find_face([r for r in solids if not r.hole], mask, view, pt)
+                pt.face_width_mm * 1.3 * f / near, pt.height_mm * 1.3 * f / near, solid_fill=0.45, borders=borders,
+                solids_only=True)
+            found = face.find_face(solids, mask, view, pt)
             if found is None:
                 return []
             thickness = max(1, round(s.floor_closing_px / view.step))

@@ -237,7 +237,12 @@ def fits(p: Pocket, pallet: PalletType, tol: float, expected_w: float | None = N
 
 def best_pairs(holes: list[Rect], mask: np.ndarray, view: LevelView, pallet: PalletType,
                settings: EstimatorSettings, z0: float) -> list[PocketPair]:
-    """All disjoint pocket pairs of one slice that pass the gates, best score first."""
+    """All disjoint pocket pairs of one slice that pass the gates, best score first.
+
+    A lone hole pairs with nothing and is not measured (a fifth of the measured holes in floor and loaded
+    scenes, ~175 µs each)."""
+    if len(holes) < 2:
+        return []
     tol = settings.pocket_tolerance_mm
     pockets, expected = [], []
     for p in (measure(r, mask, view) for r in holes):

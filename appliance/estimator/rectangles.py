@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import functools
 import math
-from collections.abc import Sequence
 from dataclasses import dataclass
 
 import cv2
@@ -72,7 +71,7 @@ def contours(mask: np.ndarray) -> Contours:
     return tuple(found), hierarchy[0][:, 3]
 
 
-#: border sets up to this size are searched with a bounding box per border, larger ones with all boxes at once
+#: up to this many borders (specks left out) are boxed one by one, more with all boxes at once
 FEW_BORDERS = 24
 #: the bounding sizes of the last border sets (a slice's borders are searched for holes, solids and, after all
 #: slices, for faces: enough for a frame's slices)
@@ -103,8 +102,9 @@ def _bounding_sizes(found: tuple[np.ndarray, ...]) -> tuple[np.ndarray, np.ndarr
 
 def find_rectangles(mask: np.ndarray, min_w: float, min_h: float, max_w: float, max_h: float,
                     holes_only: bool = False, solid_fill: float = MIN_FILL,
-                    borders: Contours | None = None) -> list[Rect]:
-    """Rectangles (holes and solids) of a 0/255 mask within the given pixel size limits.
+                    borders: Contours | None = None, solids_only: bool = False) -> list[Rect]:
+    """Rectangles (holes and solids; the holes' or the solids' alone for ``holes_only`` / ``solids_only``) of a
+    0/255 mask within the given pixel size limits.
 
     ``borders`` reuses the :func:`contours` of the same mask. A hole's border
     runs over the solid pixels around it, half a pixel outside
@@ -116,7 +116,7 @@ def find_rectangles(mask: np.ndarray, min_w: float, min_h: float, max_w: float, 
     out: list[Rect] = []
     if not found:
         return out
-    for k in _candidates(found, parents, min_w, min_h, max_w * 1.5, max_h * 1.5, holes_only):
+    for k in _candidates(found, parents, min_w, min_h, max_w * 1.5, max_h * 1.5, holes_only, solids_only):
         contour = found[k]
         hole = parents[k] != -1
         (cx, cy), (rw, rh), angle = cv2.minAreaRect(contour)
@@ -132,25 +132,28 @@ def find_rectangles(mask: np.ndarray, min_w: float, min_h: float, max_w: float, 
 
 
 def _candidates(found: tuple[np.ndarray, ...], parents: np.ndarray, min_w: float, min_h: float, max_w: float,
-                max_h: float, holes_only: bool) -> list[int]:
-    """Indices of the borders (the holes' alone for ``holes_only``) whose bounding box lies within the limits, in
+                max_h: float, holes_only: bool, solids_only: bool = False) -> list[int]:
+    """Indices of the borders (the holes' or the solids' alone) whose bounding box lies within the limits, in
     order; a simple chain of < 4 points is a speck or a line, never a rectangle.
 
-    A slice has a few borders, often no hole: up to ``FEW_BORDERS`` of them, ``cv2.boundingRect`` of each costs
-    less than the vectorised boxes of all (:func:`bounding_sizes`, ~25 µs), which the larger sets take.
+    The specks go first, by their point count alone: they are most of a slice's borders (floor scenes 22 a
+    slice, 4.5 of them solids of 4 points or more; rack scenes 64 and 12), and the box of each border left costs
+    ~1 µs with ``cv2.boundingRect``. Up to ``FEW_BORDERS`` of them are boxed one by one, more with all boxes at
+    once (:func:`bounding_sizes`, ~25 µs).
     """
-    ks: Sequence[int] = np.flatnonzero(parents != -1).tolist() if holes_only else range(len(found))
+    if holes_only or solids_only:
+        kind = parents != -1 if holes_only else parents == -1
+        ks = [k for k in np.flatnonzero(kind).tolist() if len(found[k]) >= 4]
+    else:
+        ks = [k for k, contour in enumerate(found) if len(contour) >= 4]
     if len(ks) > FEW_BORDERS:
-        lens, w, h = bounding_sizes(found)
-        cand = (lens >= 4) & (w >= min_w) & (h >= min_h) & (w <= max_w) & (h <= max_h)
-        if holes_only:
-            cand &= parents != -1
-        return np.flatnonzero(cand).tolist()
+        _, w, h = bounding_sizes(found)
+        sel = np.array(ks)
+        ok = (w[sel] >= min_w) & (h[sel] >= min_h) & (w[sel] <= max_w) & (h[sel] <= max_h)
+        return sel[ok].tolist()
     out = []
     for k in ks:
-        contour = found[k]
-        if len(contour) >= 4:
-            _, _, w, h = cv2.boundingRect(contour)
-            if min_w <= w <= max_w and min_h <= h <= max_h:
-                out.append(k)
+        _, _, w, h = cv2.boundingRect(found[k])
+        if min_w <= w <= max_w and min_h <= h <= max_h:
+            out.append(k)
     return out
