@@ -164,7 +164,9 @@ def measure(rect: Rect, mask: np.ndarray, view: LevelView) -> Pocket | None:
     bot_w = math.hypot(x2 - x3, z2 - z3)
     height = ((y3 - y0) + (y2 - y1)) / 2.0
     yaw = math.degrees(math.atan2(-az, ax))
-    return Pocket(rect, c, (top_w + bot_w) / 2.0, height, (y2 + y3) / 2.0, (y0 + y1) / 2.0, c.mean(axis=0), yaw)
+    # c.mean(axis=0), summed the same way (row by row), without its ~10 µs
+    centre = np.array([(x0 + x1 + x2 + x3) / 4.0, (y0 + y1 + y2 + y3) / 4.0, (z0 + z1 + z2 + z3) / 4.0])
+    return Pocket(rect, c, (top_w + bot_w) / 2.0, height, (y2 + y3) / 2.0, (y0 + y1) / 2.0, centre, yaw)
 
 
 def top_edge_shift(rect: Rect, mask: np.ndarray) -> float:
@@ -175,6 +177,11 @@ def top_edge_shift(rect: Rect, mask: np.ndarray) -> float:
     pockets' top heights (y_diff < 10 mm): at 3 m a working pixel is ~10 mm, and the rectangle's corners, from
     the hole's border, move by half a pixel with one ragged column. The mean edge row over the columns is good
     to a fraction of a pixel.
+
+    A column counts where it is solid in the search window's first row and has a hole row below: there (and
+    only there) its first 0 of the 0/255 mask lies below row 0. The few columns are walked in Python, the
+    mean summed by numpy (its pairwise sum, as ``np.mean`` did): a dozen numpy calls on ~20 values cost
+    ~60 µs a hole here, a third of measuring it.
     """
     (x0, y0), (x1, y1), _, _ = rect.corners.tolist()
     span = x1 - x0
@@ -183,15 +190,14 @@ def top_edge_shift(rect: Rect, mask: np.ndarray) -> float:
     rb = min(math.ceil(max(y0, y1)) + TOP_EDGE_SEARCH_PX + 1, mask.shape[0])
     if ub - ua < 2 or rb - ra < 2 or ua < 0 or ub > mask.shape[1]:
         return 0.0
-    solid = mask[ra:rb, ua:ub] > 0
-    first = np.argmin(solid, axis=0)                      # the first hole row of each column
-    ok = solid[0] & ~solid[first, np.arange(ub - ua)]     # solid above it, a hole at it
-    if np.count_nonzero(ok) < 2:
+    first = mask[ra:rb, ua:ub].argmin(axis=0).tolist()    # the first hole row of each column (0: none or no top)
+    slope = (y1 - y0) / span if span else 0.0
+    # the pixel boundary above the first hole row, less the rectangle's top side at that column
+    diffs = [(ra + row - 0.5) - (y0 + (ua + k - x0) * slope) for k, row in enumerate(first) if row]
+    if len(diffs) < 2:
         return 0.0
-    cols = np.arange(ua, ub)[ok]
-    edge = ra + first[ok] - 0.5                           # the pixel boundary above the first hole row
-    side = y0 + (cols - x0) * ((y1 - y0) / span if span else 0.0)
-    return float(np.clip(np.mean(edge - side), -TOP_EDGE_SEARCH_PX, TOP_EDGE_SEARCH_PX))
+    mean = float(np.array(diffs).sum()) / len(diffs)
+    return float(min(max(mean, -TOP_EDGE_SEARCH_PX), TOP_EDGE_SEARCH_PX))
 
 
 def percentile(vals: np.ndarray, q: float) -> float:
