@@ -68,12 +68,14 @@ def close_floor_contacts_slices(masks: np.ndarray, contacts: ContactIndex, max_g
         return out
     # A slice's legs are its pixels among the contact pixels; a leg pixel is on a bottom edge where the pixel
     # below is no leg pixel (not a contact pixel, or not in the slice).
+    # (take and flatnonzero + divmod: what fancy indexing and a 2-D nonzero give, at a third of their ~0.2 ms)
     flat_masks = masks.reshape(k_slices, -1)
-    legs = flat_masks[:, contacts.flat]
-    edge = legs > (flat_masks[:, contacts.below] & contacts.contact_below)
-    ks, idx = np.nonzero(edge)
-    if not len(ks):
+    legs = flat_masks.take(contacts.flat, axis=1)
+    edge = legs > (flat_masks.take(contacts.below, axis=1) & contacts.contact_below)
+    at = np.flatnonzero(edge)
+    if not len(at):
         return out
+    ks, idx = np.divmod(at, len(contacts.flat))
     band_row = contacts.flat[legs.argmax(axis=1)] // width      # each slice's first leg row (where it has legs)
     flat = contacts.flat[idx]
     rows = flat // width
@@ -154,10 +156,12 @@ def _left_to_right(seg_slice: np.ndarray, left: np.ndarray) -> np.ndarray:
     order = np.lexsort((left, seg_slice))
     s, lft = seg_slice[order], left[order]
     ties = np.flatnonzero((s[1:] == s[:-1]) & (lft[1:] == lft[:-1]))
-    for k in np.unique(s[ties]).tolist():
-        # The slice's segments, in label order; labels run by slice, so they hold the same places in the order.
-        at = np.flatnonzero(seg_slice == k)
-        order[at] = at[np.argsort(left[at].astype(np.int32))]
+    tied = np.unique(s[ties])
+    # A slice's segments, in label order: labels run by slice (seg_slice ascends), so they are one run of places,
+    # the same in the order.
+    for lo, hi in zip(np.searchsorted(seg_slice, tied, "left").tolist(),
+                      np.searchsorted(seg_slice, tied, "right").tolist(), strict=True):
+        order[lo:hi] = lo + np.argsort(left[lo:hi].astype(np.int32))
     return order
 
 
