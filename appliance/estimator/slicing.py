@@ -22,6 +22,8 @@ from appliance.settings import EstimatorSettings
 
 #: histogram bin of the level forward distance used to count pixels per slice (mm)
 BIN_MM = 50.0
+#: bin numbers are counted as uint16 below this (3.3 km: any depth a sensor gives; beyond, the general path)
+MAX_BIN = 65535
 
 
 def fitted_depth_mm(settings: EstimatorSettings, pallet: PalletType) -> float:
@@ -54,25 +56,35 @@ def occupied_slices(z: np.ndarray, starts: list[float], depth_mm: float, min_pix
     The pixel count of a face falls with the square of its distance, so the
     threshold is scaled from its value at 1 m.
     """
-    n_valid = np.count_nonzero(z)
-    if n_valid and z.min() >= 0.0:
+    n_valid = cv2.countNonZero(z)
+    lowest, highest, _, _ = cv2.minMaxLoc(z)
+    if n_valid and lowest >= 0.0 and highest < MAX_BIN * BIN_MM:
         # All pixels in one pass (no gather of the valid ones); the zeros (no data, floor) fell into bin 0.
-        bins = np.bincount((z / BIN_MM).astype(np.int64).ravel())
+        bins = _bin_counts((z / BIN_MM).astype(np.uint16))
         bins[0] -= z.size - n_valid
     else:
         valid = z[z > 0]
         if valid.size == 0:
             return []
         bins = np.bincount((valid / BIN_MM).astype(np.int64))
-    cum = np.concatenate([[0], np.cumsum(bins)])
+    # (Python ints: the ~40 starts' tests on numpy scalars cost ~0.1 ms)
+    cum = [0, *np.cumsum(bins).tolist()]
+    n_bins = len(bins)
     out = []
     for z0 in starts:
-        lo = min(int(z0 / BIN_MM), len(bins))
-        hi = min(int((z0 + depth_mm) / BIN_MM), len(bins))
+        lo = min(int(z0 / BIN_MM), n_bins)
+        hi = min(int((z0 + depth_mm) / BIN_MM), n_bins)
         far_m = max((z0 + depth_mm) / 1000.0, 0.3)
         if cum[hi] - cum[lo] >= min_pixels_at_1m / (far_m * far_m):
             out.append(z0)
     return out
+
+
+def _bin_counts(bins: np.ndarray) -> np.ndarray:
+    """``np.bincount`` of a uint16 image of bin numbers, by OpenCV's histogram (integer bins of width 1 from 0, so
+    each value counts in its own bin): ~0.15 ms a frame instead of ~0.35 (with the int64 conversion it needs)."""
+    size = int(cv2.minMaxLoc(bins)[1]) + 1
+    return cv2.calcHist([bins], [0], None, [size], [0, size]).ravel().astype(np.int64)
 
 
 def slice_mask(z: np.ndarray, z0: float, depth_mm: float) -> np.ndarray:
