@@ -157,8 +157,9 @@ class Estimator:
         with self._stage("Rectangle detection"):
             lims = [pockets.pixel_limits(view, self.pallet, self.settings, z0) for z0 in occupied]
         masks = self._slice_masks(view, occupied, lims)
+        seen: pockets.SidePoints = {}
         for z0, lim, mask in zip(occupied, lims, masks, strict=True):
-            pairs += self._pockets_in_slice(view, z0, lim, mask)
+            pairs += self._pockets_in_slice(view, z0, lim, mask, seen)
         if not pairs:
             # No slice held rectangular pockets (yawed faces, floor-cut or blob-bitten holes): look for whole faces
             # in rectified front views instead.
@@ -265,9 +266,10 @@ class Estimator:
                                                     drops)
 
     def _pockets_in_slice(self, view: LevelView, z0: float, lim: tuple[float, float, float, float],
-                          mask: np.ndarray) -> list[pockets.PocketPair]:
+                          mask: np.ndarray, seen: pockets.SidePoints) -> list[pockets.PocketPair]:
         """Pocket pairs of one slice, from its (floor-closed) mask and its pocket size limits in pixels; where no
-        pair is found, the face closing of §3.3.4."""
+        pair is found, the face closing of §3.3.4. ``seen``: the frame's side points so far
+        (:func:`~appliance.estimator.pockets.side_point`)."""
         s, pt = self.settings, self.pallet
         with self._stage("Rectangle detection"):
             mask = slicing.despeckle(mask)
@@ -277,7 +279,7 @@ class Estimator:
         if self.record is not None:
             self.record.append((z0, holes))
         with self._stage("Pocket / face best fit"):
-            pairs = pockets.best_pairs(holes, mask, view, pt, s, z0)
+            pairs = pockets.best_pairs(holes, mask, view, pt, s, z0, seen)
         if pairs:
             return pairs
         with self._stage("Pocket / face best fit"):
@@ -293,7 +295,7 @@ class Estimator:
             thickness = max(1, round(s.floor_closing_px / view.step))
             closed = face.close_face_bottom(mask, found, thickness)
             holes = rectangles.find_rectangles(closed, *lim, holes_only=True)
-            return pockets.best_pairs(holes, closed, view, pt, s, z0)
+            return pockets.best_pairs(holes, closed, view, pt, s, z0, seen)
 
     def _register(self, view: LevelView, pair: pockets.PocketPair | None, rough: PalletPose, judge: bool = True,
                   short: bool = False, box: tuple[int, int, int, int] | None = None,
