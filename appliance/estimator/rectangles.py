@@ -134,26 +134,35 @@ def find_rectangles(mask: np.ndarray, min_w: float, min_h: float, max_w: float, 
 def _candidates(found: tuple[np.ndarray, ...], parents: np.ndarray, min_w: float, min_h: float, max_w: float,
                 max_h: float, holes_only: bool, solids_only: bool = False) -> list[int]:
     """Indices of the borders (the holes' or the solids' alone) whose bounding box lies within the limits, in
-    order; a simple chain of < 4 points is a speck or a line, never a rectangle.
+    order; a simple chain of < 4 points is a speck or a line, never a rectangle."""
+    kinds = (True,) if holes_only else (False,) if solids_only else (True, False)
+    return [k for k, hole, w, h in _boxes(found, parents)
+            if hole in kinds and min_w <= w <= max_w and min_h <= h <= max_h]
+
+
+#: the last border set boxed and its boxes (a slice's borders are searched for holes, then for solids)
+_BOXES_LAST: tuple[tuple[np.ndarray, ...], list[tuple[int, bool, int, int]]] = ((), [])
+
+
+def _boxes(found: tuple[np.ndarray, ...], parents: np.ndarray) -> list[tuple[int, bool, int, int]]:
+    """(index, is a hole, width, height) of each border of 4 points or more, in order.
 
     The specks go first, by their point count alone: they are most of a slice's borders (floor scenes 22 a
-    slice, 4.5 of them solids of 4 points or more; rack scenes 64 and 12), and the box of each border left costs
-    ~1 µs with ``cv2.boundingRect``. Up to ``FEW_BORDERS`` of them are boxed one by one, more with all boxes at
-    once (:func:`bounding_sizes`, ~25 µs).
+    slice, 11 of 4 points or more; rack scenes 64 and 23), and the box of each border left costs ~1 µs with
+    ``cv2.boundingRect``. Up to ``FEW_BORDERS`` of them are boxed one by one, more with all boxes at once
+    (:func:`bounding_sizes`, ~25 µs). The boxes are kept for the next search of the same borders.
     """
-    if holes_only or solids_only:
-        kind = parents != -1 if holes_only else parents == -1
-        ks = [k for k in np.flatnonzero(kind).tolist() if len(found[k]) >= 4]
+    global _BOXES_LAST
+    last = _BOXES_LAST
+    if last[0] is found:
+        return last[1]
+    big = [(k, parent != -1) for k, (contour, parent) in enumerate(zip(found, parents.tolist(), strict=True))
+           if len(contour) >= 4]
+    if len(big) > FEW_BORDERS:
+        _, ws, hs = bounding_sizes(found)
+        w, h = ws.tolist(), hs.tolist()
+        boxes = [(k, hole, w[k], h[k]) for k, hole in big]
     else:
-        ks = [k for k, contour in enumerate(found) if len(contour) >= 4]
-    if len(ks) > FEW_BORDERS:
-        _, w, h = bounding_sizes(found)
-        sel = np.array(ks)
-        ok = (w[sel] >= min_w) & (h[sel] >= min_h) & (w[sel] <= max_w) & (h[sel] <= max_h)
-        return sel[ok].tolist()
-    out = []
-    for k in ks:
-        _, _, w, h = cv2.boundingRect(found[k])
-        if min_w <= w <= max_w and min_h <= h <= max_h:
-            out.append(k)
-    return out
+        boxes = [(k, hole, *cv2.boundingRect(found[k])[2:]) for k, hole in big]
+    _BOXES_LAST = (found, boxes)
+    return boxes
