@@ -68,7 +68,7 @@ def close_floor_contacts_slices(masks: np.ndarray, contacts: ContactIndex, max_g
         return out
     # A slice's legs are its pixels among the contact pixels; a leg pixel is on a bottom edge where the pixel
     # below is no leg pixel (not a contact pixel, or not in the slice).
-    # (take and flatnonzero + divmod: what fancy indexing and a 2-D nonzero give, at a third of their ~0.2 ms)
+    # (take and flatnonzero + divmod: what fancy indexing and a 2-D nonzero give, in about half their ~0.1 ms)
     flat_masks = masks.reshape(k_slices, -1)
     legs = flat_masks.take(contacts.flat, axis=1)
     edge = legs > (flat_masks.take(contacts.below, axis=1) & contacts.contact_below)

@@ -268,7 +268,7 @@ def best_pairs(holes: list[Rect], mask: np.ndarray, view: LevelView, pallet: Pal
     points so far, see :func:`side_point`).
 
     A lone hole pairs with nothing and is not measured (a fifth of the measured holes in floor and loaded
-    scenes, ~175 µs each)."""
+    scenes, ~90 µs each)."""
     if len(holes) < 2:
         return []
     tol = settings.pocket_tolerance_mm
