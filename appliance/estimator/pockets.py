@@ -98,7 +98,12 @@ def corner_depths(rect: Rect, mask: np.ndarray, depth_work: np.ndarray) -> np.nd
     return out
 
 
-def side_point(rect: Rect, mask: np.ndarray, view: LevelView, side: int) -> tuple[float, float, float] | None:
+#: side points already measured in a frame, by their strip (x0, x1, y0, y1 and the strip's mask bytes)
+SidePoints = dict[tuple[int, int, int, int, bytes], "tuple[float, float, float] | None"]
+
+
+def side_point(rect: Rect, mask: np.ndarray, view: LevelView, side: int,
+               seen: SidePoints | None = None) -> tuple[float, float, float] | None:
     """Level-frame point (x, y, z) on the face beside a hole (side −1 left, +1 right), or None without solid
     pixels.
 
@@ -107,6 +112,10 @@ def side_point(rect: Rect, mask: np.ndarray, view: LevelView, side: int) -> tupl
     (a low percentile of their depth) are the block's front face. Plain floats
     here and in :func:`measure`: a slice's holes are measured some 80 times a
     frame, and numpy's per-call overhead on 4×3 arrays was most of their cost.
+
+    The point depends on the strip's place and mask pixels alone (and the frame's depth): ``seen`` (one frame's)
+    remembers it by them. A pocket is a hole in 3-4 overlapping slices, and a third of the strips come again
+    with the same pixels (30 frames: floor 102 of 300, rack 298 of 876; ~25 µs each).
     """
     (cx0, cy0), (cx1, cy1), (cx2, cy2), (cx3, cy3) = rect.corners.tolist()
     hgt, wid = mask.shape
@@ -117,22 +126,34 @@ def side_point(rect: Rect, mask: np.ndarray, view: LevelView, side: int) -> tupl
     y1 = min(round(max(cy0, cy1, cy2, cy3) - rect.height_px * 0.2) + 1, hgt)
     if x0 >= x1 or y0 >= y1:
         return None
-    rows, cols = np.nonzero(mask[y0:y1, x0:x1])
+    window = mask[y0:y1, x0:x1]
+    if seen is None:
+        return _strip_point(window, view, x0, y0)
+    key = (x0, x1, y0, y1, window.tobytes())
+    if key not in seen:
+        seen[key] = _strip_point(window, view, x0, y0)
+    return seen[key]
+
+
+def _strip_point(window: np.ndarray, view: LevelView, x0: int, y0: int) -> tuple[float, float, float] | None:
+    """The face point of a strip: ``window`` is the mask's at (x0, y0)."""
+    rows, cols = np.nonzero(window)
     n = rows.size
     if n < 2:
         return None
-    d = percentile(view.depth_work[y0:y1, x0:x1][rows, cols], FACE_PERCENTILE)
+    h, w = window.shape
+    d = percentile(view.depth_work[y0:y0 + h, x0:x0 + w][rows, cols], FACE_PERCENTILE)
     step = view.step
     return level_point(view, (float(cols.sum()) / n + x0) * step, (float(rows.sum()) / n + y0) * step, d)
 
 
-def measure(rect: Rect, mask: np.ndarray, view: LevelView) -> Pocket | None:
+def measure(rect: Rect, mask: np.ndarray, view: LevelView, seen: SidePoints | None = None) -> Pocket | None:
     """Corners of a hole on the face plane beside it, in the level frame, and its sizes; None without depth.
 
     The face plane is the vertical plane through the face points left and right
-    of the hole; each corner is where its pixel's ray meets that plane.
+    of the hole; each corner is where its pixel's ray meets that plane. ``seen``: see :func:`side_point`.
     """
-    left, right = side_point(rect, mask, view, -1), side_point(rect, mask, view, 1)
+    left, right = side_point(rect, mask, view, -1, seen), side_point(rect, mask, view, 1, seen)
     if left is None or right is None:
         return None
     ax, az = right[0] - left[0], right[2] - left[2]
@@ -164,7 +185,9 @@ def measure(rect: Rect, mask: np.ndarray, view: LevelView) -> Pocket | None:
     bot_w = math.hypot(x2 - x3, z2 - z3)
     height = ((y3 - y0) + (y2 - y1)) / 2.0
     yaw = math.degrees(math.atan2(-az, ax))
-    return Pocket(rect, c, (top_w + bot_w) / 2.0, height, (y2 + y3) / 2.0, (y0 + y1) / 2.0, c.mean(axis=0), yaw)
+    # c.mean(axis=0), summed the same way (row by row), without its ~10 µs
+    centre = np.array([(x0 + x1 + x2 + x3) / 4.0, (y0 + y1 + y2 + y3) / 4.0, (z0 + z1 + z2 + z3) / 4.0])
+    return Pocket(rect, c, (top_w + bot_w) / 2.0, height, (y2 + y3) / 2.0, (y0 + y1) / 2.0, centre, yaw)
 
 
 def top_edge_shift(rect: Rect, mask: np.ndarray) -> float:
@@ -175,6 +198,11 @@ def top_edge_shift(rect: Rect, mask: np.ndarray) -> float:
     pockets' top heights (y_diff < 10 mm): at 3 m a working pixel is ~10 mm, and the rectangle's corners, from
     the hole's border, move by half a pixel with one ragged column. The mean edge row over the columns is good
     to a fraction of a pixel.
+
+    A column counts where it is solid in the search window's first row and has a hole row below: there (and
+    only there) its first 0 of the 0/255 mask lies below row 0. The few columns are walked in Python, the
+    mean summed by numpy (its pairwise sum, as ``np.mean`` did): a dozen numpy calls on ~20 values cost
+    ~60 µs a hole here, a third of measuring it.
     """
     (x0, y0), (x1, y1), _, _ = rect.corners.tolist()
     span = x1 - x0
@@ -183,15 +211,14 @@ def top_edge_shift(rect: Rect, mask: np.ndarray) -> float:
     rb = min(math.ceil(max(y0, y1)) + TOP_EDGE_SEARCH_PX + 1, mask.shape[0])
     if ub - ua < 2 or rb - ra < 2 or ua < 0 or ub > mask.shape[1]:
         return 0.0
-    solid = mask[ra:rb, ua:ub] > 0
-    first = np.argmin(solid, axis=0)                      # the first hole row of each column
-    ok = solid[0] & ~solid[first, np.arange(ub - ua)]     # solid above it, a hole at it
-    if np.count_nonzero(ok) < 2:
+    first = mask[ra:rb, ua:ub].argmin(axis=0).tolist()    # the first hole row of each column (0: none or no top)
+    slope = (y1 - y0) / span if span else 0.0
+    # the pixel boundary above the first hole row, less the rectangle's top side at that column
+    diffs = [(ra + row - 0.5) - (y0 + (ua + k - x0) * slope) for k, row in enumerate(first) if row]
+    if len(diffs) < 2:
         return 0.0
-    cols = np.arange(ua, ub)[ok]
-    edge = ra + first[ok] - 0.5                           # the pixel boundary above the first hole row
-    side = y0 + (cols - x0) * ((y1 - y0) / span if span else 0.0)
-    return float(np.clip(np.mean(edge - side), -TOP_EDGE_SEARCH_PX, TOP_EDGE_SEARCH_PX))
+    mean = float(np.array(diffs).sum()) / len(diffs)
+    return float(min(max(mean, -TOP_EDGE_SEARCH_PX), TOP_EDGE_SEARCH_PX))
 
 
 def percentile(vals: np.ndarray, q: float) -> float:
@@ -236,11 +263,17 @@ def fits(p: Pocket, pallet: PalletType, tol: float, expected_w: float | None = N
 
 
 def best_pairs(holes: list[Rect], mask: np.ndarray, view: LevelView, pallet: PalletType,
-               settings: EstimatorSettings, z0: float) -> list[PocketPair]:
-    """All disjoint pocket pairs of one slice that pass the gates, best score first."""
+               settings: EstimatorSettings, z0: float, seen: SidePoints | None = None) -> list[PocketPair]:
+    """All disjoint pocket pairs of one slice that pass the gates, best score first (``seen``: the frame's side
+    points so far, see :func:`side_point`).
+
+    A lone hole pairs with nothing and is not measured (a fifth of the measured holes in floor and loaded
+    scenes, ~90 µs each)."""
+    if len(holes) < 2:
+        return []
     tol = settings.pocket_tolerance_mm
     pockets, expected = [], []
-    for p in (measure(r, mask, view) for r in holes):
+    for p in (measure(r, mask, view, seen) for r in holes):
         if p is None:
             continue
         w = expected_width_mm(p, pallet, settings.slice_depth_mm, max(p.centre[2], 1.0) / view.intrinsics.fx)
