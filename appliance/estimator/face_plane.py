@@ -26,7 +26,6 @@ import numpy as np
 
 from appliance.estimator.crop import pallet_pixel_box
 from appliance.estimator.level import LevelView, identity_cache, level_points_from_rays, nonzero
-from appliance.estimator.pockets import median
 from appliance.geometry import PalletPose
 from appliance.pallet_types import PalletType
 
@@ -125,15 +124,18 @@ def fit_face_plane(pallet: PalletType, pose: PalletPose, cloud: np.ndarray,
     margin = MARGIN_MM + 1.0 * pixel_mm
     band = START_BAND_MM
     # Later bands are narrower and the pose moves by millimetres: only the points near the first band matter,
-    # chosen before anything else is computed for them (the first band's face points are among them), and
-    # stored by column (the fits read the coordinates one at a time). (np.compress here and np.take in walls:
-    # the same elements as a boolean or a row index of a 2-D array, at a third to a half of the cost.)
-    cloud = np.asfortranarray(np.compress(np.abs(_plane_offset(pose, cloud)) < band + PREFILTER_MM, cloud, axis=0))
+    # chosen before anything else is computed for them (the first band's face points are among them), and kept
+    # as one array per coordinate (the fits read them one at a time).
+    near = np.abs(_plane_offset(pose, cloud)) < band + PREFILTER_MM
+    xs, zs = np.compress(near, cloud[:, 0]), np.compress(near, cloud[:, 2])
+    # The fit moves the pose along the face normal, never in height: the points' pallet-frame y, and so their
+    # rows of the face grid, are the same in every iteration.
+    grid = face_grid(pallet)
+    rows = _grid_rows(grid, np.compress(near, cloud[:, 1]) - pose.y_mm)
     current = pose
     n, sigma = 0, math.inf
     for _ in range(ITERATIONS):
-        qx, _, qz, keep = _face_points(pallet, current, cloud, margin, band)
-        x, z = np.compress(keep, qx), np.compress(keep, qz)
+        x, z = _fit_points(grid, current, xs, zs, rows, margin, band)
         n = len(x)
         if n < MIN_POINTS or x.max() - x.min() < pallet.face_width_mm * 0.3:
             return pose, n, math.inf
@@ -145,14 +147,51 @@ def fit_face_plane(pallet: PalletType, pose: PalletPose, cloud: np.ndarray,
         beta = (n * sxz - sx * sz) / det
         alpha = (sz - beta * sx) / n
         res = z - alpha - beta * x
-        sigma = 1.4826 * median(np.abs(res - median(res)))
+        sigma = 1.4826 * _median(np.abs(res - _median(res)))
         band = max(MIN_BAND_MM, 3.0 * sigma)
         yaw = math.radians(current.yaw_deg)
         c, s = math.cos(yaw), math.sin(yaw)
-        # The face z = α + β·x in the pallet frame: turn by −atan β, move the reference point onto it.
-        t = current.translation() + np.array([s * alpha, 0.0, c * alpha])
-        current = PalletPose(float(t[0]), float(t[1]), float(t[2]), current.yaw_deg - math.degrees(math.atan(beta)))
+        # The face z = α + β·x in the pallet frame: turn by −atan β, move the reference point onto it (y + 0.0
+        # as the translation's vector sum computed it).
+        current = PalletPose(current.x_mm + s * alpha, current.y_mm + 0.0, current.z_mm + c * alpha,
+                             current.yaw_deg - math.degrees(math.atan(beta)))
     return current, n, sigma
+
+
+def _grid_rows(grid: tuple[np.ndarray, float, float], qy: np.ndarray) -> np.ndarray:
+    """The flat index of the :func:`face_grid` row of each pallet-frame y, clamped to the grid (as
+    :func:`_face_points` clamps it), as float64 (exact: the grid has some 40 000 cells)."""
+    dist, _, gy0 = grid
+    ny, nx = dist.shape
+    fi = np.floor((qy - gy0) / GRID_MM)
+    return np.multiply(np.fmin(np.fmax(fi, 0.0, out=fi), ny - 1, out=fi), nx, out=fi)
+
+
+def _fit_points(grid: tuple[np.ndarray, float, float], pose: PalletPose, xs: np.ndarray, zs: np.ndarray,
+                rows: np.ndarray, margin_mm: float, band_mm: float) -> tuple[np.ndarray, np.ndarray]:
+    """The pallet-frame x and z of the face points among the level-frame x, z (whose :func:`face_grid` rows
+    are ``rows``): :func:`_face_points` with margin ≥ 0 for the fit, whose points keep their grid rows."""
+    c, s = math.cos(math.radians(pose.yaw_deg)), math.sin(math.radians(pose.yaw_deg))
+    dx, dz = xs - pose.x_mm, zs - pose.z_mm
+    qx = c * dx - s * dz
+    qz = s * dx + c * dz
+    dist, gx0, _ = grid
+    fj = np.floor((qx - gx0) / GRID_MM)
+    # Row plus clamped column added as floats, converted once (integers far below 2⁵³: exact).
+    cell = np.add(np.fmin(np.fmax(fj, 0.0, out=fj), dist.shape[1] - 1, out=fj), rows, out=fj).astype(np.int64)
+    keep = (np.abs(qz) < band_mm) & (np.take(dist.ravel(), cell) > margin_mm)
+    return np.compress(keep, qx), np.compress(keep, qz)
+
+
+def _median(vals: np.ndarray) -> float:
+    """:func:`~appliance.estimator.pockets.median` with one partition point: for an even count the lower middle
+    value is the largest of those before the upper one (a partition at two points cost ~3x one, and the face
+    fit takes two medians an iteration: ~0.1 ms a floor frame)."""
+    k = vals.size // 2
+    part = np.partition(vals, k)
+    if vals.size % 2:
+        return float(part[k])
+    return float(part[:k].max() + part[k]) / 2.0
 
 
 #: after the first iteration only points within its band plus this (mm) are kept
