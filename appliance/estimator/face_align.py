@@ -261,27 +261,30 @@ def align(view: LevelView, pose: PalletPose, pallet: PalletType, sigma_mm: float
     for axis, search_mm, step in PASSES:
         n = round(search_mm / CELL_MM)
         if axis not in readers:
-            sel = np.flatnonzero(varies[axis])
+            # The pixels on the face first: only theirs read the face's box below.
+            sel = np.concatenate([np.flatnonzero(varies[axis] & on), np.flatnonzero(varies[axis] & ~on)])
             if len(sel) < MIN_PIXELS:
                 break
+            n_on = int(np.count_nonzero(on[sel]))
             # Along the search axis the pattern is contiguous (its transpose for the height search): rows r,
             # window starts c.
-            readers[axis] = (_Reader(j[sel], i[sel], ((hj[sel], hi[sel]), (aj[sel], ai[sel])), on[sel]) if axis == 1
-                             else _Reader(i[sel], j[sel], ((hi[sel], hj[sel]), (ai[sel], aj[sel])), on[sel]))
+            readers[axis] = (_Reader(j[sel], i[sel], ((hj[sel], hi[sel]), (aj[sel], ai[sel])), n_on) if axis == 1
+                             else _Reader(i[sel], j[sel], ((hi[sel], hj[sel]), (ai[sel], aj[sel])), n_on))
         reader = readers[axis]
-        used = len(reader.on)
+        used = len(reader.r0)
         # The pattern moved by (ci + k) cells: pixel i reads it at i − ci − k, k = −n … n, i.e. the window of
         # 2n + 1 cells starting at i − ci − n, read backwards; of it only every step-th shift is searched
         # (k ≡ n mod step: window positions w = 2n − (k + n) ≡ 2n mod step).
         face, box = _packed(code_t if axis == 1 else code, n, step)
         dr, dc = (cj, ci + n) if axis == 1 else (ci, cj + n)
-        at = reader.index(face.shape, dr, dc)
-        pred = face.ravel()[at]
+        miss = reader.read(face, dr, dc)
         for look in range(len(reader.looks)):
-            pred |= face.ravel()[reader.index(face.shape, dr, dc, look)]
-        # Predicted on the face (bit 0 of the pattern); a face-depth pixel outside the face's box (bit 1) may be
-        # goods on the deck or a neighbour: it counts only inside.
-        miss = np.where(reader.on, ~pred & box.ravel()[at], pred)
+            miss |= reader.read(face, dr, dc, look)
+        # Predicted on the face (bit 0 of the pattern): a miss where the pixel is not. A face-depth pixel outside
+        # the face's box (bit 1) may be goods on the deck or a neighbour: it counts only inside. (In place over
+        # the on-face pixels, ~0.1 ms a frame less than choosing per pixel among two arrays.)
+        on_face = miss[:reader.n_on]
+        np.bitwise_and(np.invert(on_face, out=on_face), reader.read(box, dr, dc, count=reader.n_on), out=on_face)
         costs = _bit_counts(miss, len(range((2 * n) % step, 2 * n + 1, step)))
         costs = costs[::-1]                              # index m ↔ shift k = m·step − n
         best = round(_best_shift(costs) * step) - n
@@ -294,16 +297,17 @@ def align(view: LevelView, pose: PalletPose, pallet: PalletType, sigma_mm: float
 
 class _Reader:
     """Where one search's pixels read a packed pattern table: at (r0 − dr + lr, c0 − dc + lc), clamped to the
-    table, for the crossing point (lr = lc = 0) and each look.
+    table, for the crossing point (lr = lc = 0) and each look. The first ``n_on`` pixels are on the face.
 
     The pixels and their looks are the same in every pass along an axis; only the shift (dr, dc) and the table's
-    width change. So the flat indices are kept per width, and a pass subtracts the shift — unless the pixels'
+    width change. So the flat indices are kept per width, relative to the lowest row and column read, and a pass
+    reads the table from where the shift puts that corner (no index arithmetic per pixel) — unless the pixels'
     extent says some index would leave the table, where the clamped indices are computed as they are defined.
     """
 
     def __init__(self, r0: np.ndarray, c0: np.ndarray, looks: tuple[tuple[np.ndarray, np.ndarray], ...],
-                 on: np.ndarray) -> None:
-        self.r0, self.c0, self.looks, self.on = r0, c0, looks, on
+                 n_on: int) -> None:
+        self.r0, self.c0, self.looks, self.n_on = r0, c0, looks, n_on
         zero = np.zeros(1, np.int64)
         #: per offset (None: the crossing point; k: look k) the offsets and (min, max) of rows and columns read
         self._extent = {k: (lr, lc, int((r0 + lr).min()), int((r0 + lr).max()), int((c0 + lc).min()),
@@ -311,17 +315,20 @@ class _Reader:
                         for k, (lr, lc) in [(None, (zero, zero)), *enumerate(looks)]}
         self._flat: dict[tuple[int | None, int], np.ndarray] = {}
 
-    def index(self, shape: tuple[int, int], dr: int, dc: int, look: int | None = None) -> np.ndarray:
-        """The flat indices into a table of ``shape`` read at shift (dr, dc) by the crossing points or by a look."""
-        height, width = shape
+    def read(self, table: np.ndarray, dr: int, dc: int, look: int | None = None,
+             count: int | None = None) -> np.ndarray:
+        """The table's entries read at shift (dr, dc) by the crossing points or by a look (the first ``count``
+        pixels, or all)."""
+        height, width = table.shape
         lr, lc, r_lo, r_hi, c_lo, c_hi = self._extent[look]
+        flat = table.ravel()
         if r_lo - dr >= 0 and r_hi - dr < height and c_lo - dc >= 0 and c_hi - dc < width:
-            flat = self._flat.get((look, width))
-            if flat is None:
-                flat = self._flat[(look, width)] = (self.r0 + lr) * width + (self.c0 + lc)
-            return flat - (dr * width + dc)
-        r, c = self.r0 - dr + lr, self.c0 - dc + lc
-        return np.minimum(np.maximum(r, 0), height - 1) * width + np.minimum(np.maximum(c, 0), width - 1)
+            rel = self._flat.get((look, width))
+            if rel is None:
+                rel = self._flat[(look, width)] = (self.r0 + lr - r_lo) * width + (self.c0 + lc - c_lo)
+            return np.take(flat[(r_lo - dr) * width + c_lo - dc:], rel[:count])
+        r, c = self.r0[:count] - dr + lr[:count], self.c0[:count] - dc + lc[:count]
+        return np.take(flat, np.minimum(np.maximum(r, 0), height - 1) * width + np.minimum(np.maximum(c, 0), width - 1))
 
 
 def _shifted(pose: PalletPose, dx: float, dy: float) -> PalletPose:
