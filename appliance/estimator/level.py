@@ -184,7 +184,9 @@ def level_frame(depth_mm: np.ndarray, intr: Intrinsics, mount: Mount, floor_know
     """Level a sanitized depth image (mm). Floor pixels are blanked only when the mount height is known."""
     step = work_step(intr.width)
     fz, fy = _factors(intr, float(mount.pitch_deg), float(mount.roll_deg), step)
-    work = depth_mm[::step, ::step]
+    # One contiguous copy of the decimated image: the two products read it at unit stride (a strided view made
+    # them ~0.1 ms slower together than the copy costs), and the 2-D stages after it read it so too.
+    work = np.ascontiguousarray(depth_mm[::step, ::step])
     z = work * fz
     contact = None
     floor_y = None
