@@ -35,6 +35,7 @@ image (the D415's depth noise is correlated over ~6 px), not the points.
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 
@@ -98,8 +99,8 @@ def wall_faces(pallet: PalletType) -> np.ndarray:
     return np.array(rows, dtype=np.float64)
 
 
-def _pixels(view: LevelView, pose: PalletPose, pallet: PalletType) -> tuple[np.ndarray, np.ndarray] | None:
-    """(uv full-resolution pixels, camera depth) of the pallet's image where a wall can show, or None."""
+def _pixels(view: LevelView, pose: PalletPose, pallet: PalletType) -> tuple[np.ndarray, ...] | None:
+    """(u, v full-resolution pixels, camera depth) of the pallet's image where a wall can show, or None."""
     half = pallet.face_width_mm / 2.0
     y0, y1 = pallet.y_of_height(pallet.height_mm), pallet.y_of_height(0.0)
     corners = np.array([[x, y, z] for x in (-half, half) for y in (y0, y1) for z in (0.0, pallet.length_mm)])
@@ -114,7 +115,7 @@ def _pixels(view: LevelView, pose: PalletPose, pallet: PalletType) -> tuple[np.n
     vv, uu = nonzero(sub > 0)
     if vv.size < MIN_POINTS:
         return None
-    return np.stack([uu * stride + u0, vv * stride + v0], axis=-1), sub[vv, uu].astype(np.float64)
+    return uu * stride + u0, vv * stride + v0, sub[vv, uu].astype(np.float64)
 
 
 def occluded(origin: np.ndarray, rays: np.ndarray, t_hit: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
@@ -135,92 +136,142 @@ def occluded(origin: np.ndarray, rays: np.ndarray, t_hit: np.ndarray, lo: np.nda
 
 
 def image_rays(view: LevelView, pose: PalletPose, pallet: PalletType) -> tuple[np.ndarray, ...] | None:
-    """(uv full-resolution pixels, camera depth, level-frame rays with unit camera depth) of the pallet's image
+    """(u, v full-resolution pixels, camera depth, level-frame rays with unit camera depth) of the pallet's image
     at ``pose``, or None."""
     px = _pixels(view, pose, pallet)
     if px is None:
         return None
-    uv, depth = px
+    u, v, depth = px
     intr = view.intrinsics
-    cam_rays = np.column_stack([(uv[:, 0] - intr.cx) / intr.fx, (uv[:, 1] - intr.cy) / intr.fy, np.ones(len(uv))])
-    return uv, depth, cam_rays @ view.level_from_camera.T
+    cam_rays = np.empty((len(u), 3))                      # (filled in place: np.column_stack's copies cost ~20 µs)
+    cam_rays[:, 0] = (u - intr.cx) / intr.fx
+    cam_rays[:, 1] = (v - intr.cy) / intr.fy
+    cam_rays[:, 2] = 1.0
+    return u, v, depth, cam_rays @ view.level_from_camera.T
+
+
+class TurnedFaces(NamedTuple):
+    """The wall faces turned to a camera, with what the ray tests and the fit read of them (see
+    :func:`turned_faces`)."""
+
+    rows: np.ndarray        #: (F, 7) rows of :func:`wall_faces`
+    x32: np.ndarray         #: (F,) their planes' x (float32, mm)
+    z_lo32: np.ndarray      #: (F,) z0 + EDGE_MARGIN_MM, z1 − EDGE_MARGIN_MM, y0 + …, y1 − … (float32, mm)
+    z_hi32: np.ndarray
+    y_lo32: np.ndarray
+    y_hi32: np.ndarray
+    planes32: np.ndarray    #: (P,) the distinct planes' x (float32, mm, sorted)
+    span32: np.ndarray      #: (4, P) per plane the faces' hull: min z0, min y0, max z1, max y1 (float32, mm)
+    wall: np.ndarray        #: (F,) each face's wall (x plane and side) in sorted order of its key
+    n_walls: int
+
+
+@identity_cache(maxsize=8)
+def _turned_faces_memo(pallet: PalletType) -> tuple[np.ndarray, dict[bytes, TurnedFaces | None]]:
+    """:func:`wall_faces` and a memo of their :class:`TurnedFaces` by the bytes of the turned faces' mask (a
+    camera sees one of some dozen sets, by where it is across the pallet's x planes)."""
+    return wall_faces(pallet), {}
+
+
+def turned_faces(pallet: PalletType, origin_x_mm: float) -> TurnedFaces | None:
+    """The faces of :func:`wall_faces` turned to a camera at pallet-frame x ``origin_x_mm``, or None.
+
+    What follows from the set alone is computed once per set: the float32 copies, margins and per-plane hulls
+    took ~50 µs of a ~0.6 ms pass, the walls' numbering (a sort and a search of every point's face) ~25 µs of the
+    fit's ~0.4 ms."""
+    faces, memo = _turned_faces_memo(pallet)
+    turned = faces[:, 1] * (origin_x_mm - faces[:, 0]) > 1.0
+    key = turned.tobytes()
+    if key not in memo:
+        memo[key] = _turned(faces[turned]) if turned.any() else None
+    return memo[key]
+
+
+def _turned(rows: np.ndarray) -> TurnedFaces:
+    """:class:`TurnedFaces` of the face rows ``rows`` (at least one)."""
+    f32 = rows.astype(np.float32)
+    m = np.float32(EDGE_MARGIN_MM)
+    planes, plane = np.unique(f32[:, 0], return_inverse=True)
+    span = np.full((4, len(planes)), np.inf, np.float32)
+    span[2:] = -np.inf
+    for row, col, ufunc in ((0, 2, np.minimum), (1, 4, np.minimum), (2, 3, np.maximum), (3, 5, np.maximum)):
+        ufunc.at(span[row], plane, f32[:, col])
+    # One offset per wall plane (x and side): real pallets' boards and blocks are true to a few mm only. Walls
+    # no point sees get no point, no weight and no offset in the fit: numbering them too changes nothing.
+    walls, wall = np.unique(np.round(rows[:, 0], 1) + 1e4 * rows[:, 1], return_inverse=True)
+    return TurnedFaces(rows, f32[:, 0].copy(), f32[:, 2] + m, f32[:, 3] - m, f32[:, 4] + m, f32[:, 5] - m,
+                       planes, span, wall, len(walls))
+
+
+@identity_cache(maxsize=8)
+def off_face_grid(pallet: PalletType) -> np.ndarray:
+    """The flattened cells of :func:`~appliance.estimator.face_plane.face_grid` that are off the face."""
+    return ~(face_grid(pallet)[0].ravel() > 0)
+
+
+#: the rows 0 … MAX_PIXELS − 1 as floats, what np.linspace multiplies by its step
+_PICK = np.arange(MAX_PIXELS, dtype=np.float64)
+
+
+def evenly(n: int) -> np.ndarray:
+    """``np.linspace(0, n − 1, MAX_PIXELS).astype(np.int64)``, the same values: the rows times the step, the
+    last one n − 1 (the call's own overhead was ~30 µs of a ~0.6 ms pass)."""
+    pick = (_PICK * ((n - 1) / (MAX_PIXELS - 1))).astype(np.int64)
+    pick[-1] = n - 1
+    return pick
+
+
+class WallPixels(NamedTuple):
+    """The pixels that see a wall (see :func:`wall_pixels`)."""
+
+    level_rays: np.ndarray  #: (n, 3) level-frame rays with unit camera depth
+    depth_mm: np.ndarray    #: (n,) measured camera depth
+    face_x_mm: np.ndarray   #: (n,) the x plane of the wall face the ray meets
+    wall: np.ndarray        #: (n,) that face's wall, of n_walls
+    n_walls: int
+    cell: np.ndarray        #: (n,) the image cell index of the pixel
 
 
 def wall_pixels(view: LevelView, pose: PalletPose, pallet: PalletType,
-                pixels: tuple[np.ndarray, ...] | None = None) -> tuple[np.ndarray, ...] | None:
-    """The pixels that see a wall at ``pose``: (level rays, camera depth, face row of :func:`wall_faces`, image
-    cell index), or None. A pixel counts when its ray's first hit among the pallet's boxes and the floor is a
-    wall face turned to the camera, at least the margin inside it. ``pixels`` are :func:`image_rays` (read
-    from the image when None)."""
+                pixels: tuple[np.ndarray, ...] | None = None) -> WallPixels | None:
+    """The pixels that see a wall at ``pose``, or None. A pixel counts when its ray's first hit among the
+    pallet's boxes and the floor is a wall face turned to the camera, at least the margin inside it. ``pixels``
+    are :func:`image_rays` (read from the image when None)."""
     pixels = image_rays(view, pose, pallet) if pixels is None else pixels
     if pixels is None:
         return None
-    uv, depth, level_rays = pixels
+    u, v, depth, level_rays = pixels
     intr = view.intrinsics
     rot = pose.rotation()
     origin = rot.T @ (-pose.translation())
+    faces = turned_faces(pallet, float(origin[0]))
+    if faces is None:
+        return None
     rays = level_rays @ rot                               # Rᵀ r per row: the rays in the pallet frame
     # A ray through the solid front face hits it first (the face is the pallet's front-most plane): no wall.
     dist, gx0, gy0 = face_grid(pallet)
     with np.errstate(divide="ignore", invalid="ignore"):
         t0 = -origin[2] / rays[:, 2]
     # The cells clamped onto the grid while still floats: its border is off the face (distance 0), as is all
-    # beyond it (fmax/fmin also send NaN there); a plain look-up instead of a masked one.
+    # beyond it (fmax/fmin also send NaN there); a plain look-up instead of a masked one. (The cells are whole
+    # numbers of a few hundred: their row-major index is exact as a float, converted once.)
     ny, nx = dist.shape
     gj = np.floor((origin[0] + t0 * rays[:, 0] - gx0) / GRID_MM)
     gi = np.floor((origin[1] + t0 * rays[:, 1] - gy0) / GRID_MM)
-    gj = np.fmin(np.fmax(gj, 0.0, out=gj), nx - 1, out=gj).astype(np.int64)
-    gi = np.fmin(np.fmax(gi, 0.0, out=gi), ny - 1, out=gi).astype(np.int64)
-    on = dist.ravel()[gi * nx + gj] > 0
-    off = np.flatnonzero(~on)
+    gj = np.fmin(np.fmax(gj, 0.0, out=gj), nx - 1, out=gj)
+    gi = np.fmin(np.fmax(gi, 0.0, out=gi), ny - 1, out=gi)
+    gi *= nx
+    gi += gj
+    off = np.flatnonzero(off_face_grid(pallet).take(gi.astype(np.int64)))
     if off.size < MIN_POINTS:
         return None
     if off.size > MAX_PIXELS:
-        off = off[np.linspace(0, off.size - 1, MAX_PIXELS).astype(np.int64)]
+        off = off[evenly(off.size)]
     rays = np.take(rays, off, axis=0)                     # (the other per-pixel arrays only for the wall pixels)
-    faces = wall_faces(pallet)
-    faces = faces[faces[:, 1] * (origin[0] - faces[:, 0]) > 1.0]      # turned to the camera
-    if len(faces) == 0:
+    hit = _first_wall_hits(rays, origin, faces, intr.fx)
+    if hit is None:
         return None
-    # float32 for the (pixels × faces) tests: they only classify (sub-µm at 5 m); the fit is float64.
-    r32, o32, f32 = rays.astype(np.float32), origin.astype(np.float32), faces.astype(np.float32)
-    # Only some 15 % of the rays hit a face: the rays that can are found first against the few planes the faces
-    # lie in (each face's t, hz, hy are those of its plane), each plane's faces taken together — a test the full
-    # one below implies, on rays × planes instead of rays × faces —, and the full test runs on those rays alone.
-    planes, plane = np.unique(f32[:, 0], return_inverse=True)
-    span = np.full((4, len(planes)), np.inf, np.float32)
-    span[2:] = -np.inf
-    for row, col, ufunc in ((0, 2, np.minimum), (1, 4, np.minimum), (2, 3, np.maximum), (3, 5, np.maximum)):
-        ufunc.at(span[row], plane, f32[:, col])
-    rx = r32[:, 0:1]
-    rx_safe = np.where(np.abs(rx) < 1e-9, np.float32(1e-9), rx)
-    # (planes, rays): the reduction over the planes then runs along whole rows
-    with np.errstate(divide="ignore", invalid="ignore"):
-        tp = (planes[:, None] - o32[0]) / rx_safe[:, 0]
-    hz, hy = o32[2] + tp * r32[:, 2], o32[1] + tp * r32[:, 1]
-    maybe = np.flatnonzero(((tp > 0) & (hz > span[0, :, None]) & (hz < span[2, :, None]) & (hy > span[1, :, None])
-                            & (hy < span[3, :, None])).any(axis=0))
-    if maybe.size < MIN_POINTS:
-        return None
-    r32, rx = np.take(r32, maybe, axis=0), np.take(rx, maybe, axis=0)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t = (f32[None, :, 0] - o32[0]) / np.take(rx_safe, maybe, axis=0)
-    hz = o32[2] + t * r32[:, 2:3]
-    hy = o32[1] + t * r32[:, 1:2]
-    m = np.float32(EDGE_MARGIN_MM)
-    grazing = np.abs(rx) / np.hypot(rx, r32[:, 2:3])
-    pix = t * np.float32(1.0 / intr.fx)
-    foot_z = pix / np.maximum(grazing, np.float32(1e-3))
-    inside = ((t > 0) & (grazing > MIN_GRAZING) & (hz > f32[None, :, 2] + m + foot_z)
-              & (hz < f32[None, :, 3] - m - foot_z) & (hz > FRONT_MARGIN_MM)
-              & (hy > f32[None, :, 4] + m + pix) & (hy < f32[None, :, 5] - m - pix))
-    t = np.where(inside, t, np.float32(np.inf))
-    k = np.argmin(t, axis=1)
-    t_face = t[np.arange(len(t)), k].astype(np.float64)
-    hit = np.flatnonzero(np.isfinite(t_face))
-    if hit.size < MIN_POINTS:
-        return None
-    cand, k, t_face = maybe[hit], k[hit], t_face[hit]     # rows of ``rays``, their face and cast depth
+    cand, k, t_face = hit                                 # rows of ``rays``, their face and cast depth
     # Occlusion by the pallet's other parts and by the floor (inside a floor pallet's pockets the floor hides the
     # walls' far parts from a camera above): the face must be the ray's first hit.
     lo, hi = wall_boxes(pallet)
@@ -236,11 +287,63 @@ def wall_pixels(view: LevelView, pose: PalletPose, pallet: PalletType,
         return None
     px = off[cand[shown]]                                 # rows of the image's pixels
     size = CELL_PX * intr.width / 848.0
-    cells = np.floor(np.take(uv, px, axis=0) / size).astype(np.int64)
     # The cell's row-major index in the image (what the fit needs is which pixels share a cell; np.unique to number
     # the cells 0, 1, … cost ~40 µs)
-    cell = cells[:, 1] * (math.floor((intr.width - 1) / size) + 1) + cells[:, 0]
-    return np.take(level_rays, px, axis=0), depth[px], np.take(faces, k[shown], axis=0), cell
+    cell = (np.floor(np.take(v, px) / size).astype(np.int64) * (math.floor((intr.width - 1) / size) + 1)
+            + np.floor(np.take(u, px) / size).astype(np.int64))
+    k = k[shown]
+    return WallPixels(np.take(level_rays, px, axis=0), depth[px], np.take(faces.rows[:, 0], k),
+                      np.take(faces.wall, k), faces.n_walls, cell)
+
+
+def _first_wall_hits(rays: np.ndarray, origin: np.ndarray, faces: TurnedFaces,
+                     fx: float) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """(rows of ``rays``, their face of ``faces``, the ray parameter there) of the pallet-frame rays whose first
+    hit among the turned faces is inside one by the margins (occlusion not checked), or None when too few."""
+    # float32 for the (pixels × faces) tests: they only classify (sub-µm at 5 m); the fit is float64. The rays'
+    # components as contiguous rows, and all tables (planes or faces, rays): each step then runs along whole rows
+    # and the reductions over the planes or faces are element-wise across rows (against the (rays, faces) layout,
+    # whose per-ray columns were strided and whose reductions ran along rows of 17: ~300 → ~170 µs a pass).
+    rx, ry, rz = np.ascontiguousarray(rays.T, dtype=np.float32)
+    ox, oy, oz = origin.astype(np.float32)
+    rx_safe = np.where(np.abs(rx) < 1e-9, np.float32(1e-9), rx)
+    # Only some 15 % of the rays hit a face: the rays that can are found first against the few planes the faces
+    # lie in (each face's t, hz, hy are those of its plane), each plane's faces taken together — a test the full
+    # one below implies, on rays × planes instead of rays × faces —, and the full test runs on those rays alone.
+    span = faces.span32
+    with np.errstate(divide="ignore", invalid="ignore"):
+        tp = (faces.planes32[:, None] - ox) / rx_safe
+    hz, hy = oz + tp * rz, oy + tp * ry
+    can = tp > 0
+    can &= hz > span[0, :, None]
+    can &= hz < span[2, :, None]
+    can &= hy > span[1, :, None]
+    can &= hy < span[3, :, None]
+    maybe = np.flatnonzero(can.any(axis=0))
+    if maybe.size < MIN_POINTS:
+        return None
+    rx, ry, rz, rx_safe = (np.take(c, maybe) for c in (rx, ry, rz, rx_safe))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = (faces.x32[:, None] - ox) / rx_safe
+    hz = oz + t * rz
+    hy = oy + t * ry
+    grazing = np.abs(rx) / np.hypot(rx, rz)
+    pix = t * np.float32(1.0 / fx)
+    foot_z = pix / np.maximum(grazing, np.float32(1e-3))
+    inside = (t > 0) & (grazing > MIN_GRAZING)
+    inside &= hz > faces.z_lo32[:, None] + foot_z
+    inside &= hz < faces.z_hi32[:, None] - foot_z
+    inside &= hz > FRONT_MARGIN_MM
+    inside &= hy > faces.y_lo32[:, None] + pix
+    inside &= hy < faces.y_hi32[:, None] - pix
+    t = np.where(inside, t, np.float32(np.inf))
+    t_first = t.min(axis=0)
+    hit = np.flatnonzero(np.isfinite(t_first))
+    if hit.size < MIN_POINTS:
+        return None
+    # the first face of the hitting rays: argmin's first minimum, for those alone
+    k = np.argmin(np.take(t, hit, axis=1), axis=0)
+    return maybe[hit], k, t_first[hit].astype(np.float64)
 
 
 def wall_yaw(view: LevelView, pose: PalletPose, pallet: PalletType) -> tuple[float, float, int] | None:
@@ -252,7 +355,7 @@ def wall_yaw(view: LevelView, pose: PalletPose, pallet: PalletType) -> tuple[flo
     current, result = pose, None
     for _ in range(PASSES):
         found = wall_pixels(view, current, pallet, pixels)
-        fit = None if found is None else fit_walls(current, *found)
+        fit = None if found is None else fit_walls(current, found)
         if fit is None:
             return result
         result = (current.yaw_deg + fit[0] - pose.yaw_deg, fit[1], fit[2])
@@ -262,18 +365,10 @@ def wall_yaw(view: LevelView, pose: PalletPose, pallet: PalletType) -> tuple[flo
     return result
 
 
-def fit_walls(pose: PalletPose, level_rays: np.ndarray, depth: np.ndarray, faces: np.ndarray,
-              cell_id: np.ndarray) -> tuple[float, float, int] | None:
+def fit_walls(pose: PalletPose, px: WallPixels) -> tuple[float, float, int] | None:
     """(yaw correction, σ, points) in degrees of the wall pixels of :func:`wall_pixels`: a common slope and
     one offset per wall, iterated with the rays re-intersected with each pixel's wall at the turned pose."""
-    # One offset per wall plane (x and side): real pallets' boards and blocks are true to a few mm only. (The
-    # walls numbered in sorted order of their keys as by np.unique, which costs several times more.)
-    keys = np.round(faces[:, 0], 1) + 1e4 * faces[:, 1]
-    walls = np.sort(keys)
-    walls = walls[np.concatenate(([True], walls[1:] != walls[:-1]))]
-    wall = np.searchsorted(walls, keys)
-    n_walls = len(walls)
-    face_x = faces[:, 0].copy()
+    level_rays, depth, face_x, wall, n_walls, cell_id = px
     back = -pose.translation()
     yaw_deg = pose.yaw_deg
     result = None
@@ -293,7 +388,8 @@ def fit_walls(pose: PalletPose, level_rays: np.ndarray, depth: np.ndarray, faces
         else:
             keep = np.abs(res_d - offset[wall] / rays[:, 0]) < band
         counts = np.bincount(wall[keep], minlength=n_walls)
-        sel = np.flatnonzero(keep & (counts[wall] >= MIN_WALL_POINTS))
+        thin = (counts > 0) & (counts < MIN_WALL_POINTS)
+        sel = np.flatnonzero(keep & (counts[wall] >= MIN_WALL_POINTS) if thin.any() else keep)
         n = len(sel)
         if n < MIN_POINTS:
             return result
@@ -317,21 +413,20 @@ def fit_walls(pose: PalletPose, level_rays: np.ndarray, depth: np.ndarray, faces
             return result
         slope = float((w * dz * de).sum()) / szz
         res = de - slope * dz
-        r_unit = res * np.sqrt(w)
-        s_unit = 1.4826 * median(np.abs(r_unit - median(r_unit)))
-        res_depth = res / rx
-        band = max(MIN_BAND_MM, BAND_SIGMAS * 1.4826 * median(np.abs(res_depth - median(res_depth))))
-        # The fit's walls for the next band (also for the dropped points, which may come back): the slope goes
-        # into the yaw, the offsets stay.
-        seen = sw > 0
-        offset = np.zeros(n_walls)
-        offset[seen] = (swe[seen] - slope * swz[seen]) / sw[seen]
+        if it + 1 < ITERATIONS:
+            # The next band, and the fit's walls for it (also for the dropped points, which may come back): the
+            # slope goes into the yaw, the offsets stay. (The last fit needs neither: two of its medians saved.)
+            res_depth = res / rx
+            band = max(MIN_BAND_MM, BAND_SIGMAS * 1.4826 * median(np.abs(res_depth - median(res_depth))))
+            offset = np.divide(swe - slope * swz, sw, out=np.zeros(n_walls), where=sw > 0)
         n_cells = int(np.count_nonzero(np.bincount(cell_id[sel])))
         if n_cells < MIN_CELLS:
             return result
-        sigma = s_unit / math.sqrt(szz) * math.sqrt(n / n_cells)
         # x = a + b·z in the pallet frame: the pallet is turned by +atan b (the side face's convention).
         yaw_deg += math.degrees(math.atan(slope))
         if it > 0:                        # the first fit had the wide start band, occluded points and all
+            r_unit = res * np.sqrt(w)
+            s_unit = 1.4826 * median(np.abs(r_unit - median(r_unit)))
+            sigma = s_unit / math.sqrt(szz) * math.sqrt(n / n_cells)
             result = (yaw_deg - pose.yaw_deg, math.degrees(sigma), n)
     return result
