@@ -81,11 +81,18 @@ def deck_grid(view: LevelView, pose: PalletPose, pallet: PalletType) -> tuple[np
     stride = max(1, math.ceil((v1 - v0) / MAX_ROWS))
     d = view.depth[v0:v1:stride, u0:u1]
     cols, rows = np.arange(u0, u1), np.arange(v0, v1, stride)
-    # every pixel's camera ray from its column's and its row's (~0.15 ms of the grid's 0.3 saved)
+    # Every pixel's camera point from its column's and its row's ray, as level_points_from_rays computes it, but
+    # the rays broadcast over the grid instead of listed per pixel; and p − t a column at a time: numpy's
+    # broadcast over rows of 3 ran ~3x slower (~70 against ~25 µs on the ~11k pixels of a floor deck).
     intr = view.intrinsics
-    rx = np.broadcast_to((cols.astype(np.float64) - intr.cx) / intr.fx, d.shape).ravel()
-    ry = np.broadcast_to(((rows.astype(np.float64) - intr.cy) / intr.fy)[:, None], d.shape).ravel()
-    q = (level_points_from_rays(view, rx, ry, d) - t) @ rot   # Rᵀ(p − t)
+    cam = np.empty((*d.shape, 3))
+    cam[..., 0] = (cols.astype(np.float64) - intr.cx) / intr.fx * d
+    cam[..., 1] = ((rows.astype(np.float64) - intr.cy) / intr.fy)[:, None] * d
+    cam[..., 2] = d
+    p = cam.reshape(-1, 3) @ view.level_from_camera.T
+    for k in range(3):
+        p[:, k] -= t[k]
+    q = p @ rot                                        # Rᵀ(p − t)
     qx, qy, qz = (q[:, k].reshape(d.shape) for k in range(3))
     return qx, qy, qz, d > 0, np.broadcast_to(cols, d.shape), np.broadcast_to(rows[:, None], d.shape)
 
