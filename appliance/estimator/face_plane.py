@@ -26,6 +26,7 @@ import numpy as np
 
 from appliance.estimator.crop import pallet_pixel_box
 from appliance.estimator.level import LevelView, identity_cache, level_points_from_rays, nonzero
+from appliance.estimator.pockets import median
 from appliance.geometry import PalletPose
 from appliance.pallet_types import PalletType
 
@@ -147,7 +148,7 @@ def fit_face_plane(pallet: PalletType, pose: PalletPose, cloud: np.ndarray,
         beta = (n * sxz - sx * sz) / det
         alpha = (sz - beta * sx) / n
         res = z - alpha - beta * x
-        sigma = 1.4826 * _median(np.abs(res - _median(res)))
+        sigma = 1.4826 * median(np.abs(res - median(res)))
         band = max(MIN_BAND_MM, 3.0 * sigma)
         yaw = math.radians(current.yaw_deg)
         c, s = math.cos(yaw), math.sin(yaw)
@@ -181,17 +182,6 @@ def _fit_points(grid: tuple[np.ndarray, float, float], pose: PalletPose, xs: np.
     cell = np.add(np.fmin(np.fmax(fj, 0.0, out=fj), dist.shape[1] - 1, out=fj), rows, out=fj).astype(np.int64)
     keep = (np.abs(qz) < band_mm) & (np.take(dist.ravel(), cell) > margin_mm)
     return np.compress(keep, qx), np.compress(keep, qz)
-
-
-def _median(vals: np.ndarray) -> float:
-    """:func:`~appliance.estimator.pockets.median` with one partition point: for an even count the lower middle
-    value is the largest of those before the upper one (a partition at two points cost ~3x one, and the face
-    fit takes two medians an iteration: ~0.1 ms a floor frame)."""
-    k = vals.size // 2
-    part = np.partition(vals, k)
-    if vals.size % 2:
-        return float(part[k])
-    return float(part[:k].max() + part[k]) / 2.0
 
 
 #: after the first iteration only points within its band plus this (mm) are kept
