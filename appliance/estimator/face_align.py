@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import functools
 import math
+from typing import NamedTuple
 
 import cv2
 import numpy as np
@@ -97,15 +98,40 @@ def _transposed(pallet: PalletType) -> np.ndarray:
     return np.ascontiguousarray(face_pattern(pallet)[0].T)
 
 
+class RowTable(NamedTuple):
+    """A table whose rows repeat, kept as its distinct rows: entry [r, c] is ``flat[start[r] + c]``.
+
+    The face pattern is a union of rectangles, so its rows (and its columns) come in a few bands: the packed
+    window tables have 3 or 4 distinct rows of their 400 to 2600. Kept whole, a table was 1.5 to 4.5 MB, 8 of them
+    per pallet type, which the rest of a frame evicts from the cache: the gathers from them cost ~37 µs a read
+    cold against ~6 µs hot, ~0.7 ms of the stage's ~2 ms. The distinct rows are 2 to 30 kB and stay cached; with
+    the row look-up (one more gather, from a few kB) the reads took ~0.29 ms a frame (floor and rack)."""
+
+    flat: np.ndarray        #: the distinct rows, concatenated
+    start: np.ndarray       #: (rows,) int64: where row r starts in ``flat``
+    width: int
+
+
+def _bands(pattern: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(distinct rows, each row's index among them) of the 2-D ``pattern``. Equal rows come in runs (its bands),
+    so the rows are compared with their predecessors and the runs' first rows deduplicated (np.unique over the
+    rows took ~0.2 s a table)."""
+    run_starts = np.flatnonzero(np.concatenate([[True], (pattern[1:] != pattern[:-1]).any(axis=1)]))
+    index: dict[bytes, int] = {}
+    which = [index.setdefault(pattern[r].tobytes(), len(index)) for r in run_starts]
+    distinct = pattern[run_starts[[which.index(k) for k in range(len(index))]]]
+    return distinct, np.repeat(np.array(which, np.int64), np.diff(np.append(run_starts, len(pattern))))
+
+
 #: the packed window tables of the last patterns searched, by (pattern, n, step); the patterns are cached per
 #: pallet type
-_PACKED: dict[tuple[int, int, int], tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+_PACKED: dict[tuple[int, int, int], tuple[np.ndarray, RowTable, RowTable]] = {}
 
 
-def _packed(pattern: np.ndarray, n: int, step: int) -> tuple[np.ndarray, np.ndarray]:
-    """The windows of 2n + 1 cells along the pattern's rows, every step-th of them (k ≡ n mod step), packed:
-    entry [r, c] of the first table (uint16 for up to 16 shifts, else uint32) holds, for the window starting at
-    column c, bit 0 of the pattern at its m-th searched cell in bit m, the second its bit 1.
+def _packed(pattern: np.ndarray, n: int, step: int) -> tuple[RowTable, RowTable]:
+    """The windows of 2n + 1 cells along the pattern's rows, every step-th of them (k ≡ n mod step), packed
+    (as :class:`RowTable`): entry [r, c] of the first table (uint16 for up to 16 shifts, else uint32) holds, for
+    the window starting at column c, bit 0 of the pattern at its m-th searched cell in bit m, the second its bit 1.
 
     One read per pixel and look then stands for the whole window (a gather of 2n + 1 cells from a strided
     window view cost ~0.4 ms a pass); the searched shifts are at most 32 (25 coarse, 11 fine)."""
@@ -116,16 +142,18 @@ def _packed(pattern: np.ndarray, n: int, step: int) -> tuple[np.ndarray, np.ndar
     cells = range((2 * n) % step, 2 * n + 1, step)
     assert len(cells) <= 32
     width = pattern.shape[1] - 2 * n
-    kind = np.uint16 if len(cells) <= 16 else np.uint32     # the fine passes' tables half the size: fewer misses
-    face, box = np.zeros((pattern.shape[0], width), kind), np.zeros((pattern.shape[0], width), kind)
+    kind = np.uint16 if len(cells) <= 16 else np.uint32     # the fine passes' tables half the size
+    rows, which = _bands(pattern)                           # a packed row is a function of the pattern's row
+    face, box = np.zeros((len(rows), width), kind), np.zeros((len(rows), width), kind)
     for m, w in enumerate(cells):
-        col = pattern[:, w:w + width].astype(kind)
+        col = rows[:, w:w + width].astype(kind)
         face |= (col & kind(1)) << kind(m)
         box |= ((col >> kind(1)) & kind(1)) << kind(m)
     if len(_PACKED) > 32:
         _PACKED.clear()
-    _PACKED[key] = (pattern, face, box)
-    return face, box
+    start = which * width
+    packed = _PACKED[key] = (pattern, RowTable(face.ravel(), start, width), RowTable(box.ravel(), start, width))
+    return packed[1], packed[2]
 
 
 #: the bits of each byte value as float32 (256, 8), least significant first
@@ -205,7 +233,7 @@ def _cast(view: LevelView, pose: PalletPose, pallet: PalletType, sigma_mm: float
 
 
 def warm(pallet: PalletType) -> None:
-    """Build the pallet type's face pattern and its packed window tables now (~85 ms), so that the first frame
+    """Build the pallet type's face pattern and its packed window tables now (~10 ms), so that the first frame
     that finishes a target does not pay for them."""
     code, code_t = face_pattern(pallet)[0], _transposed(pallet)
     for axis, search_mm, step in PASSES:
@@ -299,10 +327,11 @@ class _Reader:
     """Where one search's pixels read a packed pattern table: at (r0 − dr + lr, c0 − dc + lc), clamped to the
     table, for the crossing point (lr = lc = 0) and each look. The first ``n_on`` pixels are on the face.
 
-    The pixels and their looks are the same in every pass along an axis; only the shift (dr, dc) and the table's
-    width change. So the flat indices are kept per width, relative to the lowest row and column read, and a pass
-    reads the table from where the shift puts that corner (no index arithmetic per pixel) — unless the pixels'
-    extent says some index would leave the table, where the clamped indices are computed as they are defined.
+    The pixels and their looks are the same in every pass along an axis; only the shift (dr, dc) and the table
+    change. So the rows and columns are kept relative to the lowest row and column read, and a pass reads the
+    table's row starts and rows from where the shift puts that corner (one addition per pixel) — unless the
+    pixels' extent says some index would leave the table, where the clamped indices are computed as they are
+    defined.
     """
 
     def __init__(self, r0: np.ndarray, c0: np.ndarray, looks: tuple[tuple[np.ndarray, np.ndarray], ...],
@@ -313,22 +342,21 @@ class _Reader:
         self._extent = {k: (lr, lc, int((r0 + lr).min()), int((r0 + lr).max()), int((c0 + lc).min()),
                             int((c0 + lc).max()))
                         for k, (lr, lc) in [(None, (zero, zero)), *enumerate(looks)]}
-        self._flat: dict[tuple[int | None, int], np.ndarray] = {}
+        self._rel = {k: (self.r0 + lr - r_lo, self.c0 + lc - c_lo)
+                     for k, (lr, lc, r_lo, _, c_lo, _) in self._extent.items()}
 
-    def read(self, table: np.ndarray, dr: int, dc: int, look: int | None = None,
+    def read(self, table: RowTable, dr: int, dc: int, look: int | None = None,
              count: int | None = None) -> np.ndarray:
         """The table's entries read at shift (dr, dc) by the crossing points or by a look (the first ``count``
         pixels, or all)."""
-        height, width = table.shape
+        height, width = len(table.start), table.width
         lr, lc, r_lo, r_hi, c_lo, c_hi = self._extent[look]
-        flat = table.ravel()
         if r_lo - dr >= 0 and r_hi - dr < height and c_lo - dc >= 0 and c_hi - dc < width:
-            rel = self._flat.get((look, width))
-            if rel is None:
-                rel = self._flat[(look, width)] = (self.r0 + lr - r_lo) * width + (self.c0 + lc - c_lo)
-            return np.take(flat[(r_lo - dr) * width + c_lo - dc:], rel[:count])
+            rel_r, rel_c = self._rel[look]
+            return np.take(table.flat[c_lo - dc:], np.take(table.start[r_lo - dr:], rel_r[:count]) + rel_c[:count])
         r, c = self.r0[:count] - dr + lr[:count], self.c0[:count] - dc + lc[:count]
-        return np.take(flat, np.minimum(np.maximum(r, 0), height - 1) * width + np.minimum(np.maximum(c, 0), width - 1))
+        return np.take(table.flat, np.take(table.start, np.minimum(np.maximum(r, 0), height - 1))
+                       + np.minimum(np.maximum(c, 0), width - 1))
 
 
 def _shifted(pose: PalletPose, dx: float, dy: float) -> PalletPose:
