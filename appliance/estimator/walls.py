@@ -155,13 +155,13 @@ class TurnedFaces(NamedTuple):
     :func:`turned_faces`)."""
 
     rows: np.ndarray        #: (F, 7) rows of :func:`wall_faces`
-    x32: np.ndarray         #: (F,) their planes' x (float32, mm)
     z_lo32: np.ndarray      #: (F,) z0 + EDGE_MARGIN_MM, z1 − EDGE_MARGIN_MM, y0 + …, y1 − … (float32, mm)
     z_hi32: np.ndarray
     y_lo32: np.ndarray
     y_hi32: np.ndarray
     planes32: np.ndarray    #: (P,) the distinct planes' x (float32, mm, sorted)
     span32: np.ndarray      #: (4, P) per plane the faces' hull: min z0, min y0, max z1, max y1 (float32, mm)
+    plane: np.ndarray       #: (F,) each face's plane in ``planes32``
     wall: np.ndarray        #: (F,) each face's wall (x plane and side) in sorted order of its key
     n_walls: int
 
@@ -199,8 +199,8 @@ def _turned(rows: np.ndarray) -> TurnedFaces:
     # One offset per wall plane (x and side): real pallets' boards and blocks are true to a few mm only. Walls
     # no point sees get no point, no weight and no offset in the fit: numbering them too changes nothing.
     walls, wall = np.unique(np.round(rows[:, 0], 1) + 1e4 * rows[:, 1], return_inverse=True)
-    return TurnedFaces(rows, f32[:, 0].copy(), f32[:, 2] + m, f32[:, 3] - m, f32[:, 4] + m, f32[:, 5] - m,
-                       planes, span, wall, len(walls))
+    return TurnedFaces(rows, f32[:, 2] + m, f32[:, 3] - m, f32[:, 4] + m, f32[:, 5] - m,
+                       planes, span, plane, wall, len(walls))
 
 
 @identity_cache(maxsize=8)
@@ -311,9 +311,14 @@ def _first_wall_hits(rays: np.ndarray, origin: np.ndarray, faces: TurnedFaces,
     # lie in (each face's t, hz, hy are those of its plane), each plane's faces taken together — a test the full
     # one below implies, on rays × planes instead of rays × faces —, and the full test runs on those rays alone.
     span = faces.span32
+    # t, hz, hy per plane in one (3, planes, rays) array: the full test's per-face values are gathered from it
+    # (the same float32 operations: bit-identical)
+    hits = np.empty((3, len(span[0]), len(rx)), np.float32)
+    tp, hz, hy = hits
     with np.errstate(divide="ignore", invalid="ignore"):
-        tp = (faces.planes32[:, None] - ox) / rx_safe
-    hz, hy = oz + tp * rz, oy + tp * ry
+        np.divide(faces.planes32[:, None] - ox, rx_safe, out=tp)
+    np.add(oz, tp * rz, out=hz)
+    np.add(oy, tp * ry, out=hy)
     can = tp > 0
     can &= hz > span[0, :, None]
     can &= hz < span[2, :, None]
@@ -322,11 +327,8 @@ def _first_wall_hits(rays: np.ndarray, origin: np.ndarray, faces: TurnedFaces,
     maybe = np.flatnonzero(can.any(axis=0))
     if maybe.size < MIN_POINTS:
         return None
-    rx, ry, rz, rx_safe = (np.take(c, maybe) for c in (rx, ry, rz, rx_safe))
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t = (faces.x32[:, None] - ox) / rx_safe
-    hz = oz + t * rz
-    hy = oy + t * ry
+    rx, rz = np.take(rx, maybe), np.take(rz, maybe)
+    t, hz, hy = np.take(np.take(hits, maybe, axis=2), faces.plane, axis=1)
     grazing = np.abs(rx) / np.hypot(rx, rz)
     pix = t * np.float32(1.0 / fx)
     foot_z = pix / np.maximum(grazing, np.float32(1e-3))
