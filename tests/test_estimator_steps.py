@@ -496,6 +496,33 @@ def test_despeckle_fills_the_pinholes_and_keeps_pockets_and_thin_boards():
     assert sum(abs(h.width_px - 50) <= 1 and abs(h.height_px - 20) <= 1 for h in holes) == 2   # both pockets
 
 
+def test_slice_boxes_make_the_whole_image_masks_and_borders():
+    """Made within the slice boxes (a random depth image of blobs and speckle, no-data holes, a far wall beyond
+    the uint8 bins, an odd height that pads the blocks), each slice's mask, despeckled mask and borders are the
+    whole image's."""
+    rng = np.random.default_rng(11)
+    z = np.zeros((237, 301), np.float32)
+    for _ in range(12):
+        y, x = rng.integers(0, 237), rng.integers(0, 301)
+        z[y:y + rng.integers(5, 60), x:x + rng.integers(5, 90)] = rng.uniform(300.0, 4000.0)
+    z += (rng.normal(0.0, 30.0, z.shape) * (z > 0)).astype(np.float32)
+    z[rng.random(z.shape) > 0.95] = 0.0
+    z[:4, :20] = 14000.0                                              # beyond 12.75 m (the last slice: whole image)
+    starts = [1.0, 100.0, *np.arange(300.0, 4000.0, 100.0).tolist(), 13800.0]
+    boxes = slicing.slice_boxes(z, starts, 400.0)
+    masks = slicing.slice_masks(z, starts, 400.0, boxes)
+    for z0, box, mask in zip(starts, boxes, masks, strict=True):
+        whole = slicing.slice_mask(z, z0, 400.0)
+        assert np.array_equal(mask, whole)
+        grown = slicing.grown_box(box, mask.shape)
+        slicing.despeckle_in_box(mask, grown)
+        clean = slicing.despeckle(whole)
+        assert np.array_equal(mask, clean)
+        (found, parents), (ref, ref_parents) = rectangles.contours(mask, grown), rectangles.contours(clean)
+        assert np.array_equal(parents, ref_parents) and len(found) == len(ref)
+        assert all(np.array_equal(a, b) for a, b in zip(found, ref, strict=True))
+
+
 def test_kiss_icp_refinement_coarse_to_fine_recovers_a_rough_pose():
     """kiss-icp from a rough pose ~30 mm and 2 deg off, on a noise-free dense cloud of the pallet's visible
     front: the coarse-then-fine templates land where the fine template alone does, near the true pose (the one

@@ -34,6 +34,7 @@ from collections import defaultdict
 from collections.abc import Sequence
 from typing import Any
 
+import cv2
 import numpy as np
 
 from appliance.estimator import (
@@ -162,10 +163,10 @@ class Estimator:
         occupied = slicing.occupied_slices(view.z, self.starts, self.settings.slice_depth_mm, self._min_pixels(view))
         with self._stage("Rectangle detection"):
             lims = [pockets.pixel_limits(view, self.pallet, self.settings, z0) for z0 in occupied]
-        masks = self._slice_masks(view, occupied, lims)
+        masks, boxes = self._slice_masks(view, occupied, lims)
         seen: pockets.SidePoints = {}
-        for z0, lim, mask in zip(occupied, lims, masks, strict=True):
-            pairs += self._pockets_in_slice(view, z0, lim, mask, seen)
+        for z0, lim, mask, box in zip(occupied, lims, masks, boxes, strict=True):
+            pairs += self._pockets_in_slice(view, z0, lim, mask, box, seen)
         if not pairs:
             # No slice held rectangular pockets (yawed faces, floor-cut or blob-bitten holes): look for whole faces
             # in rectified front views instead.
@@ -263,8 +264,9 @@ class Estimator:
         return None if only_focus else select.choose(poses, self.target)
 
     def _slice_masks(self, view: LevelView, starts: list[float],
-                     lims: list[tuple[float, float, float, float]]) -> list[np.ndarray]:
-        """The masks of the slices to search, with the floor closing of §3.3.4.
+                     lims: list[tuple[float, float, float, float]]) -> tuple[list[np.ndarray], list[slicing.Box]]:
+        """The masks of the slices to search, with the floor closing of §3.3.4, and a box around each one's
+        pixels (:func:`~appliance.estimator.slicing.slice_boxes`, with the closing's strips).
 
         Where the floor is known, the legs standing on it are joined *before* the borders are followed: from the
         800 mm side a floor pallet's pockets are open to the (blanked) floor in every slice, so the plain mask
@@ -274,23 +276,32 @@ class Estimator:
         """
         s = self.settings
         with self._stage("Rectangle detection"):
-            masks = slicing.slice_masks(view.z, starts, s.slice_depth_mm)
+            boxes = slicing.slice_boxes(view.z, starts, s.slice_depth_mm)
+            masks = slicing.slice_masks(view.z, starts, s.slice_depth_mm, boxes)
             if view.contacts is None:
-                return list(masks)
+                return list(masks), boxes
             drops = [round(FLOOR_MARGIN_MM * view.intrinsics.fy / view.step / max(z0 + s.slice_depth_mm / 2, 1.0))
                      for z0 in starts]
-            return face.close_floor_contacts_slices(masks, view.contacts, [math.ceil(lim[2]) for lim in lims],
-                                                    drops)
+            closed = face.close_floor_contacts_slices(masks, view.contacts, [math.ceil(lim[2]) for lim in lims],
+                                                      drops)
+            # A closed mask (a copy; the others are views of the stack) may have strips below its box: its own
+            # bounding box (~14 µs, for the few slices with strips).
+            for k, mask in enumerate(closed):
+                if mask.base is not masks:
+                    x, y, w, h = cv2.boundingRect(mask)
+                    boxes[k] = (x, y, x + w, y + h)
+            return closed, boxes
 
     def _pockets_in_slice(self, view: LevelView, z0: float, lim: tuple[float, float, float, float],
-                          mask: np.ndarray, seen: pockets.SidePoints) -> list[pockets.PocketPair]:
-        """Pocket pairs of one slice, from its (floor-closed) mask and its pocket size limits in pixels; where no
-        pair is found, the face closing of §3.3.4. ``seen``: the frame's side points so far
-        (:func:`~appliance.estimator.pockets.side_point`)."""
+                          mask: np.ndarray, box: slicing.Box, seen: pockets.SidePoints) -> list[pockets.PocketPair]:
+        """Pocket pairs of one slice, from its (floor-closed) mask, a box around its pixels and its pocket size
+        limits in pixels; where no pair is found, the face closing of §3.3.4. ``seen``: the frame's side points
+        so far (:func:`~appliance.estimator.pockets.side_point`). The mask is despeckled in place."""
         s, pt = self.settings, self.pallet
         with self._stage("Rectangle detection"):
-            mask = slicing.despeckle(mask)
-            borders = rectangles.contours(mask)
+            box = slicing.grown_box(box, mask.shape)
+            slicing.despeckle_in_box(mask, box)
+            borders = rectangles.contours(mask, box)
             self._slices[z0] = (mask, borders)
             holes = rectangles.find_rectangles(mask, *lim, holes_only=True, borders=borders)
         if self.record is not None:

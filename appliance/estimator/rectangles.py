@@ -63,9 +63,19 @@ def order_corners(pts: np.ndarray) -> np.ndarray:
 Contours = tuple[tuple[np.ndarray, ...], np.ndarray]
 
 
-def contours(mask: np.ndarray) -> Contours:
-    """Suzuki–Abe borders of a 0/255 mask with their parents (−1 = outer border of a solid)."""
-    found, hierarchy = cv2.findContours(mask, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_SIMPLE)
+def contours(mask: np.ndarray, box: tuple[int, int, int, int] | None = None) -> Contours:
+    """Suzuki–Abe borders of a 0/255 mask with their parents (−1 = outer border of a solid).
+
+    ``box`` (x0, y0, x1, y1): a box with a zero margin around all of the mask's solid pixels
+    (:func:`~appliance.estimator.slicing.grown_box`), where the borders are followed alone (~60 µs instead of
+    ~75 on a floor frame's slice): the border follower scans in raster order, which the box keeps, and sees the
+    image's edge as zeros, which the margin gives it, so the borders and their order are the whole image's.
+    """
+    if box is not None:
+        x0, y0, x1, y1 = box
+        mask = mask[y0:y1, x0:x1]
+    found, hierarchy = cv2.findContours(mask, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_SIMPLE,
+                                        offset=(0, 0) if box is None else (box[0], box[1]))
     if hierarchy is None:
         return (), np.zeros(0, dtype=np.int32)
     return tuple(found), hierarchy[0][:, 3]

@@ -24,6 +24,12 @@ from appliance.settings import EstimatorSettings
 BIN_MM = 50.0
 #: bin numbers are counted as uint16 below this (3.3 km: any depth a sensor gives; beyond, the general path)
 MAX_BIN = 65535
+#: side of the square blocks whose bin ranges bound each slice's pixels (:func:`slice_boxes`; 8 px: ~0.2 ms a
+#: frame, boxes 25 % larger in area than the exact ones)
+BOX_BLOCK_PX = 8
+
+#: an image box: x0, y0, x1, y1 (pixels; the ends exclusive)
+Box = tuple[int, int, int, int]
 
 
 def fitted_depth_mm(settings: EstimatorSettings, pallet: PalletType) -> float:
@@ -92,15 +98,86 @@ def slice_mask(z: np.ndarray, z0: float, depth_mm: float) -> np.ndarray:
     return cv2.inRange(z, float(z0), float(z0 + depth_mm))
 
 
-def slice_masks(z: np.ndarray, starts: list[float], depth_mm: float) -> np.ndarray:
-    """The :func:`slice_mask` of each slice start, as one K×H×W stack (the floor closing reads all at once)."""
-    out = np.empty((len(starts), *z.shape), np.uint8)
-    for k, z0 in enumerate(starts):
-        cv2.inRange(z, float(z0), float(z0 + depth_mm), dst=out[k])
+def slice_boxes(z: np.ndarray, starts: list[float], depth_mm: float) -> list[Box]:
+    """A box (x0, y0, x1, y1; ends exclusive) around each slice's pixels: they may hold more, never less.
+
+    A slice's pixels cover a fifth of a floor frame (half of a rack's), yet its mask, despeckling and borders
+    were made over the whole image: made within the boxes, a floor frame's slice stage takes 2.16 ms instead of
+    2.61, a rack frame's 4.05 instead of 4.19 (20 frames each, in-process A/B). The boxes come from the
+    ``BOX_BLOCK_PX`` square blocks' lowest and highest 50 mm bins of the level distance (rounded, so up to one
+    bin above the truncated ``z0 / BIN_MM``): a block may hold slice pixels where its bin range meets the
+    slice's, ~0.2 ms a frame for all slices (boxes 0.19 of the image on floor frames, exact ones 0.15; an exact
+    row × column × bin histogram costs 1 ms). Slices whose bins do not fit in the uint8 range get the whole
+    image.
+    """
+    height, width = z.shape
+    bins = cv2.multiply(z, 1.0 / BIN_MM, dtype=cv2.CV_8U)   # rounded, 255 from 12.75 m on
+    low = bins - np.uint8(1)                                # no data (bin 0) wraps to 255: no block's lowest bin
+    n_rows = -(-height // BOX_BLOCK_PX)
+    if height % BOX_BLOCK_PX:
+        pad = n_rows * BOX_BLOCK_PX - height
+        low = np.concatenate([low, np.full((pad, width), 255, np.uint8)])
+        bins = np.concatenate([bins, np.zeros((pad, width), np.uint8)])
+    # Rows by numpy (a reduction over the middle axis is fast), columns by a 1×block erosion / dilation
+    # anchored at the block's first column, sampled once a block (numpy's reduction over the last axis: 0.7 ms).
+    row_kernel = np.ones((1, BOX_BLOCK_PX), np.uint8)
+    lowest = cv2.erode(low.reshape(n_rows, BOX_BLOCK_PX, width).min(axis=1), row_kernel,
+                       anchor=(0, 0))[:, ::BOX_BLOCK_PX]
+    highest = cv2.dilate(bins.reshape(n_rows, BOX_BLOCK_PX, width).max(axis=1), row_kernel,
+                         anchor=(0, 0))[:, ::BOX_BLOCK_PX]
+    z0s = np.asarray(starts, dtype=np.float64)
+    first = (z0s / BIN_MM).astype(np.int64)
+    last = ((z0s + depth_mm) / BIN_MM).astype(np.int64) + 1
+    whole = ((first < 1) | (last >= 255)).tolist()
+    hit = ((lowest[None] <= np.clip(last - 1, 0, 255).astype(np.uint8)[:, None, None])
+           & (highest[None] >= np.clip(first, 0, 255).astype(np.uint8)[:, None, None]))
+    rows, cols = hit.any(axis=2), hit.any(axis=1)
+    has = rows.any(axis=1).tolist()
+    r0, r1 = rows.argmax(axis=1).tolist(), (rows.shape[1] - rows[:, ::-1].argmax(axis=1)).tolist()
+    c0, c1 = cols.argmax(axis=1).tolist(), (cols.shape[1] - cols[:, ::-1].argmax(axis=1)).tolist()
+    out = []
+    for k in range(len(starts)):
+        if whole[k]:
+            out.append((0, 0, width, height))
+        elif not has[k]:
+            out.append((0, 0, 0, 0))
+        else:
+            out.append((c0[k] * BOX_BLOCK_PX, r0[k] * BOX_BLOCK_PX, min(c1[k] * BOX_BLOCK_PX, width),
+                        min(r1[k] * BOX_BLOCK_PX, height)))
     return out
 
 
-def despeckle(mask: np.ndarray) -> np.ndarray:
+def slice_masks(z: np.ndarray, starts: list[float], depth_mm: float, boxes: list[Box]) -> np.ndarray:
+    """The :func:`slice_mask` of each slice start, as one K×H×W stack (the floor closing reads all at once),
+    each made only within its :func:`slice_boxes` box (zero outside, as it would be)."""
+    out = np.zeros((len(starts), *z.shape), np.uint8)
+    for k, (z0, (x0, y0, x1, y1)) in enumerate(zip(starts, boxes, strict=True)):
+        if x1 > x0 and y1 > y0:
+            cv2.inRange(z[y0:y1, x0:x1], float(z0), float(z0 + depth_mm), dst=out[k, y0:y1, x0:x1])
+    return out
+
+
+def grown_box(box: Box, shape: tuple[int, ...]) -> Box:
+    """``box`` with a 1 px margin, within the image: the margin that makes :func:`despeckle_in_box` and
+    :func:`~appliance.estimator.rectangles.contours` in the box what they are over the whole image.
+
+    ``cv2.medianBlur`` replicates the image border; the margin's pixels are zero, and a pixel outside the box
+    sees at most 3 box pixels of its 3×3 neighbourhood (its median stays 0), so within the grown box the
+    crop's border handling meets only the zeros the whole image has there.
+    """
+    x0, y0, x1, y1 = box
+    return max(x0 - 1, 0), max(y0 - 1, 0), min(x1 + 1, shape[1]), min(y1 + 1, shape[0])
+
+
+def despeckle_in_box(mask: np.ndarray, box: Box) -> None:
+    """:func:`despeckle` of a mask that is zero outside ``box`` (a :func:`grown_box`), in place and within it."""
+    x0, y0, x1, y1 = box
+    if x1 > x0 and y1 > y0:
+        crop = mask[y0:y1, x0:x1]
+        despeckle(crop, out=crop)
+
+
+def despeckle(mask: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
     """The slice mask with its pinholes filled: a pixel outside the slice becomes solid where most of its 3×3
     neighbourhood is solid (the majority filter, applied to holes only).
 
@@ -111,6 +188,6 @@ def despeckle(mask: np.ndarray) -> np.ndarray:
     scene's slices, three quarters of all borders, up to 4 ms each; filled,
     2422 borders become 768). Solid pixels are never removed: at 2-3 m the
     board between a pocket and the gap above it is a few pixels high, and a
-    full majority filter could open it and merge the two.
+    full majority filter could open it and merge the two. ``out``: where to write it (may be ``mask``).
     """
-    return cv2.max(mask, cv2.medianBlur(mask, 3))
+    return cv2.max(mask, cv2.medianBlur(mask, 3), dst=out)
