@@ -158,7 +158,13 @@ def work_step(width: int) -> int:
     return max(1, round(width / WORK_WIDTH_PX))
 
 
-@functools.lru_cache(maxsize=8)
+#: mounts whose factor images are kept: an appliance has one fixed mount (and a floor estimated per frame, or a
+#: simulated scene per frame, changes it every frame, where no cache helps); 8 kept ~6.5 MB of 424×240 images,
+#: which a soak switching drives saw as memory drift
+FACTOR_CACHE_MOUNTS = 2
+
+
+@functools.lru_cache(maxsize=FACTOR_CACHE_MOUNTS)
 def _factors(intr: Intrinsics, pitch_deg: float, roll_deg: float, step: int) -> tuple[np.ndarray, np.ndarray]:
     """Per-pixel factors f_z, f_y so that level z = f_z·depth and level y = f_y·depth."""
     rot = Mount(0.0, pitch_deg, roll_deg).level_from_camera()
