@@ -16,7 +16,7 @@ import math
 
 import numpy as np
 
-from appliance.estimator.level import FLOOR_MARGIN_MM, LevelView, level_points_from_rays, nonzero
+from appliance.estimator.level import FLOOR_MARGIN_MM, LevelView, box_points
 from appliance.estimator.pockets import PocketPair
 from appliance.geometry import PalletPose
 from appliance.pallet_types import PalletType
@@ -95,16 +95,11 @@ def crop_cloud(view: LevelView, box: tuple[int, int, int, int], pose: PalletPose
     u0, v0, u1, v1 = box
     area = max((u1 - u0) * (v1 - v0), 1)
     stride = max(1, math.ceil(math.sqrt(area / MAX_POINTS)))
-    sub = view.depth[v0:v1:stride, u0:u1:stride]
-    vv, uu = nonzero(sub > 0)
-    if vv.size == 0:
-        return np.zeros((0, 3))
-    # The rays once per column and row, read per pixel (as :func:`~appliance.estimator.face_plane.face_cloud`):
-    # the same points as deprojecting the listed pixel coordinates, ~0.05 ms (a fifth) less a candidate.
-    intr = view.intrinsics
-    pts = level_points_from_rays(view, ((np.arange(u0, u1, stride, dtype=np.float64) - intr.cx) / intr.fx)[uu],
-                                 ((np.arange(v0, v1, stride, dtype=np.float64) - intr.cy) / intr.fy)[vv],
-                                 sub[vv, uu])
+    # The rays once per column and row, read per pixel: the same points as deprojecting the listed pixel
+    # coordinates, ~0.05 ms (a fifth) less a candidate.
+    pts = box_points(view, u0, v0, u1, v1, stride)
+    if len(pts) == 0:
+        return pts
     # Distance along the face normal from the rough face plane.
     yaw = math.radians(pose.yaw_deg)
     normal = np.array([math.sin(yaw), 0.0, math.cos(yaw)])

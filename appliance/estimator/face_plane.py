@@ -25,7 +25,7 @@ import cv2
 import numpy as np
 
 from appliance.estimator.crop import pallet_pixel_box
-from appliance.estimator.level import LevelView, identity_cache, level_points_from_rays, nonzero
+from appliance.estimator.level import LevelView, box_points, identity_cache
 from appliance.estimator.pockets import median
 from appliance.geometry import PalletPose
 from appliance.pallet_types import PalletType
@@ -226,12 +226,4 @@ def face_cloud(view: LevelView, pose: PalletPose, pallet: PalletType,
     box = face_box(view, pose, pallet, max_points)
     if box is None:
         return np.zeros((0, 3))
-    u0, v0, u1, v1, stride = box
-    sub = view.depth[v0:v1:stride, u0:u1:stride]
-    vv, uu = nonzero(sub > 0)
-    if vv.size == 0:
-        return np.zeros((0, 3))
-    intr = view.intrinsics
-    return level_points_from_rays(view, ((np.arange(u0, u1, stride, dtype=np.float64) - intr.cx) / intr.fx)[uu],
-                                  ((np.arange(v0, v1, stride, dtype=np.float64) - intr.cy) / intr.fy)[vv],
-                                  sub[vv, uu])
+    return box_points(view, *box)

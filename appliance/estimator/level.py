@@ -224,6 +224,19 @@ def level_points_from_rays(view: LevelView, ray_x: np.ndarray, ray_y: np.ndarray
     return cam @ view.level_from_camera.T
 
 
+def box_points(view: LevelView, u0: int, v0: int, u1: int, v1: int, stride: int) -> np.ndarray:
+    """Level-frame points (N×3, mm) of the measured full-resolution pixels in the box [u0, u1) × [v0, v1), every
+    ``stride``-th row and column (the crop's ICP cloud, the face plane's face cloud); (0, 3) when none."""
+    sub = view.depth[v0:v1:stride, u0:u1:stride]
+    vv, uu = nonzero(sub > 0)
+    if vv.size == 0:
+        return np.zeros((0, 3))
+    intr = view.intrinsics
+    return level_points_from_rays(view, ((np.arange(u0, u1, stride, dtype=np.float64) - intr.cx) / intr.fx)[uu],
+                                  ((np.arange(v0, v1, stride, dtype=np.float64) - intr.cy) / intr.fy)[vv],
+                                  sub[vv, uu])
+
+
 def level_point(view: LevelView, u: float, v: float, d: float) -> tuple[float, float, float]:
     """One full-resolution pixel with camera depth → level-frame point, as :func:`level_points` computes it, in
     plain floats (for the handful of points a pocket measurement needs, numpy's per-call cost was most of it)."""
