@@ -33,6 +33,9 @@ from fieldbus.schema import input_register_count
 
 RSS_DRIFT_LIMIT_MB = 5.0
 WARMUP_FRAMES = 100
+#: the RSS is also sampled every this many frames (``rss_series_mb`` in the JSON): a drift over the limit says
+#: nothing of its shape, and a cache filling up (a step, then flat) reads differently from a leak (a slope)
+RSS_SAMPLE_FRAMES = 1000
 
 
 def rss_mb() -> float:
@@ -98,6 +101,7 @@ def soak(frames: int, fps: float = 30.0, scenario: str = "approach") -> dict[str
     deadline_ms = 1000.0 / fps
     late = 0
     marks: dict[str, float] = {}
+    series: list[tuple[int, float]] = []
     process = app._process
 
     def timed(frame: Any) -> dict[str, Any]:
@@ -105,8 +109,11 @@ def soak(frames: int, fps: float = 30.0, scenario: str = "approach") -> dict[str
         t = time.perf_counter()
         out = process(frame)
         late += (time.perf_counter() - t) * 1000.0 > deadline_ms
-        if app.loop.stats.frames == WARMUP_FRAMES:
+        n = app.loop.stats.frames
+        if n == WARMUP_FRAMES:
             marks.update(rss_start_mb=rss_mb(), fds_start=open_fds())
+        if n == WARMUP_FRAMES or (n > 0 and n % RSS_SAMPLE_FRAMES == 0):
+            series.append((n, round(rss_mb(), 1)))
         return out
 
     app.loop.process = timed
@@ -129,6 +136,7 @@ def soak(frames: int, fps: float = 30.0, scenario: str = "approach") -> dict[str
         "cpu_share_of_one_core": round(cpu / wall, 2) if wall else 0.0,
         "rss_start_mb": round(marks["rss_start_mb"], 1), "rss_end_mb": round(rss_end, 1),
         "rss_drift_mb": round(rss_end - marks["rss_start_mb"], 1),
+        "rss_series_mb": [[n, mb] for n, mb in series],
         "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
         "fds_start": marks["fds_start"], "fds_end": fds_end,
         "modbus_reads": clients.modbus_reads, "modbus_errors": clients.modbus_errors,

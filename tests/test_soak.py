@@ -18,3 +18,4 @@ def test_short_soak_serves_both_buses_and_leaks_no_descriptors() -> None:
     assert r["modbus_reads"] > 0 and r["modbus_errors"] == 0 and r["modbus_mixed_frames"] == 0
     assert r["can_frames_received"] > 0
     assert r["fds_end"] == r["fds_start"]
+    assert [n for n, _ in r["rss_series_mb"]] == [WARMUP_FRAMES]          # sampled at warm-up, then every 1000
