@@ -23,6 +23,7 @@ from dataclasses import replace
 from typing import Any
 
 import can
+import numpy as np
 from pymodbus.client import ModbusTcpClient
 
 from appliance.appliance import Appliance
@@ -32,7 +33,13 @@ from drivers.simulator import SimulatedD415
 from fieldbus.schema import input_register_count
 
 RSS_DRIFT_LIMIT_MB = 5.0
-WARMUP_FRAMES = 100
+#: the drift is measured from the RSS after this many frames: over the first ~1000-2000 frames of the approach
+#: drive the RSS steps up by 3-5 MB and then stays (12 000-frame soak: 170.0 MB at frame 100, 173.6 at 2000,
+#: 174.7 at 12 000) while the Python heap stays at 8-12 MB (tracemalloc, frames 100-1500): glibc's heap and
+#: per-thread arenas reaching their working size and the estimator's bounded caches filling, not a leak
+WARMUP_FRAMES = 2000
+#: the warm-up of a short run (CI: it shows the loop and the buses working, its drift is not judged)
+SHORT_WARMUP_FRAMES = 100
 #: the RSS is also sampled every this many frames (``rss_series_mb`` in the JSON): a drift over the limit says
 #: nothing of its shape, and a cache filling up (a step, then flat) reads differently from a leak (a slope)
 RSS_SAMPLE_FRAMES = 1000
@@ -88,7 +95,10 @@ class Clients:
             t.join(5)
 
 
-def soak(frames: int, fps: float = 30.0, scenario: str = "approach") -> dict[str, Any]:
+def soak(frames: int, fps: float = 30.0, scenario: str = "approach", warmup: int = WARMUP_FRAMES) -> dict[str, Any]:
+    """``frames`` frames through the appliance; the drift is the RSS at the end less the RSS after ``warmup``
+    frames (at most half the run)."""
+    warmup = max(1, min(warmup, frames // 2))
     settings = replace(Settings(), source=SourceSettings(scenario=scenario, fps=fps),
                        modbus=ModbusSettings(enabled=True, host="127.0.0.1", port=0),
                        can=CanSettings(enabled=True, interface="virtual", channel="palletd-soak"))
@@ -110,10 +120,11 @@ def soak(frames: int, fps: float = 30.0, scenario: str = "approach") -> dict[str
         out = process(frame)
         late += (time.perf_counter() - t) * 1000.0 > deadline_ms
         n = app.loop.stats.frames
-        if n == WARMUP_FRAMES:
+        if n == warmup:
             marks.update(rss_start_mb=rss_mb(), fds_start=open_fds())
-        if n == WARMUP_FRAMES or (n > 0 and n % RSS_SAMPLE_FRAMES == 0):
+        if n == warmup or (n > 0 and n % RSS_SAMPLE_FRAMES == 0):
             series.append((n, round(rss_mb(), 1)))
+            print(f"soak: frame {n}: RSS {series[-1][1]} MB", file=sys.stderr, flush=True)   # an hour-long run
         return out
 
     app.loop.process = timed
@@ -136,12 +147,24 @@ def soak(frames: int, fps: float = 30.0, scenario: str = "approach") -> dict[str
         "cpu_share_of_one_core": round(cpu / wall, 2) if wall else 0.0,
         "rss_start_mb": round(marks["rss_start_mb"], 1), "rss_end_mb": round(rss_end, 1),
         "rss_drift_mb": round(rss_end - marks["rss_start_mb"], 1),
+        "warmup_frames": warmup,
         "rss_series_mb": [[n, mb] for n, mb in series],
+        "rss_slope_mb_per_10k_frames": rss_slope(series, warmup),
         "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
         "fds_start": marks["fds_start"], "fds_end": fds_end,
         "modbus_reads": clients.modbus_reads, "modbus_errors": clients.modbus_errors,
         "modbus_mixed_frames": clients.mixed, "can_frames_received": clients.can_frames,
     }
+
+
+def rss_slope(series: list[tuple[int, float]], warmup: int) -> float | None:
+    """Least-squares slope of the RSS samples from the warm-up on, in MB per 10 000 frames (None: fewer than 3
+    samples). A leak is a slope; a cache or heap reaching its working size is a step before it."""
+    pts = [(n, mb) for n, mb in series if n >= warmup]
+    if len(pts) < 3:
+        return None
+    n, mb = np.array(pts, dtype=float).T
+    return round(float(np.polyfit(n, mb, 1)[0]) * 10_000, 2)
 
 
 def table(r: dict[str, Any], short: bool) -> str:
@@ -153,9 +176,11 @@ def table(r: dict[str, Any], short: bool) -> str:
         ("frame errors", r["frame_errors"]),
         ("wall time / rate", f"{r['wall_s']} s / {r['fps']} fps"),
         ("CPU share of one core", r["cpu_share_of_one_core"]),
-        ("RSS after warm-up → end", f"{r['rss_start_mb']} → {r['rss_end_mb']} MB "
+        (f"RSS after warm-up ({r['warmup_frames']} frames) → end", f"{r['rss_start_mb']} → {r['rss_end_mb']} MB "
                                      f"(drift {r['rss_drift_mb']} MB, limit < {RSS_DRIFT_LIMIT_MB}"
                                      f"{'' if drift_ok else ', EXCEEDED'}{', short run' if short else ''})"),
+        ("RSS slope after warm-up", "—" if r["rss_slope_mb_per_10k_frames"] is None
+         else f"{r['rss_slope_mb_per_10k_frames']} MB per 10 000 frames"),
         ("peak RSS", f"{r['peak_rss_mb']} MB"),
         ("open file descriptors start → end", f"{r['fds_start']} → {r['fds_end']}"),
         ("Modbus reads / errors / mixed frames", f"{r['modbus_reads']} / {r['modbus_errors']} / "
@@ -168,12 +193,12 @@ def table(r: dict[str, Any], short: bool) -> str:
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m benchmarks.soak", description=__doc__.splitlines()[0])
     p.add_argument("--frames", type=int, default=100_000)
-    p.add_argument("--short", action="store_true", help=f"{WARMUP_FRAMES + 200} frames, for CI")
+    p.add_argument("--short", action="store_true", help=f"{SHORT_WARMUP_FRAMES + 200} frames, for CI")
     p.add_argument("--fps", type=float, default=30.0)
     p.add_argument("--json", help="also write the numbers here")
     args = p.parse_args(argv)
-    frames = WARMUP_FRAMES + 200 if args.short else args.frames
-    result = soak(frames, args.fps)
+    frames = SHORT_WARMUP_FRAMES + 200 if args.short else args.frames
+    result = soak(frames, args.fps, warmup=SHORT_WARMUP_FRAMES if args.short else WARMUP_FRAMES)
     print(table(result, args.short))
     if args.json:
         with open(args.json, "w") as fh:
