@@ -77,7 +77,7 @@ class Pipeline:
         self.mount_from_frames = m.from_recording if mount_from_frames is None else mount_from_frames
         self.estimate_floor = m.estimate_floor
         self.floor = FloorMount(m.floor_frames)
-        self.estimator = Estimator(settings.estimator, pallet, settings.target)
+        self.estimator = Estimator(settings.estimator, pallet, settings.target, settings.tracking.switch_margin_mm)
         self.tracker = Tracker(settings.tracking, settings.target, pallet=pallet)
         self.alpha_check = OutlierCheck(settings.tracking.alpha_outlier_deg)   # seed 003 ch. 7
         self.beta_check = OutlierCheck(settings.tracking.beta_outlier_deg)
@@ -137,7 +137,12 @@ class Pipeline:
         vf = self.vehicle_frame(mount)
         accepted = [c for c in meas.candidates if c.accepted]
         obs = [Observation(vf.pose_from_level(c.pose), c.quality.q) for c in accepted]
-        state = self.tracker.step(meas.timestamp_ms, obs, odometry)
+        # The tracker starts a target only where the estimator chose one, and lets it go where the estimator says
+        # the target is unclear: every accepted pallet is tracked, but a neighbour never becomes the target behind
+        # the estimator's back (a rack approach that sees the neighbour before the pallet in front).
+        chosen = next((i for i, c in enumerate(accepted) if c is meas.target), None) if meas.accepted else None
+        state = self.tracker.step(meas.timestamp_ms, obs, odometry, chosen=chosen,
+                                  unclear=meas.reason == "target_unclear")
         # The scene goes on where it was: the target's track took this frame's measurement.
         self.continuous = state.updated_target
         age = self.age.step(meas.accepted)

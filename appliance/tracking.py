@@ -7,9 +7,14 @@ odometry a constant-velocity model absorbs the approach. One filter per seen
 pallet; measurements are associated by Mahalanobis distance so the target
 never jumps to a neighbour; a track is confirmed after N consistent
 measurements and dropped after a timeout, so a stale track never reads valid.
-The target is sticky, with hysteresis: it moves to another confirmed track
-only when the target rule prefers that one by ``switch_margin_mm`` for
-``switch_after_frames`` frames (a rack approach may see a neighbour first).
+The target starts as the frame's own choice (the estimator's target, or the
+rule's among the frame's observations), once that pallet's track is
+confirmed; a frame that says the target is unclear (issue 16: a pallet nearer
+the forward axis only partly found) releases it, so the tracker never carries
+a neighbour the estimator would not report. The target is sticky, with
+hysteresis: it moves to another confirmed track only when the target rule
+prefers that one by ``switch_margin_mm`` for ``switch_after_frames`` frames
+(a rack approach may see a neighbour first).
 A track standing on another track (the upper pallet of a stack,
 :func:`appliance.target_rule.on_another`) is never the target, hysteresis or
 not: where one was (its bottom pallet not yet seen), the target moves at once.
@@ -28,8 +33,8 @@ from appliance.pallet_types import PalletType, epal
 from appliance.settings import TargetSettings, TrackingSettings
 from appliance.vehicle import Odometry, VehiclePose
 
-__all__ = ["Observation", "Odometry", "Track", "Tracker", "TrackerState", "measurement_noise", "select_target",
-           "stacked_tracks"]
+__all__ = ["BY_RULE", "Observation", "Odometry", "Track", "Tracker", "TrackerState", "measurement_noise",
+           "select_target", "stacked_tracks"]
 
 # Measurement noise of an accepted pose (1σ) per axis, as a + b·(distance/1 m)²:
 # stereo depth error grows with z² (D415). Calibrated on the simulator and
@@ -50,6 +55,9 @@ ODOMETRY_SPEED_MM_S = 5.0
 ODOMETRY_YAW_RATE_FRACTION = 0.02
 ODOMETRY_YAW_RATE_DEG_S = 0.2
 ODOMETRY_SIDESLIP_MM_S = 5.0
+#: :meth:`Tracker.step`'s ``chosen`` when the frame named no target of its own: the target rule picks among the
+#: frame's observations (a tracker driven without an estimator's verdict, as its unit tests drive it)
+BY_RULE = -1
 
 
 @dataclass(frozen=True)
@@ -254,42 +262,57 @@ class Tracker:
         """The current target's track (as of the last step), or None."""
         return next((tr for tr in self.tracks if tr.id == self.target_id), None)
 
-    def step(self, t_ms: float, measurements: list[Observation], odometry: Odometry | None = None) -> TrackerState:
+    def step(self, t_ms: float, measurements: list[Observation], odometry: Odometry | None = None,
+             chosen: int | None = BY_RULE, unclear: bool = False) -> TrackerState:
+        """Predict, associate, drop stale tracks, choose the target.
+
+        ``chosen``: the index in ``measurements`` of the frame's target (the estimator's), None where the frame
+        chose none, ``BY_RULE`` for the target rule's choice among ``measurements``; only its track, once
+        confirmed, can become the target when there is none. ``unclear``: the frame says the target is not
+        clear (``target_unclear``): the target is released and none is chosen this step.
+        """
         dt_s = 0.0 if self._last_ms is None else (t_ms - self._last_ms) / 1000.0
         self._last_ms = t_ms
         motion, spread = (None, None) if odometry is None else interval_odometry(self._last_odometry, odometry)
         self._last_odometry = odometry
         for tr in self.tracks:
             tr.predict(dt_s, motion, spread)
-        updated = self._associate(t_ms, measurements)
+        track_of = self._associate(t_ms, measurements)
         self.tracks = [tr for tr in self.tracks if t_ms - tr.last_update_ms <= self.settings.drop_after_ms]
-        target = self._choose_target()
-        return TrackerState(target, list(self.tracks), target is not None and target.id in updated)
+        if unclear:
+            self.target_id, self._switch_to, self._switch_frames = None, None, 0
+            return TrackerState(None, list(self.tracks), False)
+        if chosen == BY_RULE:
+            chosen = self._rule_choice([m.pose for m in measurements])
+        target = self._choose_target(None if chosen is None else track_of.get(chosen))
+        return TrackerState(target, list(self.tracks), target is not None and target.id in track_of.values())
 
-    def _associate(self, t_ms: float, measurements: list[Observation]) -> set[int]:
+    def _associate(self, t_ms: float, measurements: list[Observation]) -> dict[int, int]:
+        """Each measurement to the nearest track within the gate (one each), or a new track: the track id each
+        measurement updated or started, by measurement index."""
         gate2 = self.settings.gate_sigma**2
         pairs = sorted((tr.mahalanobis2(m), ti, mi) for ti, tr in enumerate(self.tracks)
                        for mi, m in enumerate(measurements))
         used_t: set[int] = set()
-        used_m: set[int] = set()
-        updated: set[int] = set()
+        track_of: dict[int, int] = {}
         for d2, ti, mi in pairs:
-            if d2 > gate2 or ti in used_t or mi in used_m:
+            if d2 > gate2 or ti in used_t or mi in track_of:
                 continue
             used_t.add(ti)
-            used_m.add(mi)
             self.tracks[ti].update(measurements[mi], t_ms, self.settings.confirm_after)
-            updated.add(self.tracks[ti].id)
+            track_of[mi] = self.tracks[ti].id
         for mi, m in enumerate(measurements):
-            if mi not in used_m and len(self.tracks) < self.max_tracks:
+            if mi not in track_of and len(self.tracks) < self.max_tracks:
                 self.tracks.append(Track(self._next_id, m, t_ms))
+                track_of[mi] = self._next_id
                 self._next_id += 1
-        return updated
+        return track_of
 
-    def _choose_target(self) -> Track | None:
+    def _choose_target(self, first: int | None) -> Track | None:
         """The target: sticky, so a neighbour near the rule's boundary never takes its place, but not for good.
 
-        Where the first frames saw only a neighbour (the target farther, occluded, not yet accepted), the
+        Without a target, the track ``first`` (the frame's own choice) becomes it once confirmed. Where the
+        first frames saw only a neighbour (the target farther, occluded, not yet accepted), the
         neighbour was the rule's choice then; once the rule prefers another confirmed track by
         ``switch_margin_mm`` for ``switch_after_frames`` consecutive steps, that one becomes the target.
         """
@@ -301,8 +324,9 @@ class Tracker:
         current = by_id.get(self.target_id) if self.target_id is not None and self.target_id not in up else None
         if current is None:
             self._switch_to, self._switch_frames = None, 0
-            self.target_id = None if chosen is None else confirmed[chosen].id
-            return None if chosen is None else confirmed[chosen]
+            start = next((tr for tr in confirmed if tr.id == first), None)
+            self.target_id = None if start is None else start.id
+            return start
         rival = None if chosen is None or confirmed[chosen] is current else confirmed[chosen]
         if rival is None or not self._clearly_preferred(rival, current):
             self._switch_to, self._switch_frames = None, 0
@@ -313,6 +337,15 @@ class Tracker:
             return current
         self.target_id, self._switch_to, self._switch_frames = rival.id, None, 0
         return rival
+
+    def _rule_choice(self, poses: list[VehiclePose]) -> int | None:
+        """The target rule's choice among one frame's poses, those standing on another excluded (as the
+        estimator chooses)."""
+        pts = [(p.x_mm, p.y_mm, p.z_mm) for p in poses]
+        free = [k for k, up in enumerate(target_rule.on_another(pts, self.pallet.face_width_mm,
+                                                                 self.pallet.height_mm)) if not up]
+        k = select_target([poses[i] for i in free], self.target_settings)
+        return None if k is None else free[k]
 
     def _clearly_preferred(self, rival: Track, current: Track) -> bool:
         """Whether the target rule prefers ``rival`` to ``current`` by the switch margin."""

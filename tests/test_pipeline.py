@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import pytest
 
+from appliance.config import resolve_pallet_type
 from appliance.pallet_types import epal
 from appliance.pipeline import Pipeline
 from appliance.settings import Settings
@@ -142,3 +143,26 @@ def test_tracked_valid_needs_a_recent_measurement_of_the_target() -> None:
     later = dataclasses.replace(blank[-1], timestamp_ms=t0 + 150.0, frame_number=99)
     res = p.process(later)
     assert not res.snapshot.tracked_valid and p.tracker.target() is not None     # still tracked, not valid
+
+
+def test_a_rack_approach_never_reports_the_neighbour_seen_before_the_pallet_in_front() -> None:
+    """Issue 16: on the realistic D4xx model the first frames of this rack approach (tuning seed 101) accept the
+    left neighbour while the pallet in front shows only as a face without found pockets. Before the tracker took
+    its target from the estimator's choice, 7 of the first 10 frames reported the neighbour (the tracker had
+    confirmed it from the accepted candidates of ``target_unclear`` frames and made it the focus); now no frame
+    reports it, measured or tracked."""
+    from appliance.metrics import FALSE_ACCEPT_DEG, FALSE_ACCEPT_MM, pose_error, target_of
+
+    s = Settings()
+    pipe = Pipeline(s, resolve_pallet_type(s.pallet), mount_from_frames=True)
+    unclear = 0
+    with SimulatedD415("rack-approach", seed=101, n_frames=14, noise="d415-real") as src:
+        for f in src:
+            r = pipe.process(f).record()
+            truth = target_of(f.ground_truth)
+            unclear += r["reason"] == "target_unclear"
+            for pose in (r["pallet"] if r["accepted"] else None, r["tracked"]):
+                if pose is not None:
+                    e, dy = pose_error(pose, truth)
+                    assert e <= FALSE_ACCEPT_MM and dy <= FALSE_ACCEPT_DEG, (f.frame_number, r["reason"])
+    assert unclear >= 7          # the neighbour was there to be reported: the frames say the target is unclear

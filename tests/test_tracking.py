@@ -238,3 +238,24 @@ def test_interval_odometry_is_the_mean_with_half_the_change_as_its_spread() -> N
     assert (mean.speed_mm_s, mean.yaw_rate_deg_s, spread.speed_mm_s, spread.yaw_rate_deg_s) == (500.0, 3.0, 500.0, 1.0)
     first, none = interval_odometry(None, Odometry(800.0, 1.0))
     assert first == Odometry(800.0, 1.0) and none == Odometry(0.0, 0.0)
+
+
+def test_the_target_starts_from_the_frames_choice_and_an_unclear_frame_lets_it_go() -> None:
+    """A neighbour accepted in every frame while the estimator chooses no target (the pallet in front only partly
+    found: ``target_unclear``) is tracked but never becomes the target; the pallet the estimator chooses does,
+    once its track is confirmed; an unclear frame releases a target at once."""
+    rng = np.random.default_rng(21)
+    s = TrackingSettings()
+    tr = Tracker(s, TargetSettings(rule="forward"))
+    neighbour = (3000.0, 900.0)
+    for k in range(10):
+        st = tr.step(k * DT_MS, [_noisy(rng, *neighbour, 61.0, 0.0)], chosen=None, unclear=k % 2 == 0)
+        assert st.target is None
+    assert any(t.confirmed for t in tr.tracks)                      # tracked all the same
+    for k in range(10, 20):
+        ms = [_noisy(rng, *neighbour, 61.0, 0.0), _noisy(rng, 3000.0, 20.0, 61.0, 0.0)]
+        st = tr.step(k * DT_MS, ms, chosen=1)
+        assert (st.target is None) == (k < 10 + s.confirm_after - 1)
+        assert st.target is None or abs(st.target.pose().y_mm - 20.0) < 30.0
+    st = tr.step(20 * DT_MS, [_noisy(rng, *neighbour, 61.0, 0.0)], chosen=0, unclear=True)
+    assert st.target is None and tr.target() is None

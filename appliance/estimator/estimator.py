@@ -47,7 +47,7 @@ from appliance.estimator.measurement import Candidate, Measurement
 from appliance.estimator.model import PalletModel
 from appliance.geometry import Mount, PalletPose
 from appliance.pallet_types import PalletType, epal
-from appliance.settings import EstimatorSettings, TargetSettings
+from appliance.settings import EstimatorSettings, TargetSettings, TrackingSettings
 from drivers.base import Frame, frame_problem
 
 log = logging.getLogger(__name__)
@@ -60,6 +60,8 @@ MIN_VALID_FRACTION = 0.01
 MIN_CLOUD_POINTS = 200
 #: the candidate finished as the target is the one within this of the focus (the tracked target), when given
 FOCUS_RADIUS_MM = 300.0
+#: the tracker's default switch margin (``[tracking] switch_margin_mm``), for an Estimator made without a Pipeline
+SWITCH_MARGIN_MM = TrackingSettings().switch_margin_mm
 
 
 class Estimator:
@@ -67,8 +69,11 @@ class Estimator:
     factors and kiss-icp registrations it keeps, and its timings; nothing of a frame)."""
 
     def __init__(self, settings: EstimatorSettings | None = None, pallet: PalletType | None = None,
-                 target: TargetSettings | None = None) -> None:
+                 target: TargetSettings | None = None, focus_margin_mm: float = SWITCH_MARGIN_MM) -> None:
         self.settings = settings or EstimatorSettings()
+        #: how much more the rule may prefer another pallet before the tracked target (the focus) is unclear:
+        #: the tracker's ``switch_margin_mm`` (the Pipeline passes its setting)
+        self.focus_margin_mm = focus_margin_mm
         self.pallet = pallet or epal()
         depth = slicing.fitted_depth_mm(self.settings, self.pallet)
         if depth != self.settings.slice_depth_mm:
@@ -361,14 +366,17 @@ class Estimator:
                        key=lambda c: (not c.accepted, -c.quality.q))
         partly = [c for c in cands if select.partly_found(c.reason)]
         accepted = [c for c in cands if c.accepted]
-        if target is not None and partly and not _near_focus(target.pose, focus) and select.unclear(
+        # The tracked target (at the focus) keeps its place within the tracker's switch margin, no further.
+        at_focus = target is not None and _near_focus(target.pose, focus)
+        margin = self.focus_margin_mm if at_focus else select.MERGE_MM
+        if target is not None and partly and select.unclear(
                 target.pose, [c.rough for c in partly], self.target, self.pallet,
-                [c.pose for c in accepted if c is not target]):
+                [c.pose for c in accepted if c is not target], margin):
             return ctx.measurement("target_unclear", max(partly, key=lambda c: c.quality.q), cands, found=True)
-        if target is not None and not _near_focus(target.pose, focus):
+        if target is not None:
             with ctx.stage("Target choice"):
                 beside = select.face_beside(ctx.view, target.pose, self.pallet, self.target,
-                                            [p for c in cands for p in (c.pose, c.rough)])
+                                            [p for c in cands for p in (c.pose, c.rough)], margin)
             if beside is not None:
                 return ctx.measurement("target_unclear", None, cands, found=True)
         if target is None:

@@ -18,7 +18,9 @@ Two rules come before and after the target rule (issue 16):
   rejected for evidence (``PARTLY_FOUND``: low Q, pockets not seen), not for a pose
   no pallet has (yaw beyond the limit, out of range, below the floor, no cloud) —
   is preferred by the rule by more than ``MERGE_MM`` (its rough pose: where its
-  pockets were found), or is the pallet the chosen one stands on.
+  pockets were found), or is the pallet the chosen one stands on. For the
+  tracked target (the caller's focus) the same holds beyond the tracker's switch
+  margin: a tracked neighbour is let go where a pallet nearer the axis shows.
 """
 
 from __future__ import annotations
@@ -91,17 +93,18 @@ def partly_found(reason: str | None) -> bool:
 
 
 def unclear(target: PalletPose, partly: Sequence[PalletPose], rule: TargetSettings, pallet: PalletType,
-            accepted: Sequence[PalletPose] = ()) -> bool:
+            accepted: Sequence[PalletPose] = (), margin_mm: float = MERGE_MM) -> bool:
     """Whether the chosen ``target`` must not be reported: one of the ``partly`` found pallets (their rough poses)
     is the one it stands on, or — itself standing on none of ``partly`` and ``accepted`` — is preferred by the
-    rule by more than ``MERGE_MM``. ``index`` counts pallets, not distances: only the stack part applies."""
+    rule by more than ``margin_mm`` (``MERGE_MM``: another pallet; a tracked target keeps its place within the
+    tracker's switch margin). ``index`` counts pallets, not distances: only the stack part applies."""
     if not partly:
         return False
     if stacked([target], pallet, partly)[0]:
         return True
     free = [p for p, up in zip(partly, stacked(partly, pallet, [*accepted, target]), strict=True) if not up]
     keys = target_rule.preference([(p.z_mm, -p.x_mm) for p in (target, *free)], rule)
-    return keys is not None and any(k < keys[0] - MERGE_MM for k in keys[1:])
+    return keys is not None and any(k < keys[0] - margin_mm for k in keys[1:])
 
 
 #: the face probe beside a neighbour (:func:`face_beside`): gaps between the faces tried (mm), how far the probed
@@ -125,13 +128,13 @@ def _face_points(pallet: PalletType) -> np.ndarray:
 
 
 def face_beside(view: LevelView, pose: PalletPose, pallet: PalletType, rule: TargetSettings,
-                known: Sequence[PalletPose] = ()) -> PalletPose | None:
+                known: Sequence[PalletPose] = (), margin_mm: float = MERGE_MM) -> PalletPose | None:
     """A pallet face beside the chosen pallet that no candidate holds (its pockets not found), or None.
 
-    Where the rule would prefer a pallet by more than ``MERGE_MM``: the face rectangle placed beside ``pose`` in
-    its own direction, ``PROBE_GAPS_MM`` apart, wholly in the image and where none of ``known`` is; the depth
-    under its points read back into the level frame; their offsets along the face normal within
-    ``PROBE_DEPTH_MM``, the median one the probed face's plane; a face when ``PROBE_FACE_FRACTION`` of the
+    Where the rule would prefer a pallet by more than ``margin_mm`` (as :func:`unclear`): the face rectangle
+    placed beside ``pose`` in its own direction, ``PROBE_GAPS_MM`` apart, wholly in the image and where none
+    of ``known`` is; the depth under its points read back into the level frame; their offsets along the face
+    normal within ``PROBE_DEPTH_MM``, the median one the probed face's plane; a face when ``PROBE_FACE_FRACTION`` of the
     rectangle's points lie within ``PROBE_INLIER_MM`` of that plane. ``index`` (no distances): never."""
     rot = pose.rotation()
     across, normal = rot[:, 0], rot[:, 2]
@@ -142,7 +145,7 @@ def face_beside(view: LevelView, pose: PalletPose, pallet: PalletType, rule: Tar
     keys = target_rule.preference([(pose.z_mm, -pose.x_mm), *((c[2], -c[0]) for c in centres)], rule)
     if keys is None:
         return None
-    want = [k for k, c in enumerate(centres) if keys[k + 1] < keys[0] - MERGE_MM
+    want = [k for k, c in enumerate(centres) if keys[k + 1] < keys[0] - margin_mm
             and not any(same_pallet(PalletPose(float(c[0]), float(c[1]), float(c[2]), 0.0), o) for o in known)]
     if not want:
         return None
