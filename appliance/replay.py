@@ -28,13 +28,17 @@ def open_source(recording: str) -> DepthSource:
 
 
 def replay_lines(recording: str, settings: Settings, pallet: PalletType, limit: int | None = None,
-                 odometry: bool = True) -> Iterator[tuple[Frame | FrameError, dict[str, Any]]]:
+                 odometry: bool = True, independent_frames: bool = False,
+                 ) -> Iterator[tuple[Frame | FrameError, dict[str, Any]]]:
     """(frame or FrameError, its replay line) for each frame of ``recording``, through one fresh Pipeline.
 
     ``limit`` stops after that many items of the source (frame errors count: they are frames of the
     recording). ``odometry=False`` drops the vehicle odometry a recording holds, as on a vehicle that reports
     none, so its effect on the tracked output can be measured on the same frames. A frame the source could not
     deliver is a line too (:meth:`Pipeline.frame_error`), with the same keys as every other line.
+    ``independent_frames``: every frame is a scene of its own (the simulator's single-shot scenarios draw a new
+    scene, mount and pallets each frame), so the pipeline is reset before each one: a track of one scene must
+    not steer the target choice in the next, which no vehicle would ever see 33 ms later.
 
     Raises ConfigError/KeyError/ValueError for a configuration the estimator refuses and SourceError for a
     recording that cannot be read.
@@ -50,4 +54,6 @@ def replay_lines(recording: str, settings: Settings, pallet: PalletType, limit: 
             else:
                 if not odometry:
                     item = replace(item, odometry=None)
+                if independent_frames:
+                    pipeline.reset()
                 yield item, pipeline.process(item).record()

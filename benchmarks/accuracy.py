@@ -68,7 +68,7 @@ def run_one(scenario: str, pallet_type: str | None, seed: int, frames: int, work
     from appliance.replay import replay_lines
     from appliance.settings import Settings
     from drivers.base import Frame
-    from drivers.simulator import write_recording
+    from drivers.simulator import SEQUENCES, write_recording
 
     out = Path(workdir) / f"{scenario}{seed}"
     write_recording(scenario, frames, seed, out, noise=noise)
@@ -76,7 +76,8 @@ def run_one(scenario: str, pallet_type: str | None, seed: int, frames: int, work
     if pallet_type:
         settings = replace(settings, pallet=replace(settings.pallet, type=pallet_type))
     rows = [(r, target_of(item.ground_truth if isinstance(item, Frame) else None))
-            for item, r in replay_lines(str(out), settings, resolve_pallet_type(settings.pallet))]
+            for item, r in replay_lines(str(out), settings, resolve_pallet_type(settings.pallet),
+                                        independent_frames=scenario not in SEQUENCES)]
     return {"scenario": scenario, "seed": seed, "pallet_type": pallet_type or "epal", "frames": frames,
             "metrics": score(rows)}
 
