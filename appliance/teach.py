@@ -321,8 +321,23 @@ def _levels(prof: np.ndarray) -> tuple[float, float]:
 
 
 def _refine(prof: np.ndarray, coarse: int, rising: bool, window: int) -> float:
-    """Sub-cell position (cells) of the coarse edge at cell boundary ``coarse``, from the window around it."""
+    """Sub-cell position (cells) of the coarse edge at cell boundary ``coarse``, from the window around it.
+
+    The step's two levels are the profile's own on either side of the window (its median over the next
+    ``window`` cells), the whole profile's where a side has none: a band of rows that the face fills only partly
+    near this edge (a thin deck seen by 1-2 pixel rows, a face whose top edge the mount's roll tilts across the
+    band) steps to its own level there, and normalising by the whole profile's would move the edge by the
+    missing fraction of the window."""
     face, open_ = _levels(prof)
+    n = len(prof)
+    face_side = prof[max(0, coarse + window):min(n, coarse + 2 * window)] if rising else \
+        prof[max(0, coarse - 2 * window):max(0, coarse - window)]
+    open_side = prof[max(0, coarse - 2 * window):max(0, coarse - window)] if rising else \
+        prof[max(0, coarse + window):min(n, coarse + 2 * window)]
+    if face_side.size:
+        face = float(np.median(face_side))
+    if open_side.size:
+        open_ = float(np.median(open_side))
     before, after = (open_, face) if rising else (face, open_)
     return edge_position(prof, coarse - window, coarse + window, before, after)
 
@@ -459,6 +474,45 @@ def read_face(grid: FaceGrid, s_span: tuple[float, float], mm_per_px: float, gro
     return _Face(s_right - s_left, height, tuple(blocks), pocket_top, max(0.0, pocket_bottom), s_left)
 
 
+def top_tilt(grid: FaceGrid, s_span: tuple[float, float], mm_per_px: float) -> float | None:
+    """The slope dh/ds of the face's top edge in ``grid`` (None where too few columns show it).
+
+    The face's top edge is straight and level on the pallet; in the grid it slopes by the roll error of the mount
+    the frames were levelled with (a floor fit on a time-of-flight camera whose floor bows by a few cm is a few
+    tenths of a degree off: 10-20 mm over a 1 m face, a pixel at 2.7 m). Edges read over bands of rows (the
+    deck's 1-2 pixel rows, the openings') then leave their band at one end of the face. Per column group of 1.5
+    pixels, the highest run of face cells gives the top, to sub-cell by its step's area; a line through the
+    tops, refitted without the ones far below it (gaps between deck boards), gives the slope."""
+    c = grid.cell
+    j0 = max(0, int((s_span[0] - grid.s0) / c))
+    j1 = min(grid.face.shape[1], math.ceil((s_span[1] - grid.s0) / c))
+    group = max(1, round(1.5 * mm_per_px / c))
+    win = max(2, round(mm_per_px / c))
+    ss, hs = [], []
+    for j in range(j0, j1 - group + 1, group):
+        pc = profile(grid, cols=slice(j, j + group), axis=1)
+        if (grid.total[:, j:j + group].sum(axis=1) > 0).sum() < 6:
+            continue
+        face_runs = [r for r in runs(pc >= 0.5) if (r[1] - r[0]) * c >= min(20.0, mm_per_px)]
+        if not face_runs:
+            continue
+        top = face_runs[-1][1]
+        hs.append(float(grid.h_at(edge_position(pc, top - win, top + win, 1.0, 0.0) - 0.5)))
+        ss.append(float(grid.s_at(j + group / 2.0 - 0.5)))
+    if len(ss) < 8:
+        return None
+    s_a, h_a = np.array(ss), np.array(hs)
+    keep = np.ones(len(s_a), dtype=bool)
+    slope = 0.0
+    for _ in range(4):
+        slope, icpt = np.polyfit(s_a[keep], h_a[keep], 1)
+        r = h_a - (icpt + slope * s_a)
+        keep = np.abs(r) < max(0.5 * mm_per_px, float(robust_sigma(r[keep], 2.5)))
+        if keep.sum() < 8:
+            return None
+    return float(slope)
+
+
 # --- 5: the whole measurement ---------------------------------------------------------------------------------------
 
 
@@ -500,6 +554,13 @@ def measure_face(frames: Sequence[Frame], mounts: Sequence[Mount], edge_growth_p
     h_hi = float(np.percentile(h_on, 99.5))
     grid = accumulate(samples, (s_lo - GRID_MARGIN_MM, s_hi + GRID_MARGIN_MM),
                       (-3.0 * cell, h_hi + GRID_MARGIN_MM), cell)
+    tilt = top_tilt(grid, (s_lo, s_hi), mm_per_px)
+    if tilt is not None:
+        # level the face's top edge: h about the face's middle, so the floor's height there stays
+        s_mid = 0.5 * (s_lo + s_hi)
+        samples = [(s, h - tilt * (s - s_mid), on, usable) for s, h, on, usable in samples]
+        grid = accumulate(samples, (s_lo - GRID_MARGIN_MM, s_hi + GRID_MARGIN_MM),
+                          (-3.0 * cell, h_hi + GRID_MARGIN_MM), cell)
     growth = edge_growth_px * mm_per_px
     norm = math.hypot(1.0, plane.b)
     view = _Viewpoint(-plane.a * plane.b / norm, plane.floor_y, distance, on_plane_mm(plane))
