@@ -33,7 +33,7 @@ from __future__ import annotations
 import itertools
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -136,6 +136,7 @@ class _LevelFrame:
     pts: np.ndarray       # (N, 3) level points (zeros where depth is 0)
     floor_y: float        # the mount's floor (level y down)
     fx: float
+    width: int            # pixels a row (the arrays are row after row)
 
 
 def _level(frame: Frame, mount: Mount) -> _LevelFrame:
@@ -144,7 +145,7 @@ def _level(frame: Frame, mount: Mount) -> _LevelFrame:
     vv, uu = np.mgrid[0:intr.height, 0:intr.width]
     cam = deproject_pixels(intr, uu.reshape(-1), vv.reshape(-1), np.ones(intr.width * intr.height))   # rays, z = 1
     dirs = cam @ mount.level_from_camera().T
-    return _LevelFrame(dirs, depth, dirs * depth[:, None], float(mount.height_mm), float(intr.fx))
+    return _LevelFrame(dirs, depth, dirs * depth[:, None], float(mount.height_mm), float(intr.fx), int(intr.width))
 
 
 def _trimmed_line(x: np.ndarray, z: np.ndarray) -> tuple[float, float, np.ndarray]:
@@ -324,19 +325,21 @@ def _refine(prof: np.ndarray, coarse: int, rising: bool, window: int) -> float:
     """Sub-cell position (cells) of the coarse edge at cell boundary ``coarse``, from the window around it.
 
     The step's two levels are the profile's own on either side of the window (its median over the next
-    ``window`` cells), the whole profile's where a side has none: a band of rows that the face fills only partly
-    near this edge (a thin deck seen by 1-2 pixel rows, a face whose top edge the mount's roll tilts across the
-    band) steps to its own level there, and normalising by the whole profile's would move the edge by the
-    missing fraction of the window."""
+    ``window`` cells), the whole profile's where a side has none or no plateau of its kind: a band of rows that
+    the face fills only partly near this edge (a thin deck seen by 1-2 pixel rows, a face whose top edge the
+    mount's roll tilts across the band) steps to its own level there, and normalising by the whole profile's
+    would move the edge by the missing fraction of the window."""
     face, open_ = _levels(prof)
     n = len(prof)
     face_side = prof[max(0, coarse + window):min(n, coarse + 2 * window)] if rising else \
         prof[max(0, coarse - 2 * window):max(0, coarse - window)]
     open_side = prof[max(0, coarse - 2 * window):max(0, coarse - window)] if rising else \
         prof[max(0, coarse + window):min(n, coarse + 2 * window)]
-    if face_side.size:
+    # a side whose cells beyond the window are no plateau of its kind (a feature thinner than the window: the
+    # deck's 1.5 pixel face above a pocket) keeps the whole profile's level
+    if face_side.size and np.median(face_side) >= 0.5:
         face = float(np.median(face_side))
-    if open_side.size:
+    if open_side.size and np.median(open_side) < 0.5:
         open_ = float(np.median(open_side))
     before, after = (open_, face) if rising else (face, open_)
     return edge_position(prof, coarse - window, coarse + window, before, after)
@@ -422,14 +425,19 @@ def read_face(grid: FaceGrid, s_span: tuple[float, float], mm_per_px: float, gro
     s_right = float(grid.s_at(_refine(deck_col, right_c, False, win) - 0.5)) - growth_mm
     s_right -= view.capture(view.s - s_right)
     blocks = []
-    for k, (a, b) in enumerate(block_runs):
+    edges = []
+    for a, b in block_runs:
         ww = min(win, max(1, (b - a) // 2))
         left = float(grid.s_at(_refine(col, a, True, ww) - 0.5)) + growth_mm
         left += view.capture(left - view.s)
         right = float(grid.s_at(_refine(col, b, False, ww) - 0.5)) - growth_mm
         right -= view.capture(view.s - right)
-        left = max(left, s_left) if k == 0 else left
-        right = min(right, s_right) if k == len(block_runs) - 1 else right
+        edges.append((left, right))
+    # the face ends where its outer blocks end (seen by all the opening rows, several pixels, where the deck's
+    # band may be a pixel or two thin), or where the deck ends if it reaches a pixel further (a deck overhang)
+    s_left = s_left if s_left < edges[0][0] - mm_per_px else edges[0][0]
+    s_right = s_right if s_right > edges[-1][1] + mm_per_px else edges[-1][1]
+    for left, right in edges:
         blocks.append((left - s_left, right - s_left))
     # pockets: the row profile over the gaps' middles
     pocket_cols = np.zeros(grid.face.shape[1], dtype=bool)
@@ -513,6 +521,88 @@ def top_tilt(grid: FaceGrid, s_span: tuple[float, float], mm_per_px: float) -> f
     return float(slope)
 
 
+#: an end's background must lie this much behind the face (mm) for its mixed pixels to be read
+END_STEP_MIN_MM = 150.0
+#: a background point this near the floor (mm) is floor: lit and seen at the grazing angle of the ray
+END_FLOOR_BAND_MM = 60.0
+
+
+def mixed_face_fraction(depth_mm: np.ndarray, face_mm: np.ndarray, background_mm: float,
+                        background_gain: float) -> np.ndarray:
+    """The fraction of each pixel that the face covers, from its depth between the face's and the background's.
+
+    A time-of-flight pixel that sees two surfaces returns the phase of the sum of their returns, for phase
+    differences this small (a few hundred mm of a 7.5 m modulation) the amplitude-weighted mean of their depths:
+    d = (f·t + (1 − f)·ρ·b) / (f + (1 − f)·ρ), with f the face's share of the pixel and ρ
+    (``background_gain``) the background's return per unit of pixel area against the face's. Solved for f,
+    with w = (b − d) / (b − t) the share in depth: f = w·ρ / (1 − w + w·ρ)."""
+    w = np.clip((background_mm - depth_mm) / np.maximum(background_mm - face_mm, 1e-6), 0.0, 1.0)
+    return w * background_gain / np.maximum(1.0 - w + w * background_gain, 1e-9)
+
+
+def end_mixing_mm(levels: Sequence[_LevelFrame], plane: FacePlane, s_edge: float, right: bool,
+                  h_range: tuple[float, float]) -> float | None:
+    """How far (mm, outwards) one of the face's two ends lies from the boundary after its last on-plane pixel,
+    from that pixel's and the next two pixels' depths: the mean over the image rows that cut the face within
+    ``h_range`` (None where no row shows a clean step face → background).
+
+    A time-of-flight pixel that sees part face and part background returns a depth between the two (a mixed
+    pixel): the on-plane test (:func:`on_plane_mm`, a few cm) calls it face or open as its depth falls, and so
+    puts each end up to a pixel off (16.5 mm at 2.7 m on the ToF recording). At the face's two ends nothing of
+    the pallet's sides is in view (the camera stands within the face's width), so the step is face → background
+    alone and :func:`mixed_face_fraction` reads each pixel's share of face: the background's depth from the two
+    pixels after them, its return against the face's from a Lambertian surface of the same albedo,
+    ρ = (cos θ_b / cos θ_f) · (t / b)² (θ the angle between the ray and the surface's normal: the floor's, seen at
+    a grazing angle, where the background point lies on the floor; facing the camera otherwise; the face square
+    to it). Pixels that are point samples (a stereo camera, the simulator) are face or background, not mixed,
+    and get ~0."""
+    tol = on_plane_mm(plane)
+    norm = math.hypot(1.0, plane.b)
+    out = []
+    for lf in levels:
+        d = lf.dirs
+        denom = d[:, 2] - plane.b * d[:, 0]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = np.where(denom > 1e-6, plane.a / denom, np.nan)
+        cut = d * t[:, None]
+        s = (cut[:, 0] + plane.b * (cut[:, 2] - plane.a)) / norm
+        h = plane.floor_y - cut[:, 1]
+        # the ray's angle with the floor's normal (level y) and with the face's (z − b·x), as cosines
+        ray_len = np.linalg.norm(d, axis=1)
+        cos_floor = np.abs(d[:, 1]) / ray_len
+        cos_face = np.abs(d[:, 2] - plane.b * d[:, 0]) / (ray_len * norm)
+        w = lf.width
+        step = 1 if right else -1
+        for r in range(len(lf.depth) // w):
+            sl = slice(r * w, (r + 1) * w)
+            sr, hr, dr, tr = s[sl], h[sl], lf.depth[sl], t[sl]
+            on = (dr > 0) & (np.abs(dr - tr) < tol)
+            pitch = float(np.nanmedian(np.abs(np.diff(sr))))
+            near = on & (np.abs(sr - s_edge) < 1.5 * pitch) & (hr > h_range[0]) & (hr < h_range[1])
+            if not near.any():
+                continue
+            idx = np.nonzero(near)[0]
+            j = int(idx.max() if right else idx.min())
+            ks = [j + step * n for n in range(0, 5)]          # the last face pixel, two mixed, two background
+            if min(ks) < 0 or max(ks) >= w or on[ks[1]] or on[ks[2]]:
+                continue
+            dk, tk = dr[ks], tr[ks]
+            if np.any(dk[3:] <= 0) or np.any(dk[1:3] < tk[1:3] - tol):
+                continue                      # no background behind, or something nearer beside the face
+            bg = float(np.median(dk[3:]))
+            if bg - float(tk[0]) < END_STEP_MIN_MM:
+                continue
+            k_bg = sl.start + ks[3]
+            bg_h = lf.floor_y - lf.dirs[k_bg, 1] * lf.depth[k_bg]
+            cos_bg = float(cos_floor[k_bg]) if abs(bg_h) < END_FLOOR_BAND_MM else 1.0
+            gain = cos_bg / float(cos_face[sl.start + j]) * (float(tk[0]) / bg) ** 2
+            frac = mixed_face_fraction(np.where(dk[:3] > 0, dk[:3], bg), tk[:3], bg, gain)
+            frac[1] = min(frac[1], frac[0])
+            frac[2] = min(frac[2], frac[1])  # the face's share falls outwards, it cannot rise again
+            out.append(float(frac.sum() - 1.0) * pitch)
+    return float(np.mean(out)) if out else None
+
+
 # --- 5: the whole measurement ---------------------------------------------------------------------------------------
 
 
@@ -562,9 +652,15 @@ def measure_face(frames: Sequence[Frame], mounts: Sequence[Mount], edge_growth_p
         grid = accumulate(samples, (s_lo - GRID_MARGIN_MM, s_hi + GRID_MARGIN_MM),
                           (-3.0 * cell, h_hi + GRID_MARGIN_MM), cell)
     growth = edge_growth_px * mm_per_px
-    norm = math.hypot(1.0, plane.b)
-    view = _Viewpoint(-plane.a * plane.b / norm, plane.floor_y, distance, on_plane_mm(plane))
-    face = read_face(grid, (s_lo, s_hi), mm_per_px, growth, view)
+    face = _read(levels, plane, grid, (s_lo, s_hi), mm_per_px, growth)
+    floor_h = floor_through_face(levels, plane, face, mm_per_px)
+    if floor_h is not None:
+        # the face's heights from the floor under it, not the one extrapolated from in front
+        plane = replace(plane, floor_y=plane.floor_y - floor_h)
+        samples = [(s, h - floor_h, on, usable) for s, h, on, usable in samples]
+        grid = accumulate(samples, (s_lo - GRID_MARGIN_MM, s_hi + GRID_MARGIN_MM),
+                          (-3.0 * cell, h_hi + GRID_MARGIN_MM), cell)
+        face = _read(levels, plane, grid, (s_lo, s_hi), mm_per_px, growth)
     notes = []
     if not 1000.0 <= distance <= 2000.0:
         notes.append(f"the face is {distance / 1000:.2f} m away; 1–2 m measures best")
@@ -575,6 +671,82 @@ def measure_face(frames: Sequence[Frame], mounts: Sequence[Mount], edge_growth_p
                       pocket_height_mm=face.pocket_top - face.pocket_bottom, pocket_bottom_mm=face.pocket_bottom,
                       frames=len(frames), distance_mm=distance, yaw_deg=plane.yaw_deg, mm_per_px=mm_per_px,
                       edge_growth_mm=growth, notes=tuple(notes))
+
+
+def _read(levels: Sequence[_LevelFrame], plane: FacePlane, grid: FaceGrid, s_span: tuple[float, float],
+          mm_per_px: float, growth: float) -> _Face:
+    """:func:`read_face` on the grid, seen from where the camera stands, its ends from their mixed pixels."""
+    norm = math.hypot(1.0, plane.b)
+    view = _Viewpoint(-plane.a * plane.b / norm, plane.floor_y, plane.a, on_plane_mm(plane))
+    face = read_face(grid, s_span, mm_per_px, growth, view)
+    return _ends_from_mixed_pixels(levels, plane, face)
+
+
+#: floor points this far in front of and behind the face (mm) give the floor's height at the face
+FLOOR_NEAR_MM, FLOOR_FAR_MM = 60.0, 500.0
+#: and this near the floor the face was levelled with (mm)
+FLOOR_BAND_MM = 60.0
+
+
+def floor_through_face(levels: Sequence[_LevelFrame], plane: FacePlane, face: _Face,
+                       mm_per_px: float) -> float | None:
+    """The floor's height at the face (mm, in the face's h) from a line through the floor points in front of the
+    face and behind it, seen through its open pockets; None where the pockets are closed by a bottom board (its
+    top is no floor) or too few points show on either side.
+
+    The floor height the face is levelled with (:func:`_local_floor_y`) is extrapolated from the floor in front
+    alone: a floor fit whose slope is a degree off (a time-of-flight camera's floor bows by some cm over a few
+    metres: on the ToF recording it rises 45 mm over the 1.2 m around the face in the level frame) puts the
+    floor under the face 5-15 mm off, which every height takes over. Between points on both sides the line
+    interpolates instead. The points right at the face (``FLOOR_NEAR_MM``) are left out: the face's own mixed
+    pixels and the floor-face contact are no floor."""
+    if face.pocket_bottom > 0.0:
+        return None
+    norm = math.hypot(1.0, plane.b)
+    s_right = face.s_left + face.width
+    dists, hs = [], []
+    for lf in levels:
+        p = lf.pts
+        s = (p[:, 0] + plane.b * (p[:, 2] - plane.a)) / norm
+        dist = (p[:, 2] - (plane.a + plane.b * p[:, 0])) / norm
+        h = plane.floor_y - p[:, 1]
+        ok = (lf.depth > 0) & (np.abs(h) < FLOOR_BAND_MM) & (np.abs(dist) > FLOOR_NEAR_MM) & (
+            np.abs(dist) < FLOOR_FAR_MM)
+        front = ok & (dist < 0) & (s > face.s_left - 300.0) & (s < s_right + 300.0)
+        inset = 1.5 * mm_per_px                          # off the blocks' sides, seen through the openings
+        behind = np.zeros(len(s), dtype=bool)
+        for (_, b0), (a1, _) in itertools.pairwise(face.blocks):
+            behind |= (s > face.s_left + b0 + inset) & (s < face.s_left + a1 - inset)
+        behind &= ok & (dist > 0)
+        if front.sum() < 20 or behind.sum() < 20:
+            return None
+        sel = front | behind
+        dists.append(dist[sel])
+        hs.append(h[sel])
+    d, h = np.concatenate(dists), np.concatenate(hs)
+    a, _, keep = _trimmed_line(d, h)
+    if keep.sum() < 40 or not (keep & (d > 0)).sum() >= 20:
+        return None
+    return float(a)
+
+
+def _ends_from_mixed_pixels(levels: Sequence[_LevelFrame], plane: FacePlane, face: _Face) -> _Face:
+    """``face`` with its two ends moved out by :func:`end_mixing_mm` (over the rows of its middle 20-85 %, where
+    the outer blocks' fronts stand and neither the floor nor the deck top is in the step); the outer blocks'
+    outer edges move with the ends where they are the ends."""
+    h_range = (0.2 * face.height, 0.85 * face.height)
+    s_right0 = face.s_left + face.width
+    left = end_mixing_mm(levels, plane, face.s_left, False, h_range) or 0.0
+    right = end_mixing_mm(levels, plane, s_right0, True, h_range) or 0.0
+    if not left and not right:
+        return face
+    width = face.width + left + right
+    blocks = [(a + left, b + left) for a, b in face.blocks]
+    if blocks[0][0] - left <= 0.5:
+        blocks[0] = (0.0, blocks[0][1])
+    if blocks[-1][1] - left >= face.width - 0.5:
+        blocks[-1] = (blocks[-1][0], width)
+    return _Face(width, face.height, tuple(blocks), face.pocket_top, face.pocket_bottom, face.s_left - left)
 
 
 #: the deck top is measured back to where its points end, if at least this many are seen

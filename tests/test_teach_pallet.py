@@ -100,10 +100,6 @@ def test_frames_and_table_helpers() -> None:
     assert new.count("[pallet.custom.t]") == 1 and "face_width_mm = 800" in new and "[estimator]" in new
 
 
-@pytest.mark.xfail(strict=True, reason="not yet met: on the ToF's still square group (frames 10-15, yaw 0.1°, "
-                   "2.7 m, 16.5 mm a pixel, a tub on the deck) the face's outer ends come out 10-25 mm short, the deck "
-                   "underside 22 mm high, and the result moves with the floor fit (it refuses to build a type when "
-                   "levelled with frames 10-15's floor fits alone)")
 def test_taught_from_the_real_tof_recording_within_15_mm(real_tof_recording: Path, tmp_path: Path) -> None:
     out = tmp_path / "taught.toml"
     r = teach(str(real_tof_recording), "--frames", "10:16", "--name", "taught", "--write", str(out),
