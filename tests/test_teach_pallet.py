@@ -9,9 +9,11 @@ from pathlib import Path
 
 import pytest
 
-from appliance.commands.teach_pallet import parse_frames, toml_table, with_table
+from appliance.commands.teach_pallet import parse_frames, redetect, toml_table, with_table
 from appliance.config import load_config, resolve_pallet_type
 from appliance.pallet_types import epal, epal_long
+from appliance.replay import open_source
+from drivers.base import FrameError
 from drivers.simulator import write_recording
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -101,6 +103,11 @@ def test_frames_and_table_helpers() -> None:
 
 
 def test_taught_from_the_real_tof_recording_within_15_mm(real_tof_recording: Path, tmp_path: Path) -> None:
+    """Frames 10-15: the recording's one still group square to the camera (yaw 0.8°, 2.64 m, 16.5 mm/px, a tub on
+    the deck). The margin is small and is the recording's, not the method's: the worst dimensions come out at
+    -11.5 mm (width) and +12.5 mm (pocket height) with the pipeline's floor levelling; levelled with other floor
+    fits of the same camera position they move by up to 8 mm (docs/tuning.md, "teach-pallet on the real ToF
+    recording"). Then the taught type is run over the whole recording next to the hand-written one."""
     out = tmp_path / "taught.toml"
     r = teach(str(real_tof_recording), "--frames", "10:16", "--name", "taught", "--write", str(out),
               "--config", str(ROOT / "tests/data/real/real-tof-plastic-pallet.toml"))
@@ -119,3 +126,11 @@ def test_taught_from_the_real_tof_recording_within_15_mm(real_tof_recording: Pat
         return f, a
 
     assert counts(taught_line)[0] >= counts(hand_line)[0] and counts(taught_line)[1] >= counts(hand_line)[1]
+    # the whole recording, as `palletd evaluate` runs it: the taught type finds and accepts as many frames
+    settings = load_config(ROOT / "tests/data/real/real-tof-plastic-pallet.toml")
+    with open_source(str(real_tof_recording)) as src:
+        frames = [f for f in src if not isinstance(f, FrameError)]
+    hand = resolve_pallet_type(settings.pallet)
+    got, want = redetect(frames, settings, taught), redetect(frames, settings, hand)
+    assert got["frames"] == want["frames"] == 59
+    assert got["found"] >= want["found"] and got["accepted"] >= want["accepted"], (got, want)
