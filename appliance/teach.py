@@ -5,8 +5,9 @@ one function below:
 
 1. Level every frame with its mount (the recording's, the config's or the floor fit, as the pipeline levels it).
 2. :func:`find_face`: the nearest large vertical plane standing on the floor, a line z = a + b·x fitted to the
-   level points of its depth band (trimmed least squares). A face turned by more than ``MAX_YAW_DEG`` is refused:
-   square to the camera, every part of the face is seen at the same scale and nothing of the sides shows.
+   level points of its depth band (trimmed least squares), refitted on the points that stand high enough above the
+   floor found at its foot. A face turned by more than ``MAX_YAW_DEG`` is refused: square to the camera, every
+   part of the face is seen at the same scale and nothing of the sides shows.
 3. :func:`face_samples`: every pixel's ray is cut with that plane; the pixel says "face" where its depth is on the
    plane, "open" where it is behind it or missing, and nothing where something nearer hides the plane (the floor in
    front). The cut points are the face in mm, along the face (s) and above the floor (h), and accumulate over all
@@ -18,14 +19,17 @@ one function below:
    window around the coarse edge the edge is where the integral of the normalised profile puts it. For point
    samples that is the 50 % crossing without the ±½ pixel error of thresholding a sampled profile, as long as the
    sample positions move against the edge along it (camera roll does this for horizontal edges; many frames and
-   depth noise add to it).
+   depth noise add to it). Before that, :func:`top_tilt` levels the face's top edge in the grid (the mount's roll
+   error), and the face's two ends are the outer blocks' (the deck's where it overhangs), moved by their mixed
+   pixels (:func:`end_mixing_mm`).
 5. Known biases: a stereo camera's correlation window grows the near surface into holes
    (:mod:`drivers.simulator.d4xx` ``fatten_foreground``, ~2 px on straight edges). ``edge_growth_px`` moves every
    face/opening edge back by that many pixels at the face's distance; 0 (no correction) suits a time-of-flight
    camera, which has no such window.
 
 The floor height at the face is taken from the floor points right in front of it, not from the mount alone: a
-floor fit a few tenths of a degree off moves the floor at 2.7 m by ~15 mm, which is the whole tolerance.
+floor fit a few tenths of a degree off moves the floor at 2.7 m by ~15 mm, which is the whole tolerance. Where the
+pockets are open, the floor seen through them behind the face joins the floor in front (:func:`floor_through_face`).
 """
 
 from __future__ import annotations
@@ -189,9 +193,20 @@ def find_face(lf: _LevelFrame, max_range_mm: float = 6000.0) -> FacePlane:
     a, b, keep = _trimmed_line(p[sel, 0], p[sel, 2])
     if keep.sum() < 30:
         raise TeachError("no planar face in front of the camera")
+    floor_y = _local_floor_y(lf, a, b, p[sel][keep])
+    # once more with the heights above the floor at the face: where the level floor bows up towards the face (a
+    # time-of-flight camera's, by 20-40 mm at 2.6 m on the ToF recording), the floor in front of the face stood
+    # above FACE_MIN_HEIGHT_MM and its points pulled the line off the blocks' fronts
+    h_local = floor_y - p[:, 1]
+    sel2 = sel & (h_local > FACE_MIN_HEIGHT_MM) & (h_local < SEARCH_MAX_HEIGHT_MM)
+    if sel2.sum() >= 30 and floor_y < lf.floor_y:
+        a2, b2, keep2 = _trimmed_line(p[sel2, 0], p[sel2, 2])
+        if keep2.sum() >= 30:
+            sel, a, b, keep = sel2, a2, b2, keep2
+            floor_y = _local_floor_y(lf, a, b, p[sel][keep])
     r = p[sel, 2] - (a + b * p[sel, 0])
     sigma = float(robust_sigma(r[keep]))
-    return FacePlane(a, b, _local_floor_y(lf, a, b, p[sel][keep]), sigma)
+    return FacePlane(a, b, floor_y, sigma)
 
 
 def _local_floor_y(lf: _LevelFrame, a: float, b: float, face_pts: np.ndarray) -> float:
@@ -727,6 +742,10 @@ def floor_through_face(levels: Sequence[_LevelFrame], plane: FacePlane, face: _F
     a, _, keep = _trimmed_line(d, h)
     if keep.sum() < 40 or not (keep & (d > 0)).sum() >= 20:
         return None
+    # the two sides count alike (the floor in front shows 3-5 times the pixels of the floor seen through the
+    # openings, and would otherwise set the line's slope alone, extrapolating again)
+    wts = np.where(d > 0, 1.0 / max(1, int((keep & (d > 0)).sum())), 1.0 / max(1, int((keep & (d < 0)).sum())))
+    _, a = np.polyfit(d[keep], h[keep], 1, w=np.sqrt(wts[keep]))
     return float(a)
 
 
