@@ -682,6 +682,9 @@ def measure_face(frames: Sequence[Frame], mounts: Sequence[Mount], edge_growth_p
     length = _length(levels, plane, face, grid)
     if length is None:
         notes.append("the deck top is not in view far enough to measure the length")
+    elif _load_at(levels, plane, face, length):
+        notes.append(f"the deck top's points end {length:.0f} mm behind the face, where a load on it hides the rest: "
+                     f"that is no length (give --length-mm)")
     return TaughtFace(face_width_mm=face.width, height_mm=face.height, length_mm=length, block_x_mm=face.blocks,
                       pocket_height_mm=face.pocket_top - face.pocket_bottom, pocket_bottom_mm=face.pocket_bottom,
                       frames=len(frames), distance_mm=distance, yaw_deg=plane.yaw_deg, mm_per_px=mm_per_px,
@@ -793,3 +796,23 @@ def _length(levels: Sequence[_LevelFrame], plane: FacePlane, face: _Face, grid: 
     gap = np.nonzero(np.diff(d) > LENGTH_GAP_MM)[0]
     far = float(d[gap[0]] if gap.size else d[-1])
     return far if far > 200.0 else None
+
+
+#: something this high above the deck top (mm) where the deck's points end is a load standing on it
+LOAD_ABOVE_DECK_MM = 30.0
+
+
+def _load_at(levels: Sequence[_LevelFrame], plane: FacePlane, face: _Face, dist_mm: float) -> bool:
+    """Whether something stands on the deck before its points end, ``dist_mm`` behind the face (a load whose rim
+    overhangs its foot hides the deck short of the load's front wall): then the deck runs on under it, and
+    :func:`_length` measured where the load hides it, not the deck's end."""
+    norm = math.hypot(1.0, plane.b)
+    n = 0
+    for lf in levels:
+        p = lf.pts
+        h = plane.floor_y - p[:, 1]
+        s = (p[:, 0] + plane.b * (p[:, 2] - plane.a)) / norm
+        dist = (p[:, 2] - (plane.a + plane.b * p[:, 0])) / norm
+        n += int(((lf.depth > 0) & (h > face.height + LOAD_ABOVE_DECK_MM) & (dist > 0.0) & (dist < dist_mm + 100.0)
+                  & (s > face.s_left) & (s < face.s_left + face.width)).sum())
+    return n >= LENGTH_MIN_POINTS * len(levels)
