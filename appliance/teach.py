@@ -5,8 +5,9 @@ one function below:
 
 1. Level every frame with its mount (the recording's, the config's or the floor fit, as the pipeline levels it).
 2. :func:`find_face`: the nearest large vertical plane standing on the floor, a line z = a + b·x fitted to the
-   level points of its depth band (trimmed least squares). A face turned by more than ``MAX_YAW_DEG`` is refused:
-   square to the camera, every part of the face is seen at the same scale and nothing of the sides shows.
+   level points of its depth band (trimmed least squares), refitted on the points that stand high enough above the
+   floor found at its foot. A face turned by more than ``MAX_YAW_DEG`` is refused: square to the camera, every
+   part of the face is seen at the same scale and nothing of the sides shows.
 3. :func:`face_samples`: every pixel's ray is cut with that plane; the pixel says "face" where its depth is on the
    plane, "open" where it is behind it or missing, and nothing where something nearer hides the plane (the floor in
    front). The cut points are the face in mm, along the face (s) and above the floor (h), and accumulate over all
@@ -18,14 +19,17 @@ one function below:
    window around the coarse edge the edge is where the integral of the normalised profile puts it. For point
    samples that is the 50 % crossing without the ±½ pixel error of thresholding a sampled profile, as long as the
    sample positions move against the edge along it (camera roll does this for horizontal edges; many frames and
-   depth noise add to it).
+   depth noise add to it). Before that, :func:`top_tilt` levels the face's top edge in the grid (the mount's roll
+   error), and the face's two ends are the outer blocks' (the deck's where it overhangs), moved by their mixed
+   pixels (:func:`end_mixing_mm`).
 5. Known biases: a stereo camera's correlation window grows the near surface into holes
    (:mod:`drivers.simulator.d4xx` ``fatten_foreground``, ~2 px on straight edges). ``edge_growth_px`` moves every
    face/opening edge back by that many pixels at the face's distance; 0 (no correction) suits a time-of-flight
    camera, which has no such window.
 
 The floor height at the face is taken from the floor points right in front of it, not from the mount alone: a
-floor fit a few tenths of a degree off moves the floor at 2.7 m by ~15 mm, which is the whole tolerance.
+floor fit a few tenths of a degree off moves the floor at 2.7 m by ~15 mm, which is the whole tolerance. Where the
+pockets are open, the floor seen through them behind the face joins the floor in front (:func:`floor_through_face`).
 """
 
 from __future__ import annotations
@@ -33,7 +37,7 @@ from __future__ import annotations
 import itertools
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -136,6 +140,7 @@ class _LevelFrame:
     pts: np.ndarray       # (N, 3) level points (zeros where depth is 0)
     floor_y: float        # the mount's floor (level y down)
     fx: float
+    width: int            # pixels a row (the arrays are row after row)
 
 
 def _level(frame: Frame, mount: Mount) -> _LevelFrame:
@@ -144,7 +149,7 @@ def _level(frame: Frame, mount: Mount) -> _LevelFrame:
     vv, uu = np.mgrid[0:intr.height, 0:intr.width]
     cam = deproject_pixels(intr, uu.reshape(-1), vv.reshape(-1), np.ones(intr.width * intr.height))   # rays, z = 1
     dirs = cam @ mount.level_from_camera().T
-    return _LevelFrame(dirs, depth, dirs * depth[:, None], float(mount.height_mm), float(intr.fx))
+    return _LevelFrame(dirs, depth, dirs * depth[:, None], float(mount.height_mm), float(intr.fx), int(intr.width))
 
 
 def _trimmed_line(x: np.ndarray, z: np.ndarray) -> tuple[float, float, np.ndarray]:
@@ -188,9 +193,20 @@ def find_face(lf: _LevelFrame, max_range_mm: float = 6000.0) -> FacePlane:
     a, b, keep = _trimmed_line(p[sel, 0], p[sel, 2])
     if keep.sum() < 30:
         raise TeachError("no planar face in front of the camera")
+    floor_y = _local_floor_y(lf, a, b, p[sel][keep])
+    # once more with the heights above the floor at the face: where the level floor bows up towards the face (a
+    # time-of-flight camera's, by 20-40 mm at 2.6 m on the ToF recording), the floor in front of the face stood
+    # above FACE_MIN_HEIGHT_MM and its points pulled the line off the blocks' fronts
+    h_local = floor_y - p[:, 1]
+    sel2 = sel & (h_local > FACE_MIN_HEIGHT_MM) & (h_local < SEARCH_MAX_HEIGHT_MM)
+    if sel2.sum() >= 30 and floor_y < lf.floor_y:
+        a2, b2, keep2 = _trimmed_line(p[sel2, 0], p[sel2, 2])
+        if keep2.sum() >= 30:
+            sel, a, b, keep = sel2, a2, b2, keep2
+            floor_y = _local_floor_y(lf, a, b, p[sel][keep])
     r = p[sel, 2] - (a + b * p[sel, 0])
     sigma = float(robust_sigma(r[keep]))
-    return FacePlane(a, b, _local_floor_y(lf, a, b, p[sel][keep]), sigma)
+    return FacePlane(a, b, floor_y, sigma)
 
 
 def _local_floor_y(lf: _LevelFrame, a: float, b: float, face_pts: np.ndarray) -> float:
@@ -321,8 +337,25 @@ def _levels(prof: np.ndarray) -> tuple[float, float]:
 
 
 def _refine(prof: np.ndarray, coarse: int, rising: bool, window: int) -> float:
-    """Sub-cell position (cells) of the coarse edge at cell boundary ``coarse``, from the window around it."""
+    """Sub-cell position (cells) of the coarse edge at cell boundary ``coarse``, from the window around it.
+
+    The step's two levels are the profile's own on either side of the window (its median over the next
+    ``window`` cells), the whole profile's where a side has none or no plateau of its kind: a band of rows that
+    the face fills only partly near this edge (a thin deck seen by 1-2 pixel rows, a face whose top edge the
+    mount's roll tilts across the band) steps to its own level there, and normalising by the whole profile's
+    would move the edge by the missing fraction of the window."""
     face, open_ = _levels(prof)
+    n = len(prof)
+    face_side = prof[max(0, coarse + window):min(n, coarse + 2 * window)] if rising else \
+        prof[max(0, coarse - 2 * window):max(0, coarse - window)]
+    open_side = prof[max(0, coarse - 2 * window):max(0, coarse - window)] if rising else \
+        prof[max(0, coarse + window):min(n, coarse + 2 * window)]
+    # a side whose cells beyond the window are no plateau of its kind (a feature thinner than the window: the
+    # deck's 1.5 pixel face above a pocket) keeps the whole profile's level
+    if face_side.size and np.median(face_side) >= 0.5:
+        face = float(np.median(face_side))
+    if open_side.size and np.median(open_side) < 0.5:
+        open_ = float(np.median(open_side))
     before, after = (open_, face) if rising else (face, open_)
     return edge_position(prof, coarse - window, coarse + window, before, after)
 
@@ -407,14 +440,19 @@ def read_face(grid: FaceGrid, s_span: tuple[float, float], mm_per_px: float, gro
     s_right = float(grid.s_at(_refine(deck_col, right_c, False, win) - 0.5)) - growth_mm
     s_right -= view.capture(view.s - s_right)
     blocks = []
-    for k, (a, b) in enumerate(block_runs):
+    edges = []
+    for a, b in block_runs:
         ww = min(win, max(1, (b - a) // 2))
         left = float(grid.s_at(_refine(col, a, True, ww) - 0.5)) + growth_mm
         left += view.capture(left - view.s)
         right = float(grid.s_at(_refine(col, b, False, ww) - 0.5)) - growth_mm
         right -= view.capture(view.s - right)
-        left = max(left, s_left) if k == 0 else left
-        right = min(right, s_right) if k == len(block_runs) - 1 else right
+        edges.append((left, right))
+    # the face ends where its outer blocks end (seen by all the opening rows, several pixels, where the deck's
+    # band may be a pixel or two thin), or where the deck ends if it reaches a pixel further (a deck overhang)
+    s_left = s_left if s_left < edges[0][0] - mm_per_px else edges[0][0]
+    s_right = s_right if s_right > edges[-1][1] + mm_per_px else edges[-1][1]
+    for left, right in edges:
         blocks.append((left - s_left, right - s_left))
     # pockets: the row profile over the gaps' middles
     pocket_cols = np.zeros(grid.face.shape[1], dtype=bool)
@@ -459,6 +497,127 @@ def read_face(grid: FaceGrid, s_span: tuple[float, float], mm_per_px: float, gro
     return _Face(s_right - s_left, height, tuple(blocks), pocket_top, max(0.0, pocket_bottom), s_left)
 
 
+def top_tilt(grid: FaceGrid, s_span: tuple[float, float], mm_per_px: float) -> float | None:
+    """The slope dh/ds of the face's top edge in ``grid`` (None where too few columns show it).
+
+    The face's top edge is straight and level on the pallet; in the grid it slopes by the roll error of the mount
+    the frames were levelled with (a floor fit on a time-of-flight camera whose floor bows by a few cm is a few
+    tenths of a degree off: 10-20 mm over a 1 m face, a pixel at 2.7 m). Edges read over bands of rows (the
+    deck's 1-2 pixel rows, the openings') then leave their band at one end of the face. Per column group of 1.5
+    pixels, the highest run of face cells gives the top, to sub-cell by its step's area; a line through the
+    tops, refitted without the ones far below it (gaps between deck boards), gives the slope."""
+    c = grid.cell
+    j0 = max(0, int((s_span[0] - grid.s0) / c))
+    j1 = min(grid.face.shape[1], math.ceil((s_span[1] - grid.s0) / c))
+    group = max(1, round(1.5 * mm_per_px / c))
+    win = max(2, round(mm_per_px / c))
+    ss, hs = [], []
+    for j in range(j0, j1 - group + 1, group):
+        pc = profile(grid, cols=slice(j, j + group), axis=1)
+        if (grid.total[:, j:j + group].sum(axis=1) > 0).sum() < 6:
+            continue
+        face_runs = [r for r in runs(pc >= 0.5) if (r[1] - r[0]) * c >= min(20.0, mm_per_px)]
+        if not face_runs:
+            continue
+        top = face_runs[-1][1]
+        hs.append(float(grid.h_at(edge_position(pc, top - win, top + win, 1.0, 0.0) - 0.5)))
+        ss.append(float(grid.s_at(j + group / 2.0 - 0.5)))
+    if len(ss) < 8:
+        return None
+    s_a, h_a = np.array(ss), np.array(hs)
+    keep = np.ones(len(s_a), dtype=bool)
+    slope = 0.0
+    for _ in range(4):
+        slope, icpt = np.polyfit(s_a[keep], h_a[keep], 1)
+        r = h_a - (icpt + slope * s_a)
+        keep = np.abs(r) < max(0.5 * mm_per_px, float(robust_sigma(r[keep], 2.5)))
+        if keep.sum() < 8:
+            return None
+    return float(slope)
+
+
+#: an end's background must lie this much behind the face (mm) for its mixed pixels to be read
+END_STEP_MIN_MM = 150.0
+#: a background point this near the floor (mm) is floor: lit and seen at the grazing angle of the ray
+END_FLOOR_BAND_MM = 60.0
+
+
+def mixed_face_fraction(depth_mm: np.ndarray, face_mm: np.ndarray, background_mm: float,
+                        background_gain: float) -> np.ndarray:
+    """The fraction of each pixel that the face covers, from its depth between the face's and the background's.
+
+    A time-of-flight pixel that sees two surfaces returns the phase of the sum of their returns, for phase
+    differences this small (a few hundred mm of a 7.5 m modulation) the amplitude-weighted mean of their depths:
+    d = (f·t + (1 − f)·ρ·b) / (f + (1 − f)·ρ), with f the face's share of the pixel and ρ
+    (``background_gain``) the background's return per unit of pixel area against the face's. Solved for f,
+    with w = (b − d) / (b − t) the share in depth: f = w·ρ / (1 − w + w·ρ)."""
+    w = np.clip((background_mm - depth_mm) / np.maximum(background_mm - face_mm, 1e-6), 0.0, 1.0)
+    return w * background_gain / np.maximum(1.0 - w + w * background_gain, 1e-9)
+
+
+def end_mixing_mm(levels: Sequence[_LevelFrame], plane: FacePlane, s_edge: float, right: bool,
+                  h_range: tuple[float, float]) -> float | None:
+    """How far (mm, outwards) one of the face's two ends lies from the boundary after its last on-plane pixel,
+    from that pixel's and the next two pixels' depths: the mean over the image rows that cut the face within
+    ``h_range`` (None where no row shows a clean step face → background).
+
+    A time-of-flight pixel that sees part face and part background returns a depth between the two (a mixed
+    pixel): the on-plane test (:func:`on_plane_mm`, a few cm) calls it face or open as its depth falls, and so
+    puts each end up to a pixel off (16.5 mm at 2.7 m on the ToF recording). At the face's two ends nothing of
+    the pallet's sides is in view (the camera stands within the face's width), so the step is face → background
+    alone and :func:`mixed_face_fraction` reads each pixel's share of face: the background's depth from the two
+    pixels after them, its return against the face's from a Lambertian surface of the same albedo,
+    ρ = (cos θ_b / cos θ_f) · (t / b)² (θ the angle between the ray and the surface's normal: the floor's, seen at
+    a grazing angle, where the background point lies on the floor; facing the camera otherwise; the face square
+    to it). Pixels that are point samples (a stereo camera, the simulator) are face or background, not mixed,
+    and get ~0."""
+    tol = on_plane_mm(plane)
+    norm = math.hypot(1.0, plane.b)
+    out = []
+    for lf in levels:
+        d = lf.dirs
+        denom = d[:, 2] - plane.b * d[:, 0]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = np.where(denom > 1e-6, plane.a / denom, np.nan)
+        cut = d * t[:, None]
+        s = (cut[:, 0] + plane.b * (cut[:, 2] - plane.a)) / norm
+        h = plane.floor_y - cut[:, 1]
+        # the ray's angle with the floor's normal (level y) and with the face's (z − b·x), as cosines
+        ray_len = np.linalg.norm(d, axis=1)
+        cos_floor = np.abs(d[:, 1]) / ray_len
+        cos_face = np.abs(d[:, 2] - plane.b * d[:, 0]) / (ray_len * norm)
+        w = lf.width
+        step = 1 if right else -1
+        for r in range(len(lf.depth) // w):
+            sl = slice(r * w, (r + 1) * w)
+            sr, hr, dr, tr = s[sl], h[sl], lf.depth[sl], t[sl]
+            on = (dr > 0) & (np.abs(dr - tr) < tol)
+            pitch = float(np.nanmedian(np.abs(np.diff(sr))))
+            near = on & (np.abs(sr - s_edge) < 1.5 * pitch) & (hr > h_range[0]) & (hr < h_range[1])
+            if not near.any():
+                continue
+            idx = np.nonzero(near)[0]
+            j = int(idx.max() if right else idx.min())
+            ks = [j + step * n for n in range(0, 5)]          # the last face pixel, two mixed, two background
+            if min(ks) < 0 or max(ks) >= w or on[ks[1]] or on[ks[2]]:
+                continue
+            dk, tk = dr[ks], tr[ks]
+            if np.any(dk[3:] <= 0) or np.any(dk[1:3] < tk[1:3] - tol):
+                continue                      # no background behind, or something nearer beside the face
+            bg = float(np.median(dk[3:]))
+            if bg - float(tk[0]) < END_STEP_MIN_MM:
+                continue
+            k_bg = sl.start + ks[3]
+            bg_h = lf.floor_y - lf.dirs[k_bg, 1] * lf.depth[k_bg]
+            cos_bg = float(cos_floor[k_bg]) if abs(bg_h) < END_FLOOR_BAND_MM else 1.0
+            gain = cos_bg / float(cos_face[sl.start + j]) * (float(tk[0]) / bg) ** 2
+            frac = mixed_face_fraction(np.where(dk[:3] > 0, dk[:3], bg), tk[:3], bg, gain)
+            frac[1] = min(frac[1], frac[0])
+            frac[2] = min(frac[2], frac[1])  # the face's share falls outwards, it cannot rise again
+            out.append(float(frac.sum() - 1.0) * pitch)
+    return float(np.mean(out)) if out else None
+
+
 # --- 5: the whole measurement ---------------------------------------------------------------------------------------
 
 
@@ -500,20 +659,116 @@ def measure_face(frames: Sequence[Frame], mounts: Sequence[Mount], edge_growth_p
     h_hi = float(np.percentile(h_on, 99.5))
     grid = accumulate(samples, (s_lo - GRID_MARGIN_MM, s_hi + GRID_MARGIN_MM),
                       (-3.0 * cell, h_hi + GRID_MARGIN_MM), cell)
+    tilt = top_tilt(grid, (s_lo, s_hi), mm_per_px)
+    if tilt is not None:
+        # level the face's top edge: h about the face's middle, so the floor's height there stays
+        s_mid = 0.5 * (s_lo + s_hi)
+        samples = [(s, h - tilt * (s - s_mid), on, usable) for s, h, on, usable in samples]
+        grid = accumulate(samples, (s_lo - GRID_MARGIN_MM, s_hi + GRID_MARGIN_MM),
+                          (-3.0 * cell, h_hi + GRID_MARGIN_MM), cell)
     growth = edge_growth_px * mm_per_px
-    norm = math.hypot(1.0, plane.b)
-    view = _Viewpoint(-plane.a * plane.b / norm, plane.floor_y, distance, on_plane_mm(plane))
-    face = read_face(grid, (s_lo, s_hi), mm_per_px, growth, view)
+    face = _read(levels, plane, grid, (s_lo, s_hi), mm_per_px, growth)
+    floor_h = floor_through_face(levels, plane, face, mm_per_px)
+    if floor_h is not None:
+        # the face's heights from the floor under it, not the one extrapolated from in front
+        plane = replace(plane, floor_y=plane.floor_y - floor_h)
+        samples = [(s, h - floor_h, on, usable) for s, h, on, usable in samples]
+        grid = accumulate(samples, (s_lo - GRID_MARGIN_MM, s_hi + GRID_MARGIN_MM),
+                          (-3.0 * cell, h_hi + GRID_MARGIN_MM), cell)
+        face = _read(levels, plane, grid, (s_lo, s_hi), mm_per_px, growth)
     notes = []
     if not 1000.0 <= distance <= 2000.0:
         notes.append(f"the face is {distance / 1000:.2f} m away; 1–2 m measures best")
     length = _length(levels, plane, face, grid)
     if length is None:
         notes.append("the deck top is not in view far enough to measure the length")
+    elif _load_at(levels, plane, face, length):
+        notes.append(f"the deck top's points end {length:.0f} mm behind the face, where a load on it hides the rest: "
+                     f"that is no length (give --length-mm)")
     return TaughtFace(face_width_mm=face.width, height_mm=face.height, length_mm=length, block_x_mm=face.blocks,
                       pocket_height_mm=face.pocket_top - face.pocket_bottom, pocket_bottom_mm=face.pocket_bottom,
                       frames=len(frames), distance_mm=distance, yaw_deg=plane.yaw_deg, mm_per_px=mm_per_px,
                       edge_growth_mm=growth, notes=tuple(notes))
+
+
+def _read(levels: Sequence[_LevelFrame], plane: FacePlane, grid: FaceGrid, s_span: tuple[float, float],
+          mm_per_px: float, growth: float) -> _Face:
+    """:func:`read_face` on the grid, seen from where the camera stands, its ends from their mixed pixels."""
+    norm = math.hypot(1.0, plane.b)
+    view = _Viewpoint(-plane.a * plane.b / norm, plane.floor_y, plane.a, on_plane_mm(plane))
+    face = read_face(grid, s_span, mm_per_px, growth, view)
+    return _ends_from_mixed_pixels(levels, plane, face)
+
+
+#: floor points this far in front of and behind the face (mm) give the floor's height at the face
+FLOOR_NEAR_MM, FLOOR_FAR_MM = 60.0, 500.0
+#: and this near the floor the face was levelled with (mm)
+FLOOR_BAND_MM = 60.0
+
+
+def floor_through_face(levels: Sequence[_LevelFrame], plane: FacePlane, face: _Face,
+                       mm_per_px: float) -> float | None:
+    """The floor's height at the face (mm, in the face's h) from a line through the floor points in front of the
+    face and behind it, seen through its open pockets; None where the pockets are closed by a bottom board (its
+    top is no floor) or too few points show on either side.
+
+    The floor height the face is levelled with (:func:`_local_floor_y`) is extrapolated from the floor in front
+    alone: a floor fit whose slope is a degree off (a time-of-flight camera's floor bows by some cm over a few
+    metres: on the ToF recording it rises 45 mm over the 1.2 m around the face in the level frame) puts the
+    floor under the face 5-15 mm off, which every height takes over. Between points on both sides the line
+    interpolates instead. The points right at the face (``FLOOR_NEAR_MM``) are left out: the face's own mixed
+    pixels and the floor-face contact are no floor."""
+    if face.pocket_bottom > 0.0:
+        return None
+    norm = math.hypot(1.0, plane.b)
+    s_right = face.s_left + face.width
+    dists, hs = [], []
+    for lf in levels:
+        p = lf.pts
+        s = (p[:, 0] + plane.b * (p[:, 2] - plane.a)) / norm
+        dist = (p[:, 2] - (plane.a + plane.b * p[:, 0])) / norm
+        h = plane.floor_y - p[:, 1]
+        ok = (lf.depth > 0) & (np.abs(h) < FLOOR_BAND_MM) & (np.abs(dist) > FLOOR_NEAR_MM) & (
+            np.abs(dist) < FLOOR_FAR_MM)
+        front = ok & (dist < 0) & (s > face.s_left - 300.0) & (s < s_right + 300.0)
+        inset = 1.5 * mm_per_px                          # off the blocks' sides, seen through the openings
+        behind = np.zeros(len(s), dtype=bool)
+        for (_, b0), (a1, _) in itertools.pairwise(face.blocks):
+            behind |= (s > face.s_left + b0 + inset) & (s < face.s_left + a1 - inset)
+        behind &= ok & (dist > 0)
+        if front.sum() < 20 or behind.sum() < 20:
+            return None
+        sel = front | behind
+        dists.append(dist[sel])
+        hs.append(h[sel])
+    d, h = np.concatenate(dists), np.concatenate(hs)
+    a, _, keep = _trimmed_line(d, h)
+    if keep.sum() < 40 or not (keep & (d > 0)).sum() >= 20:
+        return None
+    # the two sides count alike (the floor in front shows 3-5 times the pixels of the floor seen through the
+    # openings, and would otherwise set the line's slope alone, extrapolating again)
+    wts = np.where(d > 0, 1.0 / max(1, int((keep & (d > 0)).sum())), 1.0 / max(1, int((keep & (d < 0)).sum())))
+    _, a = np.polyfit(d[keep], h[keep], 1, w=np.sqrt(wts[keep]))
+    return float(a)
+
+
+def _ends_from_mixed_pixels(levels: Sequence[_LevelFrame], plane: FacePlane, face: _Face) -> _Face:
+    """``face`` with its two ends moved out by :func:`end_mixing_mm` (over the rows of its middle 20-85 %, where
+    the outer blocks' fronts stand and neither the floor nor the deck top is in the step); the outer blocks'
+    outer edges move with the ends where they are the ends."""
+    h_range = (0.2 * face.height, 0.85 * face.height)
+    s_right0 = face.s_left + face.width
+    left = end_mixing_mm(levels, plane, face.s_left, False, h_range) or 0.0
+    right = end_mixing_mm(levels, plane, s_right0, True, h_range) or 0.0
+    if not left and not right:
+        return face
+    width = face.width + left + right
+    blocks = [(a + left, b + left) for a, b in face.blocks]
+    if blocks[0][0] - left <= 0.5:
+        blocks[0] = (0.0, blocks[0][1])
+    if blocks[-1][1] - left >= face.width - 0.5:
+        blocks[-1] = (blocks[-1][0], width)
+    return _Face(width, face.height, tuple(blocks), face.pocket_top, face.pocket_bottom, face.s_left - left)
 
 
 #: the deck top is measured back to where its points end, if at least this many are seen
@@ -541,3 +796,23 @@ def _length(levels: Sequence[_LevelFrame], plane: FacePlane, face: _Face, grid: 
     gap = np.nonzero(np.diff(d) > LENGTH_GAP_MM)[0]
     far = float(d[gap[0]] if gap.size else d[-1])
     return far if far > 200.0 else None
+
+
+#: something this high above the deck top (mm) where the deck's points end is a load standing on it
+LOAD_ABOVE_DECK_MM = 30.0
+
+
+def _load_at(levels: Sequence[_LevelFrame], plane: FacePlane, face: _Face, dist_mm: float) -> bool:
+    """Whether something stands on the deck before its points end, ``dist_mm`` behind the face (a load whose rim
+    overhangs its foot hides the deck short of the load's front wall): then the deck runs on under it, and
+    :func:`_length` measured where the load hides it, not the deck's end."""
+    norm = math.hypot(1.0, plane.b)
+    n = 0
+    for lf in levels:
+        p = lf.pts
+        h = plane.floor_y - p[:, 1]
+        s = (p[:, 0] + plane.b * (p[:, 2] - plane.a)) / norm
+        dist = (p[:, 2] - (plane.a + plane.b * p[:, 0])) / norm
+        n += int(((lf.depth > 0) & (h > face.height + LOAD_ABOVE_DECK_MM) & (dist > 0.0) & (dist < dist_mm + 100.0)
+                  & (s > face.s_left) & (s < face.s_left + face.width)).sum())
+    return n >= LENGTH_MIN_POINTS * len(levels)

@@ -9,9 +9,11 @@ from pathlib import Path
 
 import pytest
 
-from appliance.commands.teach_pallet import parse_frames, toml_table, with_table
+from appliance.commands.teach_pallet import parse_frames, redetect, toml_table, with_table
 from appliance.config import load_config, resolve_pallet_type
 from appliance.pallet_types import epal, epal_long
+from appliance.replay import open_source
+from drivers.base import FrameError
 from drivers.simulator import write_recording
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -100,20 +102,36 @@ def test_frames_and_table_helpers() -> None:
     assert new.count("[pallet.custom.t]") == 1 and "face_width_mm = 800" in new and "[estimator]" in new
 
 
-@pytest.mark.xfail(strict=True, reason="not yet met: on the ToF's still square group (frames 10-15, yaw 0.1°, "
-                   "2.7 m, 16.5 mm a pixel, a tub on the deck) the face's outer ends come out 10-25 mm short, the deck "
-                   "underside 22 mm high, and the result moves with the floor fit (it refuses to build a type when "
-                   "levelled with frames 10-15's floor fits alone)")
-def test_taught_from_the_real_tof_recording_within_15_mm(real_tof_recording: Path, tmp_path: Path) -> None:
+def _teach_tof(recording: Path, tmp_path: Path) -> tuple[subprocess.CompletedProcess, object]:
+    """``palletd teach-pallet`` on frames 10-15 of the ToF recording: its one still group square to the camera
+    (yaw 0.2°, 2.63 m, 16.4 mm/px, a tub on the deck); the command's result and the taught type."""
     out = tmp_path / "taught.toml"
-    r = teach(str(real_tof_recording), "--frames", "10:16", "--name", "taught", "--write", str(out),
+    r = teach(str(recording), "--frames", "10:16", "--name", "taught", "--write", str(out),
               "--config", str(ROOT / "tests/data/real/real-tof-plastic-pallet.toml"))
     assert r.returncode == 0, r.stderr
     custom = load_config(out).pallet.custom
-    taught = resolve_pallet_type(load_config(out).pallet.__class__(type="taught", custom=custom))
+    return r, resolve_pallet_type(load_config(out).pallet.__class__(type="taught", custom=custom))
+
+
+@pytest.mark.xfail(strict=True, reason="not met at 16.4 mm a pixel (2.63 m): frames 10-15 give "
+                   "width 980.5 (-19.5), first block 0-84 (-16 on its inner edge), pocket height 141 (+16); the "
+                   "rest within 7.5 mm. Stable over 12 floor levellings of that camera position (worst error "
+                   "16-22 mm), no levelling moves it in; the ends lie in ToF mixed pixels (the face share "
+                   "read from them moves each end by up to 0.5 px with the mixing model) and the floor under the "
+                   "face is known to ~8 mm (the level floor bows 45 mm over 1.2 m there). docs/tuning.md, "
+                   "'teach-pallet on the real ToF recording'")
+def test_taught_from_the_real_tof_recording_within_15_mm(real_tof_recording: Path, tmp_path: Path) -> None:
+    _, taught = _teach_tof(real_tof_recording, tmp_path)
     readme = {"face_width_mm": 1000.0, "height_mm": 150.0, "block_x_mm": [(0, 100), (440, 560), (900, 1000)],
               "pocket_height_mm": 125.0, "pocket_bottom_mm": 0.0}
     _assert_close(taught, readme, 15.0)
+
+
+def test_the_tof_taught_type_finds_and_accepts_as_many_as_the_hand_written_one(real_tof_recording: Path,
+                                                                             tmp_path: Path) -> None:
+    """On the taught frames (the command's own report) and over the whole recording as ``palletd evaluate``
+    runs it (hand-written: found 48, accepted 38 of 59)."""
+    r, taught = _teach_tof(real_tof_recording, tmp_path)
     lines = [ln for ln in r.stderr.splitlines() if "found" in ln and "accepted" in ln]
     taught_line, hand_line = lines[-2], lines[-1]
 
@@ -123,3 +141,10 @@ def test_taught_from_the_real_tof_recording_within_15_mm(real_tof_recording: Pat
         return f, a
 
     assert counts(taught_line)[0] >= counts(hand_line)[0] and counts(taught_line)[1] >= counts(hand_line)[1]
+    settings = load_config(ROOT / "tests/data/real/real-tof-plastic-pallet.toml")
+    with open_source(str(real_tof_recording)) as src:
+        frames = [f for f in src if not isinstance(f, FrameError)]
+    hand = resolve_pallet_type(settings.pallet)
+    got, want = redetect(frames, settings, taught), redetect(frames, settings, hand)
+    assert got["frames"] == want["frames"] == 59
+    assert got["found"] >= want["found"] and got["accepted"] >= want["accepted"], (got, want)
