@@ -12,6 +12,8 @@ from __future__ import annotations
 from dataclasses import MISSING, dataclass, field
 from typing import Any
 
+from appliance.pallet_types import BUILTIN
+
 
 def setting(default: Any = MISSING, lo: float | None = None, hi: float | None = None,
             choices: tuple[str, ...] | None = None, doc: str = "", gt: float | None = None) -> Any:
@@ -32,8 +34,10 @@ SOURCE_KINDS = ("simulator", "folder", "realsense-file", "d415")
 WAREHOUSE_SCENARIOS = ("damaged", "dark", "wrapped", "beam", "tilted", "stacked", "close", "partial", "warehouse")
 #: commissioning scenes (``palletd calibrate mount``): a clear floor, and a pallet at a known place on it
 CALIBRATION_SCENARIOS = ("calibration", "calibration-pallet")
+#: one scenario per built-in pallet type (issue 19): ``type-NAME`` shows that type alone on the floor
+TYPE_SCENARIOS = tuple(f"type-{name}" for name in BUILTIN)
 SCENARIOS = ("floor", "loaded", "rack", "pair", "long", "empty", "approach", "rack-approach", "still",
-             *WAREHOUSE_SCENARIOS, *CALIBRATION_SCENARIOS, "teach", "teach-long")
+             *WAREHOUSE_SCENARIOS, *CALIBRATION_SCENARIOS, "teach", "teach-long", *TYPE_SCENARIOS)
 RS_FILTERS = ("decimation", "spatial", "temporal", "hole_filling", "threshold")
 #: simulator depth models: exact render, the RMS-formula D415 (drivers/simulator/noise.py), the D4xx model
 #: calibrated on real frames (drivers/simulator/d4xx.py)

@@ -1,7 +1,7 @@
 """``make accuracy``: the estimator's accuracy targets on simulator scenarios, measured as a closing note reports them.
 
     python -m benchmarks.accuracy [--seeds 4242 777] [--frames 60] [--jobs N] [--json FILE] [--short]
-                                  [--group standard|warehouse] [--scenarios NAME ...]
+                                  [--group standard|warehouse|catalogue] [--scenarios NAME ...]
     python -m benchmarks.accuracy --render docs/accuracy.md --from FILE
 
 For every scenario and seed a recording is simulated exactly as ``palletd sim
@@ -53,9 +53,15 @@ WAREHOUSE_TARGETS = {"found_rate": 0.97, "accepted_rate": 0.95, "position_p95_mm
 WAREHOUSE_TARGETS_LINE = ("Warehouse scenarios (issue 16): found ≥ 97 %, accepted ≥ 95 % of frames; position error "
                           "p95 ≤ 10 mm; yaw error p95 ≤ 0.5° up to 2.5 m, ≤ 1.0° beyond; zero false accepts (> 50 mm "
                           "or > 3°, or the wrong pallet as target).")
+#: issue 19's built-in pallet catalogue: every built-in type alone on the floor (``type-NAME``), the type
+#: configured, against the standard targets
+CATALOGUE_SCENARIOS = tuple((s, s.removeprefix("type-")) for s in settings.TYPE_SCENARIOS)
+CATALOGUE_TARGETS_LINE = ("Built-in pallet catalogue (issue 19), each type alone with that type configured: " +
+                          TARGETS_LINE.removeprefix("Targets: "))
 #: the groups of rows, in table order: their scenarios, targets and the line that states them
 GROUPS = {"standard": (SCENARIOS, TARGETS, TARGETS_LINE),
-          "warehouse": (WAREHOUSE_SCENARIOS, WAREHOUSE_TARGETS, WAREHOUSE_TARGETS_LINE)}
+          "warehouse": (WAREHOUSE_SCENARIOS, WAREHOUSE_TARGETS, WAREHOUSE_TARGETS_LINE),
+          "catalogue": (CATALOGUE_SCENARIOS, TARGETS, CATALOGUE_TARGETS_LINE)}
 
 
 def run_one(scenario: str, pallet_type: str | None, seed: int, frames: int, workdir: str,
@@ -166,7 +172,7 @@ def table(result: dict[str, Any]) -> str:
     for group in GROUPS:
         rows = [r for r in result["results"] if r.get("group", "standard") == group]
         if rows:
-            parts.append((_table if group == "standard" else _warehouse_table)(rows))
+            parts.append(_warehouse_table(rows) if group == "warehouse" else _table(rows, GROUPS[group][2]))
     return "\n\n".join(parts)
 
 
@@ -188,9 +194,9 @@ def _warehouse_table(results: list[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
-def _table(results: list[dict[str, Any]]) -> str:
-    """The standard group's rows."""
-    lines = [TARGETS_LINE, "",
+def _table(results: list[dict[str, Any]], targets_line: str = TARGETS_LINE) -> str:
+    """The standard group's rows (and the catalogue's: the same targets and columns)."""
+    lines = [targets_line, "",
              "| scenario | seed | frames | found | accepted | position p95 (mm) | yaw p95 (°) | false accepts | "
              "other pallet chosen | tracked position / yaw p95 | empty: accepts / tracks | targets |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|"]
@@ -198,7 +204,8 @@ def _table(results: list[dict[str, Any]]) -> str:
         m = r["metrics"]
         missed = _misses(m)
         mark = "✓" if not missed else "✗ " + ", ".join(missed)
-        name = r["scenario"] + (f" ({r['pallet_type']})" if r["pallet_type"] != "epal" else "")
+        shown = r["pallet_type"] not in ("epal", r["scenario"].removeprefix("type-"))
+        name = r["scenario"] + (f" ({r['pallet_type']})" if shown else "")
         if not m["frames_with_pallet"]:
             lines.append(f"| {name} | {r['seed']} | {m['frames']} | — | — | — | — | — | — | — | "
                          f"{m['accepts_on_empty']} / {m['tracked_on_empty']} | {mark} |")

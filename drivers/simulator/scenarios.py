@@ -30,8 +30,8 @@ from typing import Any
 import numpy as np
 
 from appliance.geometry import Intrinsics, Mount, PalletPose, project_points
-from appliance.pallet_types import PalletType, epal, epal_long
-from appliance.settings import CALIBRATION_SCENARIOS, SCENARIOS, WAREHOUSE_SCENARIOS
+from appliance.pallet_types import BUILTIN, PalletType, epal, epal_long
+from appliance.settings import CALIBRATION_SCENARIOS, SCENARIOS, TYPE_SCENARIOS, WAREHOUSE_SCENARIOS
 from appliance.vehicle import Odometry, VehicleFrame, VehiclePose
 from drivers.simulator.render import ground_to_camera
 from drivers.simulator.scene import (
@@ -281,6 +281,29 @@ def empty(rng: np.random.Generator, view: View) -> tuple[Scene, Mount]:
 
 
 SINGLE_SHOT = {"floor": floor, "loaded": loaded, "rack": rack, "pair": pair, "long": long, "empty": empty}
+
+# --- the catalogue (issue 19): each built-in type alone ---------------------------------------------------------------
+
+#: the type scenarios' load probability (as ``long``: half the frames show goods on the deck)
+TYPE_LOAD_P = 0.5
+
+
+def type_alone(rng: np.random.Generator, view: View, ptype: PalletType) -> tuple[Scene, Mount]:
+    """``type-NAME``: one pallet of a built-in type on the floor, as :func:`floor` places an EPAL (1.2–3.2 m,
+    ±15°, anywhere its face fits the image), loaded half the time; the mount shows the type's own height."""
+    d = _distance(rng)
+    mount = _floor_mount(rng, view, d, ptype.height_mm)
+    scene = Scene()
+    pallet = scene.add_pallet(ptype, _lateral(rng, view, d, ptype), d, _yaw(rng), 0.0, target=True)
+    if rng.random() < TYPE_LOAD_P:
+        add_load(scene, pallet, rng)
+    _backdrop(scene, rng, view, pallet)
+    return scene, mount
+
+
+#: the pallet type each ``type-NAME`` scenario shows
+TYPE_OF_SCENARIO = {f"type-{name}": name for name in BUILTIN}
+assert tuple(TYPE_OF_SCENARIO) == TYPE_SCENARIOS
 
 
 # --- warehouse scenarios (issue 16): pallets as they are, not as built ------------------------------------------------
@@ -667,6 +690,8 @@ class ScenarioPlayer:
             if self.scenario in WAREHOUSE:
                 aux = scenario_rng(self.scenario, self.seed, index, DAMAGE_STREAM)
                 scene, mount = WAREHOUSE[self.scenario](rng, self.view, aux)
+            elif self.scenario in TYPE_OF_SCENARIO:
+                scene, mount = type_alone(rng, self.view, BUILTIN[TYPE_OF_SCENARIO[self.scenario]]())
             else:
                 scene, mount = SINGLE_SHOT[self.scenario](rng, self.view)
             return Shot(scene, mount, (index,))
