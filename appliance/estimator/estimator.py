@@ -305,7 +305,9 @@ class Estimator:
             points, normals = quality.visible_surface(self.model.template, cand.pose)
             q = quality.measure_quality(points, ctx.view, self.settings.inlier_distance_mm, normals)
             reason = quality.gate(cand.pose, cand.rough, q, ctx.view, self.model, self.settings)
-            if reason is None and cand.pair is None:
+            # A pose no pocket search produced must show its pockets; so must every pose of a type whose face
+            # pattern a solid wall matches (the front view's faces of it are no evidence of pockets).
+            if reason is None and (cand.pair is None or self.model.pockets_must_show):
                 reason = pocket_check.check(ctx.view, cand.pose, self.model, cand.face_sigma_mm)
         return dataclasses.replace(cand, quality=q, reason=reason, judged=True)
 

@@ -92,6 +92,15 @@ def face_template(pallet: PalletType, grid_mm: float = GRID_MM) -> tuple[np.ndar
     return t, x_lo, y_lo
 
 
+def blind(template: np.ndarray) -> bool:
+    """Whether a flat solid surface (every cell +1: a wall, a carton's front) scores a match of ``template``
+    (:func:`face_template`): true where the pockets are too small a part of the face for the pattern to tell a
+    pallet from a wall (a GMA's notched side scores 0.81 so; an EPAL 0.02, a solid box of its size ~0.2 in a
+    slice). A face found here then proves nothing about pockets, so the estimator checks them
+    (:mod:`~appliance.estimator.pocket_check`)."""
+    return float(template.sum()) >= MIN_MATCH
+
+
 def _band_mm(z_mm: float) -> float:
     return BAND_MM + BAND_PER_M2 * (z_mm / 1000.0) ** 2
 
