@@ -306,9 +306,15 @@ class Estimator:
             q = quality.measure_quality(points, ctx.view, self.settings.inlier_distance_mm, normals)
             reason = quality.gate(cand.pose, cand.rough, q, ctx.view, self.model, self.settings)
             # A pose no pocket search produced must show its pockets; so must every pose of a type whose face
-            # pattern a solid wall matches (the front view's faces of it are no evidence of pockets).
+            # pattern a wall or the face shifted by a pocket pitch matches (front_view.blind: what was found of it
+            # is no evidence of where its pockets are).
             if reason is None and (cand.pair is None or self.model.pockets_must_show):
                 reason = pocket_check.check(ctx.view, cand.pose, self.model, cand.face_sigma_mm)
+                if reason == "pockets_missing" and cand.pair is not None:
+                    # Found by its face alone, a face that proves nothing, and no pockets where it says: no pallet
+                    # is there (not a partly found one that would hold up the target: a GMA's stringer ends one
+                    # pocket pitch beside the pallet).
+                    reason = "no_pockets"
         return dataclasses.replace(cand, quality=q, reason=reason, judged=True)
 
     def _finish(self, ctx: FrameContext, cand: Candidate) -> Candidate:

@@ -92,13 +92,22 @@ def face_template(pallet: PalletType, grid_mm: float = GRID_MM) -> tuple[np.ndar
     return t, x_lo, y_lo
 
 
-def blind(template: np.ndarray) -> bool:
-    """Whether a flat solid surface (every cell +1: a wall, a carton's front) scores a match of ``template``
-    (:func:`face_template`): true where the pockets are too small a part of the face for the pattern to tell a
-    pallet from a wall (a GMA's notched side scores 0.81 so; an EPAL 0.02, a solid box of its size ~0.2 in a
-    slice). A face found here then proves nothing about pockets, so the estimator checks them
-    (:mod:`~appliance.estimator.pocket_check`)."""
-    return float(template.sum()) >= MIN_MATCH
+def blind(pallet: PalletType, template: np.ndarray) -> bool:
+    """Whether the face pattern ``template`` (:func:`face_template` of ``pallet``) cannot tell the pallet from
+    what is not one: a flat solid surface (every cell +1: a wall, a carton's front) or the pallet's own face
+    shifted along itself by one pocket pitch (cells beyond its sides read −1, the hall behind) scores a match
+    (MIN_MATCH). True where the pockets are too small a part of the face (a GMA's notched side: 0.81 on a
+    wall) or the face too sparse (a GMA's stringer ends, three 35 mm stringers and two 16 mm boards: 0.94
+    shifted); every other built-in scores at most 0.38 on a wall and 0.73 shifted. A face found here then proves
+    nothing about where the pockets are, so the estimator checks them (:mod:`~appliance.estimator.pocket_check`)."""
+    if float(template.sum()) >= MIN_MATCH:
+        return True
+    k = round(pallet.pocket_centre_distance_mm / GRID_MM)
+    ny, nx = template.shape
+    seen = np.full((ny, nx + 2 * k), -1.0, np.float32)
+    seen[:, k:k + nx] = np.sign(template)
+    shifted = max(float((template * seen[:, k + d:k + d + nx]).sum()) for d in (-k, k))
+    return shifted >= MIN_MATCH
 
 
 def _band_mm(z_mm: float) -> float:

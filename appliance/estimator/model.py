@@ -57,8 +57,9 @@ class PalletModel:
     front_template: tuple[np.ndarray, float, float]
     #: the pocket check's samples (:func:`~appliance.estimator.pocket_check.samples`)
     pocket_samples: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
-    #: whether a solid wall matches the front view's face template (:func:`~appliance.estimator.front_view.blind`:
-    #: pockets that are a small part of the face, a GMA's notches): then every candidate must show its pockets
+    #: whether the front view's face template cannot tell the pallet from a wall or from itself shifted by a pocket
+    #: pitch (:func:`~appliance.estimator.front_view.blind`: a GMA's notches, its sparse stringer ends): then every
+    #: candidate must show its pockets
     pockets_must_show: bool
     #: how deep the pockets' side walls reach (:func:`~appliance.estimator.pockets.wall_depth_mm`)
     wall_depth_mm: float
@@ -87,7 +88,7 @@ class PalletModel:
             face_windows=types.MappingProxyType(face_align.window_tables(pattern)),
             front_template=front_view.face_template(pallet),
             pocket_samples=pocket_check.samples(pallet),
-            pockets_must_show=front_view.blind(front_view.face_template(pallet)[0]),
+            pockets_must_show=front_view.blind(pallet, front_view.face_template(pallet)[0]),
             wall_depth_mm=pockets.wall_depth_mm(pallet),
             wall_boxes=walls.wall_boxes(pallet),
             wall_faces=walls.wall_faces(pallet),
