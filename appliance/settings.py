@@ -100,7 +100,8 @@ class CustomPalletSettings:
 
 @dataclass
 class PalletSettings:
-    type: str = setting("epal", doc="built-in type (epal, epal-long) or the name of a [pallet.custom] entry")
+    type: str = setting("epal", doc="built-in type (epal, epal-long, eur6, cp1, gma, ...: "
+                                         "appliance.pallet_types.BUILTIN) or the name of a [pallet.custom] entry")
     custom: dict[str, CustomPalletSettings] = setting({}, doc="custom types by name: face geometry tables")
 
 

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import pytest
 
+from appliance.pallet_types import BUILTIN
 from benchmarks import accuracy
 
 REPO = Path(__file__).resolve().parents[1]
@@ -29,10 +30,14 @@ def test_every_scenario_is_scored(short_run: tuple[str, dict, Path]) -> None:
     text, result, _ = short_run
     assert accuracy.TARGETS_LINE in text
     names = [r["scenario"] for r in result["results"]]
-    assert names == [s for s, _ in accuracy.SCENARIOS + accuracy.WAREHOUSE_SCENARIOS]
+    assert names == [s for s, _ in accuracy.SCENARIOS + accuracy.WAREHOUSE_SCENARIOS + accuracy.CATALOGUE_SCENARIOS]
     assert [r["group"] for r in result["results"]] == ["standard"] * len(accuracy.SCENARIOS) + \
-        ["warehouse"] * len(accuracy.WAREHOUSE_SCENARIOS)
-    assert accuracy.WAREHOUSE_TARGETS_LINE in text
+        ["warehouse"] * len(accuracy.WAREHOUSE_SCENARIOS) + ["catalogue"] * len(accuracy.CATALOGUE_SCENARIOS)
+    assert accuracy.WAREHOUSE_TARGETS_LINE in text and accuracy.CATALOGUE_TARGETS_LINE in text
+    # every built-in type is measured alone, with that type configured
+    catalogue = [r for r in result["results"] if r["group"] == "catalogue"]
+    assert sorted(r["pallet_type"] for r in catalogue) == sorted(BUILTIN)
+    assert all(r["scenario"] == f"type-{r['pallet_type']}" for r in catalogue)
     for r in result["results"]:
         m = r["metrics"]
         want = r["frames"] if r["scenario"] != "empty" else 0

@@ -33,9 +33,9 @@ SHIPPED = [ROOT / "configs" / "palletd.toml", ROOT / "configs" / "demo.toml"]
 
 GOOD_CUSTOM = """\
 [pallet]
-type = "cp1"
+type = "cpx"
 
-[pallet.custom.cp1]
+[pallet.custom.cpx]
 face_width_mm = 1000
 height_mm = 138
 length_mm = 1200
@@ -96,12 +96,12 @@ def test_values_are_typed_int_becomes_float() -> None:
 
 def test_custom_pallet_type_good() -> None:
     s = parse_config(GOOD_CUSTOM, "x.toml")
-    table = s.pallet.custom["cp1"]
+    table = s.pallet.custom["cpx"]
     assert isinstance(table, CustomPalletSettings)
     assert table.face_width_mm == 1000.0 and isinstance(table.face_width_mm, float)
     assert table.block_x_mm == [[0.0, 100.0], [450.0, 550.0], [900.0, 1000.0]] and table.pocket_bottom_mm == 0.0
     pallet = resolve_pallet_type(s.pallet)
-    assert pallet.name == "cp1" and pallet.face_width_mm == 1000.0
+    assert pallet.name == "cpx" and pallet.face_width_mm == 1000.0
     assert pallet.pocket_width_mm == pytest.approx(350.0)
 
 
@@ -235,29 +235,29 @@ def test_unknown_pallet_type() -> None:
 def test_custom_pallet_overlapping_blocks_names_the_key() -> None:
     text = GOOD_CUSTOM.replace("[450, 550]", "[50, 550]")
     assert one_error(text) == (
-        "x.toml:8: pallet.custom.cp1.block_x_mm: pallet type 'cp1': blocks must have positive width and not overlap")
+        "x.toml:8: pallet.custom.cpx.block_x_mm: pallet type 'cpx': blocks must have positive width and not overlap")
 
 
 def test_custom_pallet_geometry_problems_each_name_their_key() -> None:
     text = GOOD_CUSTOM.replace("[450, 550]", "[50, 550]").replace("pocket_height_mm = 98", "pocket_height_mm = 140")
     assert errors(text) == [
-        "x.toml:8: pallet.custom.cp1.block_x_mm: pallet type 'cp1': blocks must have positive width and not overlap",
-        "x.toml:9: pallet.custom.cp1.pocket_height_mm: pallet type 'cp1': pocket must lie below the deck top "
+        "x.toml:8: pallet.custom.cpx.block_x_mm: pallet type 'cpx': blocks must have positive width and not overlap",
+        "x.toml:9: pallet.custom.cpx.pocket_height_mm: pallet type 'cpx': pocket must lie below the deck top "
         "(138.0 mm)",
     ]
     assert one_error(GOOD_CUSTOM.replace("[900, 1000]", "[900, 1100]")) == (
-        "x.toml:8: pallet.custom.cp1.block_x_mm: pallet type 'cp1': blocks must lie within the face width 1000.0")
+        "x.toml:8: pallet.custom.cpx.block_x_mm: pallet type 'cpx': blocks must lie within the face width 1000.0")
 
 
 def test_custom_pallet_values_are_checked_like_any_setting() -> None:
     assert one_error(GOOD_CUSTOM.replace("[450, 550]", "[450]")) == (
-        "x.toml:8: pallet.custom.cp1.block_x_mm[1] = [450]: expected [left, right] in mm")
+        "x.toml:8: pallet.custom.cpx.block_x_mm[1] = [450]: expected [left, right] in mm")
     assert one_error(GOOD_CUSTOM.replace("[450, 550]", "[450, nan]")) == (
-        "x.toml:8: pallet.custom.cp1.block_x_mm[1][1] = nan: must be a finite number")
+        "x.toml:8: pallet.custom.cpx.block_x_mm[1][1] = nan: must be a finite number")
     assert one_error(GOOD_CUSTOM + "pocket_bottom_mm = -3\n") == (
-        "x.toml:10: pallet.custom.cp1.pocket_bottom_mm = -3: must be >= 0")
+        "x.toml:10: pallet.custom.cpx.pocket_bottom_mm = -3: must be >= 0")
     assert one_error(GOOD_CUSTOM.replace("face_width_mm = 1000", "face_width_mm = true")) == (
-        "x.toml:5: pallet.custom.cp1.face_width_mm: expected a number, got boolean true")
+        "x.toml:5: pallet.custom.cpx.face_width_mm: expected a number, got boolean true")
     assert one_error('[pallet]\ncustom = { a = 3 }\n') == (
         "x.toml:2: pallet.custom.a: expected a table [pallet.custom.a], got integer 3")
 
@@ -265,9 +265,9 @@ def test_custom_pallet_values_are_checked_like_any_setting() -> None:
 def test_custom_pallet_key_errors() -> None:
     text = GOOD_CUSTOM.replace("length_mm = 1200", "lenght_mm = 1200").replace("height_mm = 138", "height_mm = -1")
     assert errors(text) == [
-        "x.toml:4: pallet.custom.cp1: missing length_mm",
-        "x.toml:6: pallet.custom.cp1.height_mm = -1: must be > 0",
-        "x.toml:7: unknown key 'pallet.custom.cp1.lenght_mm' (did you mean 'length_mm'?)",
+        "x.toml:4: pallet.custom.cpx: missing length_mm",
+        "x.toml:6: pallet.custom.cpx.height_mm = -1: must be > 0",
+        "x.toml:7: unknown key 'pallet.custom.cpx.lenght_mm' (did you mean 'length_mm'?)",
     ]
 
 
@@ -279,7 +279,7 @@ def test_custom_pallet_in_inline_table_maps_to_its_line() -> None:
 
 
 def test_custom_pallet_may_not_shadow_builtin() -> None:
-    assert one_error(GOOD_CUSTOM.replace("cp1", "epal")).startswith(
+    assert one_error(GOOD_CUSTOM.replace("cpx", "epal")).startswith(
         "x.toml:4: pallet.custom.epal: a custom type may not reuse the built-in name")
 
 
@@ -364,17 +364,17 @@ def test_check_config_print_shows_effective_settings(capsys: pytest.CaptureFixtu
 
 
 def test_check_config_print_shows_a_custom_pallet_table(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    # configs/palletd.toml with its commented [pallet.custom.cp1] example switched on
+    # configs/palletd.toml with its commented [pallet.custom.cpx] example switched on
     text = (ROOT / "configs" / "palletd.toml").read_text()
     lines = text.splitlines()
-    start = lines.index("# [pallet.custom.cp1]")
+    start = lines.index("# [pallet.custom.cpx]")
     end = lines.index("", start)
     lines[start:end] = [line.removeprefix("# ") for line in lines[start:end]]
     cfg = tmp_path / "custom.toml"
     cfg.write_text("\n".join(lines) + "\n")
     assert cli.main(["check-config", str(cfg), "--print"]) == 0
     out, _ = capsys.readouterr()
-    assert "[pallet.custom.cp1]\nface_width_mm = 1000.0  # width of the face the camera sees\n" in out
+    assert "[pallet.custom.cpx]\nface_width_mm = 1000.0  # width of the face the camera sees\n" in out
     assert "block_x_mm = [[0.0, 100.0], [450.0, 550.0], [900.0, 1000.0]]  # blocks" in out
     assert parse_config(out, "printed.toml") == load_config(cfg)
 

@@ -10,6 +10,8 @@ and turned by up to ±15° like the others; damage is drawn from a stream of its
 own (:data:`DAMAGE_STREAM`). Sequences (approach, rack-approach, still) draw one scene per seed
 and move the camera through it, which is what the tracker needs: the approaches
 drive 3.2 → 1.2 m towards a floor pallet or a rack bay with neighbours.
+The catalogue scenarios ``type-NAME`` (issue 19) are single shots of one built-in pallet type alone on the
+floor, placed as ``floor`` places an EPAL, loaded half the time.
 The commissioning scenes (calibration, calibration-pallet) are still too: a
 clear floor up to a hall wall, and an EPAL at a known place in the vehicle
 frame, seen by one camera per seed (:func:`calibration_placement`), the ground
