@@ -32,3 +32,20 @@ def test_commands_take_effect_and_the_sequence_only_grows() -> None:
     assert any(tracked[14:25])                              # enabled again: the track comes back
     assert not tracked[25]                                  # reset: the track starts over
     assert app.pipeline.pallet.name == "epal-long"
+
+
+def test_the_plc_selects_a_catalogue_type_by_its_index_and_tracks_it() -> None:
+    """A built-in type of the catalogue (issue 19) by the PLC's pallet type index (built-ins first, in
+    ``BUILTIN``'s order): the pipeline switches to it and finds that pallet in type-gma-notched shots."""
+    src = SimulatedD415(scenario="type-gma-notched", seed=8, n_frames=6)
+    src.open()
+    app = Appliance(Settings(), src, notifier=ServiceNotifier(environ={}))
+    index = app.types.index("gma-notched")
+    assert app.types[:2] == ["epal", "epal-long"] and index == 13
+    app.commands.apply("modbus", {"pallet_type": index})
+    accepted = 0
+    for frame in src:
+        app._process(frame)
+        accepted += app.box.latest().pose_valid
+    assert app.pipeline.pallet.name == "gma-notched"
+    assert accepted >= 4
