@@ -309,7 +309,10 @@ class Estimator:
             # pattern a wall or the face shifted by a pocket pitch matches (front_view.blind: what was found of it
             # is no evidence of where its pockets are).
             if reason is None and (cand.pair is None or self.model.pockets_must_show):
-                reason = pocket_check.check(ctx.view, cand.pose, self.model, cand.face_sigma_mm)
+                # A pocket-search candidate of such a type is judged on the face samples that have depth: its
+                # thin boards drop out on a D4xx, and no data is no evidence of a missing part.
+                reason = pocket_check.check(ctx.view, cand.pose, self.model, cand.face_sigma_mm,
+                                            measured_only=cand.pair is not None)
                 if reason == "pockets_missing" and cand.pair is not None:
                     # Found by its face alone, a face that proves nothing, and no pockets where it says: no pallet
                     # is there (not a partly found one that would hold up the target: a GMA's stringer ends one

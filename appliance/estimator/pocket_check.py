@@ -100,20 +100,38 @@ def _per_group(hit: np.ndarray, seen: np.ndarray, group: np.ndarray) -> np.ndarr
     return frac
 
 
+def _per_measured(hit: np.ndarray, seen: np.ndarray, measured: np.ndarray, group: np.ndarray) -> np.ndarray:
+    """Fraction of ``hit`` among the *measured* samples of each group (NaN where any sample is out of view, as
+    :func:`_per_group`); a group with fewer than MIN_SAMPLES measured says nothing and reads 1.0 (no veto)."""
+    n = np.bincount(group, minlength=group.max() + 1)
+    n_seen = np.bincount(group, weights=seen, minlength=len(n))
+    n_measured = np.bincount(group, weights=measured, minlength=len(n))
+    n_hit = np.bincount(group, weights=hit & measured, minlength=len(n))
+    frac = np.full(len(n), np.nan)
+    in_view = n_seen == n
+    frac[in_view] = 1.0
+    ok = in_view & (n_measured >= MIN_SAMPLES)
+    frac[ok] = n_hit[ok] / n_measured[ok]
+    return frac
+
+
 def fractions(view: LevelView, pose: PalletPose, model: PalletModel,
-              sigma_mm: float) -> tuple[np.ndarray, np.ndarray]:
+              sigma_mm: float, measured_only: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """Per column of the face the fraction of its samples on the face plane, per pocket the fraction behind it
-    or unmeasured (NaN where not wholly in view)."""
+    or unmeasured (NaN where not wholly in view). ``measured_only``: a face sample without depth counts for
+    neither (no data is no evidence of a missing part), so a column is judged on the samples that have depth."""
     band = max(MIN_BAND_MM, BAND_SIGMAS * sigma_mm) if math.isfinite(sigma_mm) else 2.0 * MIN_BAND_MM
     face, columns, pockets, which = model.pocket_samples
     d, z, seen = _read(view, pose, face)
-    on = _per_group((d > 0) & (np.abs(d - z) < band), seen, columns)
+    hit = (d > 0) & (np.abs(d - z) < band)
+    on = _per_measured(hit, seen, seen & (d > 0), columns) if measured_only else _per_group(hit, seen, columns)
     d, z, seen = _read(view, pose, pockets)
     through = _per_group((d <= 0) | (d > z + band), seen, which)
     return on, through
 
 
-def check(view: LevelView, pose: PalletPose, model: PalletModel, sigma_mm: float) -> str | None:
+def check(view: LevelView, pose: PalletPose, model: PalletModel, sigma_mm: float,
+          measured_only: bool = False) -> str | None:
     """Why the frame's depth does not show the pallet's face and pockets at ``pose`` (a reason code), or None.
 
     Every column of the face and every pocket must be seen on its own (``MIN_EACH``), not the face on
@@ -121,7 +139,7 @@ def check(view: LevelView, pose: PalletPose, model: PalletModel, sigma_mm: float
     still match, and only the block that moved off the pallet tells; between two pallets standing side by side
     the gap is a pocket's width, and only the boards missing above it tell. A pallet not wholly in view is not
     confirmed (the full search takes over)."""
-    on, through = fractions(view, pose, model, sigma_mm)
+    on, through = fractions(view, pose, model, sigma_mm, measured_only)
     if np.isnan(on).any() or np.isnan(through).any():
         return "pockets_unseen"
     if on.min() < MIN_EACH or through.min() < MIN_EACH:
