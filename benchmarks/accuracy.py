@@ -13,11 +13,13 @@ still scenario runs five times as many frames (a pallet seen for ten seconds).
 A table on stdout, every metric in ``--json``; ``docs/accuracy.md`` is rendered
 from that JSON, never typed in.
 
-Two groups of rows, each against its own targets: the standard scenarios
-(pallets as built) and the warehouse scenarios of issue 16 (damaged, dark,
+Three groups of rows, each against its own targets: the standard scenarios
+(pallets as built), the warehouse scenarios of issue 16 (damaged, dark,
 wrapped, on a beam, tilted, stacked, close, partly in view), whose targets are
 looser on found/accepted and on yaw beyond 2.5 m but count the wrong pallet
-accepted as target as a false accept too.
+accepted as target as a false accept too, and the catalogue of issue 19: every
+built-in pallet type alone (``type-NAME``) with that type configured, against
+the standard targets.
 """
 
 from __future__ import annotations
