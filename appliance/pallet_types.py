@@ -184,6 +184,16 @@ def _cp_body(length_mm: float, width_mm: float) -> list[BodyBox]:
                        _thirds(width_mm, 100.0, 100.0), _spread(width_mm, 145.0, 100.0, 5))
 
 
+def _cp1_body() -> list[BodyBox]:
+    """CP1 1000 × 1200 × 138 (X along the 1200 mm skids, W along 1000)."""
+    return _cp_body(1200.0, 1000.0)
+
+
+def _cp3_body() -> list[BodyBox]:
+    """CP3 1140 × 1140 × 138 (X along the skids)."""
+    return _cp_body(1140.0, 1140.0)
+
+
 def _gma_body() -> list[BodyBox]:
     """GMA 48 × 40 in stringer pallet (X along the 48 in stringers, W along 40 in), in mm (module docstring)."""
     i = INCH_MM
@@ -405,7 +415,7 @@ def _catalogue_face(name: str, body: Callable[[], list[BodyBox]], view: str) -> 
     def make() -> PalletType:
         return face_pockets(name, body(), view)
     make.__name__ = name.replace("-", "_")
-    make.__doc__ = f"{name}: {body.__doc__}"
+    make.__doc__ = f"{name}, seen from its {view} side (face_pockets): {body.__doc__}"
     return make
 
 
@@ -418,10 +428,10 @@ BUILTIN: dict[str, Callable[[], PalletType]] = {
     "eur3-long": _catalogue_face("eur3-long", _eur3_body, "long"),
     "eur2": _catalogue_face("eur2", _eur2_body, "short"),
     "eur2-long": _catalogue_face("eur2-long", _eur2_body, "long"),
-    "cp1": _catalogue_face("cp1", lambda: _cp_body(1200.0, 1000.0), "short"),
-    "cp1-long": _catalogue_face("cp1-long", lambda: _cp_body(1200.0, 1000.0), "long"),
-    "cp3": _catalogue_face("cp3", lambda: _cp_body(1140.0, 1140.0), "short"),
-    "cp3-side": _catalogue_face("cp3-side", lambda: _cp_body(1140.0, 1140.0), "long"),
+    "cp1": _catalogue_face("cp1", _cp1_body, "short"),
+    "cp1-long": _catalogue_face("cp1-long", _cp1_body, "long"),
+    "cp3": _catalogue_face("cp3", _cp3_body, "short"),
+    "cp3-side": _catalogue_face("cp3-side", _cp3_body, "long"),
     "gma": _catalogue_face("gma", _gma_body, "short"),
     "gma-notched": _catalogue_face("gma-notched", _gma_body, "long"),
     "plastic-block": _catalogue_face("plastic-block", _plastic_block_body, "short"),
