@@ -17,7 +17,7 @@ disagree. What each number comes from:
   145 × 100 / 145 × 145 × 78, boards 22 mm), as before.
 - EUR 6 half pallet (``eur6``: the 600 mm face, ``eur6-long``: the 800 mm
   face): 800 × 600 × 144 (EPAL technical regulations for the EPAL 6; EN 13698-2
-  is the 1000 × 1200 standard, not the half pallet's). EPAL's own release names
+  is, to our knowledge, the 1000 × 1200 standard, not the half pallet's). EPAL's own release names
   seven deck boards and six cross / bottom boards, all 21 mm, three bottom
   skids; so blocks are 144 − 3·21 = 81 mm high. *Assumed*: the block
   footprint (145 × 100, the EPAL's) and positions.
@@ -45,7 +45,10 @@ disagree. What each number comes from:
   notches 9 × 1 1/2 in (the usual size), starting at the end boards' inner edge
   (5 1/2 in from each end). Seen from the notched side the pocket is the notch
   plus the floor gap under it: 228.6 wide and 54.0 mm high, with the stringer
-  and the deck above it (:attr:`PalletType.pocket_kind` = ``"notch"``).
+  (boxes of part ``"stringer"``) and the deck above it. The face model needs
+  nothing more for a notch: its pocket fields are the notch's, and the boxes
+  say what closes it above; the height of the deck's underside (104.8 mm)
+  enters nothing the estimator computes.
 - Plastic four-way block pallet with open bottom (``plastic-block``: the
   1000 mm runner-end face, open to the floor; ``plastic-block-long``: the
   1200 mm runner side, over a 35 mm skid): 1200 × 1000 × 150, the CAD model of
