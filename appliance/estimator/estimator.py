@@ -310,8 +310,19 @@ class Estimator:
             points, normals = quality.visible_surface(self.model.template, cand.pose)
             q = quality.measure_quality(points, ctx.view, self.settings.inlier_distance_mm, normals)
             reason = quality.gate(cand.pose, cand.rough, q, ctx.view, self.model, self.settings)
-            if reason is None and cand.pair is None:
-                reason = pocket_check.check(ctx.view, cand.pose, self.model, cand.face_sigma_mm)
+            # A pose no pocket search produced must show its pockets; so must every pose of a type whose face
+            # pattern a wall or the face shifted by a pocket pitch matches (front_view.blind: what was found of it
+            # is no evidence of where its pockets are).
+            if reason is None and (cand.pair is None or self.model.pockets_must_show):
+                # A pocket-search candidate of such a type is judged on the face samples that have depth: its
+                # thin boards drop out on a D4xx, and no data is no evidence of a missing part.
+                reason = pocket_check.check(ctx.view, cand.pose, self.model, cand.face_sigma_mm,
+                                            measured_only=cand.pair is not None)
+                if reason == "pockets_missing" and cand.pair is not None:
+                    # Found by its face alone, a face that proves nothing, and no pockets where it says: no pallet
+                    # is there (not a partly found one that would hold up the target: a GMA's stringer ends one
+                    # pocket pitch beside the pallet).
+                    reason = "no_pockets"
         return dataclasses.replace(cand, quality=q, reason=reason, judged=True)
 
     def _finish(self, ctx: FrameContext, cand: Candidate) -> Candidate:
