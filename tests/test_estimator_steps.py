@@ -289,7 +289,7 @@ def test_target_unclear_when_the_pallet_the_rule_prefers_is_only_partly_found():
     """A neighbour is not reported as the target while the pallet nearer the forward axis was found but rejected
     for its evidence (low Q, pockets unseen): found, not accepted, ``target_unclear``, the neighbour still a
     candidate. A rejection for a pose no pallet has (yaw beyond the limit: a wall), a partly found one not
-    preferred by more than MERGE_MM, or a focus on the neighbour (the tracker's target) leaves the choice alone;
+    preferred by more than MERGE_MM (the switch margin for the tracker's target, the focus) leaves the choice alone;
     the top of a stack whose bottom is partly found is never the target either."""
     neighbour = _cand(-900.0)
     for reason in sorted(select.PARTLY_FOUND):
@@ -305,9 +305,13 @@ def test_target_unclear_when_the_pallet_the_rule_prefers_is_only_partly_found():
     # the rule's own choice accepted: a partly found pallet farther off the axis changes nothing
     m = _conclude([_cand(50.0), neighbour, _cand(800.0, "low_quality", q=0.5)])
     assert m.accepted and m.target.pose.x_mm == 50.0
-    # the tracker's target (focus) is the neighbour: it stays the target
+    # the tracker's target (focus) is the neighbour: it stays the target while the partly found pallet is
+    # preferred by less than the tracker's switch margin, and is let go beyond it (issue 16)
+    near = _cand(-150.0)                                           # preferred by 90 mm < 200 mm
+    m = _conclude([near, _cand(60.0, "low_quality", q=0.5)], focus=near.pose)
+    assert m.accepted and m.target is near
     m = _conclude([neighbour, _cand(60.0, "low_quality", q=0.5)], focus=neighbour.pose)
-    assert m.accepted and m.target is neighbour
+    assert (m.found, m.accepted, m.reason) == (True, False, "target_unclear")
     # a stack: top accepted, bottom partly found
     m = _conclude([_cand(10.0, y=-144.0), _cand(40.0, "pockets_missing", q=0.5)])
     assert (m.found, m.accepted, m.reason) == (True, False, "target_unclear") and m.pallets_seen == 1
