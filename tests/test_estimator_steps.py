@@ -98,6 +98,30 @@ def test_rectangles_finds_the_two_holes_and_not_the_solid_as_hole():
         assert h.width_px == pytest.approx(expected_w, abs=1.5)
 
 
+def test_a_bitten_pocket_is_found_by_its_core_and_a_blob_is_not():
+    """Issue 16: a stereo camera's pocket hole has rounded corners and leaks through the bitten board below into
+    the dropouts beside it, so it fills only ~0.5 of its minimum-area rectangle; its core box (the median row
+    and column extents) is still the pocket. A blob that no rectangle fits stays rejected."""
+    mask = np.full((80, 120), 255, np.uint8)
+    mask[20:44, 30:90] = 0                                       # the pocket: 60 × 24 px
+    for r, c in ((20, 30), (20, 89), (43, 30), (43, 89)):        # rounded corners, 3 px
+        cv2.circle(mask, (c, r), 3, 255, -1)
+    mask[20:44, 30:90][:2, :2] = mask[20:44, 30:90][:2, -2:] = 255
+    mask[44:70, 40:46] = 0                                       # the leak down into the speckled beam ...
+    mask[60:75, 10:50] = 0                                       # ... and the dropouts it joins
+    borders = rectangles.contours(mask)
+    hole = next(c for c, p in zip(borders.found, borders.parents.tolist(), strict=True) if p != -1)
+    (_, _), (rw, rh), _ = cv2.minAreaRect(hole)
+    assert cv2.contourArea(hole) < rectangles.MIN_FILL * rw * rh   # one joined hole, no rectangle as a whole
+    holes = rectangles.find_rectangles(mask, 20, 10, 100, 40, holes_only=True)
+    assert len(holes) == 1 and holes[0].core
+    assert holes[0].width_px == pytest.approx(60, abs=2.0) and holes[0].height_px == pytest.approx(24, abs=2.0)
+    assert holes[0].centre == pytest.approx([59.5, 31.5], abs=1.5)
+    blob = np.full((80, 120), 255, np.uint8)
+    blob[20:30, 30:80] = blob[20:60, 30:40] = 0                   # an L of two 10 px bars: no rectangle's core
+    assert rectangles.find_rectangles(blob, 20, 10, 100, 60, holes_only=True) == []
+
+
 def test_order_corners_is_tl_tr_br_bl():
     pts = np.array([[10, 20], [0, 0], [10, 0], [0, 20]])
     assert rectangles.order_corners(pts).tolist() == [[0, 0], [10, 0], [10, 20], [0, 20]]

@@ -114,7 +114,8 @@ class Estimator:
             if seeds is None:
                 self._slice(ctx)                                  # §3.3.1 segmentation, floor closing (§3.3.4)
                 pairs = [p for sl in ctx.slices for p in self._pockets(ctx, sl)]  # §3.3.2-3.3.4
-                pairs = pairs or self._front_view(ctx)
+                if all(p.weak for p in pairs):        # none found from whole holes: look for whole faces too
+                    pairs += self._front_view(ctx)
                 if not pairs:
                     return ctx.measurement("no_pockets")
                 hypotheses = self._rough_poses(ctx, pairs)        # §3.3.5, one per pallet

@@ -67,6 +67,13 @@ class PocketPair:
     score: float
     z0: float
 
+    @property
+    def weak(self) -> bool:
+        """Whether a pocket of the pair is only a hole's core (:func:`~appliance.estimator.rectangles.core_rect`):
+        such pairs do not stand in for the front view's search (the estimator runs it where only weak pairs
+        were found)."""
+        return self.left.rect.core or self.right.rect.core
+
 
 def pixel_limits(view: LevelView, model: PalletModel, settings: EstimatorSettings,
                  z0: float) -> tuple[float, float, float, float]:

@@ -20,6 +20,9 @@ import numpy as np
 
 #: a contour must fill at least this fraction of its minimum-area rectangle
 MIN_FILL = 0.7
+#: a hole's core (:func:`core_rect`) is opened with this fraction of its largest half-thickness: a pocket's
+#: bites and leaks are a few px wide, the pocket itself over 10 px high from 3 m on
+CORE_RADIUS = 0.35
 
 
 @dataclass(frozen=True)
@@ -28,6 +31,8 @@ class Rect:
 
     corners: np.ndarray
     hole: bool
+    #: the hole's core (:func:`core_rect`), not its whole border: a weaker find (see ``PocketPair.weak``)
+    core: bool = False
 
     @functools.cached_property
     def width_px(self) -> float:
@@ -137,15 +142,56 @@ def find_rectangles(mask: np.ndarray, min_w: float, min_h: float, max_w: float, 
         contour = found[k]
         hole = parents[k] != -1
         (cx, cy), (rw, rh), angle = cv2.minAreaRect(contour)
-        if rw * rh <= 0 or cv2.contourArea(contour) < (MIN_FILL if hole else solid_fill) * rw * rh:
+        if rw * rh <= 0:
             continue
-        if hole:
+        cored = False
+        if cv2.contourArea(contour) < (MIN_FILL if hole else solid_fill) * rw * rh:
+            core = core_rect(contour, mask) if hole else None
+            if core is None:
+                continue
+            (cx, cy), (rw, rh), angle = core
+            cored = True
+        elif hole:
             rw, rh = rw - 1.0, rh - 1.0
         corners = order_corners(cv2.boxPoints(((cx, cy), (rw, rh), angle)))
-        rect = Rect(corners, bool(hole))
+        rect = Rect(corners, bool(hole), cored)
         if min_w <= rect.width_px <= max_w and min_h <= rect.height_px <= max_h:
             out.append(rect)
     return out
+
+
+def core_rect(contour: np.ndarray, mask: np.ndarray) -> tuple[tuple[float, float], tuple[float, float], float] | None:
+    """The rectangle at the core of a hole that fills its own minimum-area rectangle poorly, or None.
+
+    A stereo camera's pocket is no clean rectangle (issue 16): the correlation window rounds its corners, the
+    invalid bands and dropouts around it bite into the board below and join it to the specks beside, so the
+    hole is the pocket plus thin protrusions and blobs, and its minimum-area rectangle theirs too. The core is
+    what a morphological opening leaves: the hole's pixels within ``CORE_RADIUS`` of its thickest part's
+    half-thickness from pixels at least that far inside it (a distance transform, thresholded and dilated
+    back), which cuts the protrusions thinner than that off; its largest part, where it fills ``MIN_FILL`` of
+    its own minimum-area rectangle (pixel centres, widened to the pixels' edges), is the hole's rectangle.
+    """
+    x, y, w, h = cv2.boundingRect(contour)
+    roi = np.zeros((h, w), np.uint8)
+    cv2.drawContours(roi, [contour], 0, 1, thickness=cv2.FILLED, offset=(-x, -y))
+    inside = (roi & (mask[y:y + h, x:x + w] == 0)).astype(np.uint8)   # the hole's pixels (its border is solid)
+    dist = cv2.distanceTransform(inside, cv2.DIST_L2, 3)
+    radius = CORE_RADIUS * float(dist.max())
+    if radius < 1.0:
+        return None
+    size = 2 * math.ceil(radius) + 1
+    disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (size, size))
+    opened = cv2.dilate((dist >= radius).astype(np.uint8), disc) & inside
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(opened, connectivity=4)
+    if n < 2:
+        return None
+    k = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+    pts = cv2.findNonZero((labels == k).astype(np.uint8))
+    (cx, cy), (rw, rh), angle = cv2.minAreaRect(pts)
+    rw, rh = rw + 1.0, rh + 1.0
+    if stats[k, cv2.CC_STAT_AREA] < MIN_FILL * rw * rh:
+        return None
+    return (cx + x, cy + y), (rw, rh), angle
 
 
 def _candidates(borders: Borders, min_w: float, min_h: float, max_w: float, max_h: float, holes_only: bool,
