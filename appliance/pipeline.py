@@ -19,6 +19,7 @@ from appliance.flags import OutlierCheck, ResultAge
 from appliance.floor_mount import FloorMount
 from appliance.geometry import Mount, PalletPose, level_to_camera_pose
 from appliance.pallet_types import PalletType
+from appliance.putaway.stage import PutawayResult, PutawayStage
 from appliance.settings import MountSettings, Settings, TargetSettings
 from appliance.snapshot import Snapshot
 from appliance.tracking import Observation, Odometry, Tracker
@@ -90,6 +91,8 @@ class Pipeline:
         #: collect the searched slices' holes into each FrameResult (the diagnostics page draws them): a list
         #: append per slice, so it is off unless a page is there to show them
         self.keep_slices = False
+        #: put-away's own state, made on the first rack/volume frame (:meth:`process_putaway`)
+        self.putaway: PutawayStage | None = None
 
     # commands from the PLC / CLI -------------------------------------------------
     def set_target(self, target: TargetSettings) -> None:
@@ -173,6 +176,16 @@ class Pipeline:
                         latency_ms=(time.perf_counter() - t0) * 1000.0, fps=self.fps, reason=meas.reason,
                         **snap_kw)
         return FrameResult(meas, snap, tracked_camera, vehicle, slices=tuple(slices or ()), floor_known=floor_known)
+
+    def process_putaway(self, frame: Frame, mode: str) -> PutawayResult:
+        """Put-away (``mode`` rack or volume, issue 20) instead of the pick chain: the frame's mount and vehicle
+        frame as :meth:`process` takes them, then :class:`appliance.putaway.stage.PutawayStage`. The pick tracker
+        and its flags are left as they are (a mode switch back to pick starts from them)."""
+        if self.putaway is None:
+            self.putaway = PutawayStage(self.settings, self.pallet)
+        mount = self.mount_for(frame) or self.configured_mount
+        self.sequence += 1
+        return self.putaway.process(frame, mount, self.vehicle_frame(mount), mode)
 
     def frame_error(self, error: FrameError) -> FrameResult:
         """The result of a frame the source could not deliver, as the live loop treats one.

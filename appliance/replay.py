@@ -28,7 +28,7 @@ def open_source(recording: str) -> DepthSource:
 
 
 def replay_lines(recording: str, settings: Settings, pallet: PalletType, limit: int | None = None,
-                 odometry: bool = True) -> Iterator[tuple[Frame | FrameError, dict[str, Any]]]:
+                 odometry: bool = True, mode: str = "pick") -> Iterator[tuple[Frame | FrameError, dict[str, Any]]]:
     """(frame or FrameError, its replay line) for each frame of ``recording``, through one fresh Pipeline.
 
     ``limit`` stops after that many items of the source (frame errors count: they are frames of the
@@ -36,9 +36,14 @@ def replay_lines(recording: str, settings: Settings, pallet: PalletType, limit: 
     none, so its effect on the tracked output can be measured on the same frames. A frame the source could not
     deliver is a line too (:meth:`Pipeline.frame_error`), with the same keys as every other line.
 
+    ``mode`` "rack" or "volume" runs put-away (:meth:`Pipeline.process_putaway`) instead of the pick chain: its
+    lines are :meth:`appliance.putaway.stage.PutawayResult.record` (a frame error: ``error`` set, nothing found).
+
     Raises ConfigError/KeyError/ValueError for a configuration the estimator refuses and SourceError for a
     recording that cannot be read.
     """
+    if mode not in ("pick", "rack", "volume"):
+        raise ValueError(f"mode {mode!r}: choose pick, rack or volume")
     pipeline = Pipeline(settings, pallet)
     with open_source(recording) as src:
         for n, item in enumerate(src):
@@ -46,7 +51,14 @@ def replay_lines(recording: str, settings: Settings, pallet: PalletType, limit: 
                 break
             if isinstance(item, FrameError):
                 log.warning("frame %d: %s", item.frame_number, item.message)
+                if mode != "pick":
+                    yield item, {"frame": item.frame_number, "timestamp_ms": None, "mode": mode, "beam_found": False,
+                                 "beam": None, "volume": None, "box": None, "latency_ms": 0.0,
+                                 "error": item.message}
+                    continue
                 yield item, pipeline.frame_error(item).record()
+            elif mode != "pick":
+                yield item, {**pipeline.process_putaway(item, mode).record(), "error": None}
             else:
                 if not odometry:
                     item = replace(item, odometry=None)

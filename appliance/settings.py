@@ -32,8 +32,11 @@ SOURCE_KINDS = ("simulator", "folder", "realsense-file", "d415")
 WAREHOUSE_SCENARIOS = ("damaged", "dark", "wrapped", "beam", "tilted", "stacked", "close", "partial", "warehouse")
 #: commissioning scenes (``palletd calibrate mount``): a clear floor, and a pallet at a known place on it
 CALIBRATION_SCENARIOS = ("calibration", "calibration-pallet")
+#: put-away scenes (issue 20): a rack bay in front of a vehicle carrying a pallet, its drop slot empty, holding a
+#: pallet, or debris (drivers/simulator/scenarios.py)
+PUTAWAY_SCENARIOS = ("bay-empty", "bay-occupied", "bay-debris")
 SCENARIOS = ("floor", "loaded", "rack", "pair", "long", "empty", "approach", "rack-approach", "still",
-             *WAREHOUSE_SCENARIOS, *CALIBRATION_SCENARIOS, "teach", "teach-long")
+             *WAREHOUSE_SCENARIOS, *CALIBRATION_SCENARIOS, "teach", "teach-long", *PUTAWAY_SCENARIOS)
 RS_FILTERS = ("decimation", "spatial", "temporal", "hole_filling", "threshold")
 #: simulator depth models: exact render, the RMS-formula D415 (drivers/simulator/noise.py), the D4xx model
 #: calibrated on real frames (drivers/simulator/d4xx.py)
@@ -212,6 +215,23 @@ class DiagnosticsSettings:
 
 
 @dataclass
+class PutawaySettings:
+    """Put-away (issue 20, :mod:`appliance.putaway`): the rack beam's search and the drop volume it defines. The
+    drop point is where the pallet's reference point goes: on the vehicle's forward axis, its face ``overhang_mm``
+    ahead of the front beam's front face, its underside on the beam; the default volume is the pallet's footprint
+    (``[pallet] type``) grown by ``margin_mm`` on every side, from ``bottom_gap_mm`` above the beam's top edge (the
+    beams and whatever lies flat on them stay below it) up to ``clearance_mm`` above it."""
+
+    overhang_mm: float = setting(50.0, -500.0, 500.0, doc="placed pallet's face ahead of the beam's front face")
+    margin_mm: float = setting(50.0, 0.0, 500.0, doc="drop volume: footprint grown by this on every side")
+    bottom_gap_mm: float = setting(40.0, 0.0, 500.0, doc="drop volume's bottom above the beam's top edge")
+    clearance_mm: float = setting(1000.0, 100.0, 5000.0, doc="drop volume's top above the beam's top edge")
+    min_seen_fraction: float = setting(0.8, 0.05, 1.0, doc="a volume without points is free only when at least "
+                                                           "this fraction of it was seen (ray cast), else unknown")
+    beam_max_yaw_deg: float = setting(20.0, 1.0, 45.0, doc="beams turned further than this are not searched")
+
+
+@dataclass
 class Settings:
     source: SourceSettings = field(default_factory=SourceSettings)
     mount: MountSettings = field(default_factory=MountSettings)
@@ -223,3 +243,4 @@ class Settings:
     can: CanSettings = field(default_factory=CanSettings)
     service: ServiceSettings = field(default_factory=ServiceSettings)
     diagnostics: DiagnosticsSettings = field(default_factory=DiagnosticsSettings)
+    putaway: PutawaySettings = field(default_factory=PutawaySettings)

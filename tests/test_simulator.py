@@ -22,7 +22,7 @@ from appliance.geometry import (
     rot_y,
 )
 from appliance.pallet_types import builtin, epal
-from appliance.settings import SCENARIOS
+from appliance.settings import PUTAWAY_SCENARIOS, SCENARIOS
 from drivers.base import SourceError, StopKind
 from drivers.folder import FolderSource
 from drivers.simulator import Scene, SimulatedD415, apply_d415_noise, depth_rms_mm, render_depth_mm, shadow_band_px
@@ -198,7 +198,7 @@ def test_noisy_front_blocks_lie_on_truth_plane(scenario: str, seed: int) -> None
 
 
 @pytest.mark.parametrize("width, height, frames", [(848, 480, 3), (1280, 720, 2)])
-@pytest.mark.parametrize("scenario", SCENARIOS)
+@pytest.mark.parametrize("scenario", [s for s in SCENARIOS if s not in PUTAWAY_SCENARIOS])
 def test_every_scenario_renders_with_sane_ground_truth(scenario: str, width: int, height: int, frames: int) -> None:
     src = SimulatedD415(scenario, seed=11, width=width, height=height, n_frames=frames)
     intr = d415_intrinsics(width, height)

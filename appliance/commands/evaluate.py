@@ -47,7 +47,29 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     p.add_argument("--reference", help="hand-measured reference pose per still segment (JSON or JSON lines)")
     p.add_argument("--segments", help="still-segment marking (segments.jsonl format) instead of the recording's own")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
+    p.add_argument("--mode", choices=("pick", "rack", "volume"), default="pick",
+                   help="score the pallet (pick, default), the rack beam (rack) or the drop volume (volume) against "
+                        "the simulator's put-away truth (issue 20)")
     return p
+
+
+def run_putaway(args: argparse.Namespace) -> int:
+    """``--mode rack|volume``: replay in that mode and score against the recording's put-away truth."""
+    from appliance.config import ConfigError
+    from appliance.putaway.metrics import score_rack, score_volume
+    from appliance.putaway.metrics import table as putaway_table
+    from appliance.replay import replay_lines
+    from drivers.base import Frame, SourceError
+    try:
+        settings, pallet = settings_and_pallet(args)
+        rows = [(r, item.ground_truth if isinstance(item, Frame) else None)
+                for item, r in replay_lines(args.recording, settings, pallet, args.limit, mode=args.mode)]
+    except (ConfigError, SourceError, KeyError, ValueError, OSError) as exc:
+        print(f"palletd evaluate: {exc}", file=sys.stderr)
+        return 1
+    m = score_rack(rows, settings) if args.mode == "rack" else score_volume(rows, settings, pallet)
+    print(json.dumps(m) if args.json else putaway_table(m))
+    return 0
 
 
 def read_references(path: str) -> list[dict[str, Any]]:
@@ -164,6 +186,8 @@ def table(m: dict[str, Any]) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.mode != "pick":
+        return run_putaway(args)
     from appliance.config import ConfigError
     from drivers.base import Frame, SourceError
     from drivers.folder import FolderSource, read_segments

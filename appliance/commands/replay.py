@@ -22,6 +22,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
                               description="Estimate the pallet pose in every frame of a recording.")
     add_common(p)
     p.add_argument("--output", help="write the JSON lines to this file instead of stdout")
+    p.add_argument("--mode", choices=("pick", "rack", "volume"), default="pick",
+                   help="pick (the pallet, default), rack (the rack beam) or volume (the drop volume); issue 20")
     return p
 
 
@@ -33,12 +35,17 @@ def run(args: argparse.Namespace) -> int:
     n = found = accepted = tracked = 0
     try:
         settings, pallet = settings_and_pallet(args)
-        for _, obj in replay_lines(args.recording, settings, pallet, args.limit, odometry=not args.no_odometry):
+        for _, obj in replay_lines(args.recording, settings, pallet, args.limit, odometry=not args.no_odometry,
+                                   mode=args.mode):
             out.write(json.dumps(obj) + "\n")
             n += 1
-            found += bool(obj["found"])
-            accepted += bool(obj["accepted"])
-            tracked += obj["tracked"] is not None
+            if args.mode == "pick":
+                found += bool(obj["found"])
+                accepted += bool(obj["accepted"])
+                tracked += obj["tracked"] is not None
+            else:
+                found += bool(obj["beam_found"])
+                accepted += bool(obj["volume"] and obj["volume"]["state"] == "free")
     except (ConfigError, KeyError, ValueError) as exc:
         print(f"palletd replay: {exc}", file=sys.stderr)
         return 2
@@ -48,5 +55,9 @@ def run(args: argparse.Namespace) -> int:
     finally:
         if out is not sys.stdout:
             out.close()
-    print(f"palletd replay: {n} frames, found {found}, accepted {accepted}, tracked {tracked}", file=sys.stderr)
+    if args.mode == "pick":
+        print(f"palletd replay: {n} frames, found {found}, accepted {accepted}, tracked {tracked}", file=sys.stderr)
+    else:
+        print(f"palletd replay --mode {args.mode}: {n} frames, beam found {found}"
+              + (f", volume free {accepted}" if args.mode == "volume" else ""), file=sys.stderr)
     return 0

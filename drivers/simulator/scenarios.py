@@ -31,23 +31,31 @@ import numpy as np
 
 from appliance.geometry import Intrinsics, Mount, PalletPose, project_points
 from appliance.pallet_types import PalletType, epal, epal_long
-from appliance.settings import CALIBRATION_SCENARIOS, SCENARIOS, WAREHOUSE_SCENARIOS
+from appliance.settings import CALIBRATION_SCENARIOS, PUTAWAY_SCENARIOS, SCENARIOS, WAREHOUSE_SCENARIOS
 from appliance.vehicle import Odometry, VehicleFrame, VehiclePose
 from drivers.simulator.render import ground_to_camera
 from drivers.simulator.scene import (
     CORNERS,
     DAMAGE_KINDS,
+    BayRack,
+    BayTruth,
     Damage,
     PlacedPallet,
     RackBay,
+    RackFrame,
     Scene,
+    SceneBox,
+    add_bay_rack,
     add_clutter,
+    add_cylinder,
     add_load,
     add_rack,
+    add_rack_pallet,
     add_side_wall,
     add_tilted_pallet,
     add_wall,
     add_wrapped_load,
+    bay_levels,
     front_blocks,
     front_board,
 )
@@ -280,7 +288,8 @@ def empty(rng: np.random.Generator, view: View) -> tuple[Scene, Mount]:
     return scene, mount
 
 
-SINGLE_SHOT = {"floor": floor, "loaded": loaded, "rack": rack, "pair": pair, "long": long, "empty": empty}
+SINGLE_SHOT: dict[str, Any] = {"floor": floor, "loaded": loaded, "rack": rack, "pair": pair, "long": long,
+                               "empty": empty}
 
 
 # --- warehouse scenarios (issue 16): pallets as they are, not as built ------------------------------------------------
@@ -531,6 +540,167 @@ WAREHOUSE = {"damaged": damaged, "dark": dark, "wrapped": wrapped, "beam": beam,
 assert tuple(WAREHOUSE) == WAREHOUSE_SCENARIOS
 
 
+# --- put-away (issue 20): a rack bay in front of a vehicle that carries a pallet --------------------------------------
+
+BAY_DISTANCE_MM = (1000.0, 3000.0)       # camera to the front beam's front face, along the forward axis
+BAY_BEAM_TOP_MM = (300.0, 3000.0)        # the drop level's beam top above the floor
+BAY_LIFT_MM = (50.0, 150.0)              # the carried pallet's underside above the beam top (it must clear it)
+BAY_CAMERA_OVER_LOAD_MM = (60.0, 400.0)  # the camera (on the carriage) above the carried pallet's deck
+BAY_YAW_DEG = 8.0                        # the rack turned against the vehicle
+BAY_AXIS_ERROR_MM = 30.0                 # the forward axis this far beside the drop slot's middle
+BAY_WALL_P = 0.85                        # a wall (or the back-to-back rack) behind the bay
+BAY_NEIGHBOUR_P, BAY_OTHER_LEVEL_P, BAY_LOAD_P = 0.8, 0.5, 0.7
+BAY_DEBRIS = ("box", "board", "person")
+
+
+def _bay_rack(rng: np.random.Generator) -> BayRack:
+    beam_h = float(rng.uniform(100.0, 160.0))
+    # room above the drop level for the default 1000 mm clearance (appliance.settings.PutawaySettings) and more
+    return BayRack(slots=int(rng.integers(1, 4)), gap_mm=float(rng.uniform(110.0, 150.0)),
+                   upright_width_mm=float(rng.uniform(80.0, 120.0)), beam_height_mm=beam_h,
+                   beam_depth_mm=float(rng.uniform(45.0, 60.0)), rack_depth_mm=float(rng.uniform(1000.0, 1100.0)),
+                   level_pitch_mm=float(rng.uniform(1300.0, 1800.0)))
+
+
+def _rack_load(scene: Scene, pallet: PlacedPallet, rng: np.random.Generator, max_height_mm: float) -> None:
+    """Goods on a pallet in a rack: a carton overhanging the deck by up to 40 mm a side, no taller than the level
+    leaves room for (``add_load``'s up to 1.7 m would reach through the beams above)."""
+    t = pallet.ptype
+    half = t.face_width_mm / 2.0
+    deck_y = t.reference_height_mm - t.height_mm
+    o = rng.uniform(0.0, 40.0, size=4)
+    height = float(rng.uniform(200.0, max(250.0, max_height_mm)))
+    scene.boxes.append(pallet.in_pallet_frame((-half - o[0], deck_y - height, -o[2]),
+                                              (half + o[1], deck_y, t.length_mm + o[3]), "load"))
+
+
+def _bay_debris(scene: Scene, rng: np.random.Generator, frame: RackFrame, rack: BayRack, top: float,
+                slot_x: float) -> str:
+    """One piece of debris in the drop slot: a carton on the beams (150–500 mm a side), a fallen bottom board
+    with its three blocks (1200 × 145 × 100 mm, along or across the beams), or a person-sized cylinder
+    (r 200–250 mm, 1.6–1.8 m; on the floor against the rack's front when the beam is low enough for it to reach
+    into the volume, else standing on the beams). Returns the kind."""
+    kind = BAY_DEBRIS[int(rng.integers(len(BAY_DEBRIS)))]
+    if kind == "box":
+        sx, sz, h = (float(v) for v in rng.uniform(150.0, 500.0, size=3))
+        x = slot_x + float(rng.uniform(-1.0, 1.0)) * (rack.slot_width_mm / 2.0 - sx / 2.0)
+        z = float(rng.uniform(sz / 2.0, rack.rack_depth_mm - sz / 2.0))
+        c = frame.point(x, 0.0, z)
+        scene.add_box((-sx / 2, -h, -sz / 2), (sx / 2, 0.0, sz / 2), frame.yaw_deg + float(rng.uniform(-30, 30)),
+                      (float(c[0]), -top, float(c[2])), "debris:box")
+    elif kind == "board":
+        across = rng.random() < 0.5                      # along z (across the beams) or along the beam
+        x = slot_x + float(rng.uniform(-150.0, 150.0))
+        z = float(rng.uniform(400.0, rack.rack_depth_mm - 400.0)) if not across else rack.rack_depth_mm / 2.0
+        c = frame.point(x, 0.0, z + (float(rng.uniform(-100.0, 100.0)) if across else 0.0))
+        yaw = frame.yaw_deg + (90.0 if across else 0.0) + float(rng.uniform(-10.0, 10.0))
+        origin = (float(c[0]), -top, float(c[2]))
+        scene.add_box((-600.0, -22.0, -72.5), (600.0, 0.0, 72.5), yaw, origin, "debris:board")
+        for bx in (-600.0, -72.5, 455.0):                 # blocks 145 mm, under the board as it lies upside down
+            scene.add_box((bx, -100.0, -72.5), (bx + 145.0, -22.0, 72.5), yaw, origin, "debris:board")
+    else:
+        r = float(rng.uniform(200.0, 250.0))
+        height = float(rng.uniform(1600.0, 1800.0))
+        if top + 200.0 < height:                         # on the floor, its back against the beam's front
+            c = frame.point(slot_x + float(rng.uniform(-200.0, 200.0)), 0.0, -r - float(rng.uniform(5.0, 40.0)))
+            add_cylinder(scene, float(c[0]), float(c[2]), r, 0.0, height, "debris:person")
+        else:                                            # someone in the rack, on the beams
+            c = frame.point(slot_x + float(rng.uniform(-150.0, 150.0)), 0.0, rack.rack_depth_mm / 2.0)
+            room = rack.level_pitch_mm - rack.beam_height_mm - 50.0
+            add_cylinder(scene, float(c[0]), float(c[2]), r, top, min(height, room), "debris:person")
+    return kind
+
+
+def _carried_pallet(scene: Scene, front_mm: float, underside_mm: float) -> None:
+    """The EPAL on the forks (no load: the camera on the carriage looks over its deck), its face towards the rack
+    ``front_mm`` ahead of the camera; free boxes (``carried:*``), not a pallet of the scene, which the pick
+    estimator's truth would list."""
+    t = epal()
+    phantom = PlacedPallet(t, PalletPose(0.0, -(underside_mm + t.reference_height_mm), front_mm, 180.0))
+    scene.boxes.extend(replace(b, label="carried:" + b.label.split(":", 1)[-1]) for b in phantom.boxes())
+
+
+def bay_scene(rng: np.random.Generator, view: View, contents: str) -> tuple[Scene, Mount]:
+    """A rack run of bays 1–3 slots wide (neighbouring slots and bays loaded, other levels too), its drop slot
+    ``contents`` ("empty", "pallet", "debris"), seen from 1–3 m by a camera on a vehicle carrying a pallet lifted
+    50–150 mm over the drop level's beam (0.3–3 m high), the camera 60–400 mm over the carried pallet's deck and
+    pitched so the beam lies in the image's upper part and the carried pallet in its lower part.
+
+    The vehicle's forward axis points at the drop slot's middle (within ±30 mm), the rack turned by up to ±8°.
+    The truth (:class:`BayTruth`) is the drop bay's beam, uprights and slot; its drop volume's state is computed
+    by ground_truth from the boxes, so it holds for any configured volume.
+    """
+    d = float(rng.uniform(*BAY_DISTANCE_MM))
+    top = float(rng.uniform(*BAY_BEAM_TOP_MM))
+    rack = _bay_rack(rng)
+    slot = int(rng.integers(rack.slots))
+    u = rack.slot_x_mm(0, slot) + float(rng.uniform(-BAY_AXIS_ERROR_MM, BAY_AXIS_ERROR_MM))
+    yaw = float(rng.uniform(-BAY_YAW_DEG, BAY_YAW_DEG))
+    psi = math.radians(yaw)
+    frame = RackFrame((-u * math.cos(psi), -top, d + u * math.sin(psi)), yaw)
+    scene = Scene()
+    add_bay_rack(scene, frame, rack, top)
+    room = rack.level_pitch_mm - rack.beam_height_mm - 144.0 - 80.0
+    n = rack.bays_each_side
+    for k in bay_levels(rack, top):
+        for bay in range(-n, n + 1):
+            for j in range(rack.slots):
+                if (k, bay, j) == (0, 0, slot):
+                    continue
+                if rng.random() < (BAY_NEIGHBOUR_P if k == 0 else BAY_OTHER_LEVEL_P):
+                    p = add_rack_pallet(scene, frame, rack, top, rack.slot_x_mm(bay, j), k,
+                                        float(rng.uniform(20.0, 60.0)), float(rng.uniform(-0.5, 0.5)))
+                    if rng.random() < BAY_LOAD_P:
+                        _rack_load(scene, p, rng, room)
+    slot_x = rack.slot_x_mm(0, slot)
+    kind = contents
+    if contents == "pallet":
+        p = add_rack_pallet(scene, frame, rack, top, slot_x + float(rng.uniform(-40.0, 40.0)), 0,
+                            float(rng.uniform(20.0, 60.0)), float(rng.uniform(-1.0, 1.0)))
+        if rng.random() < BAY_LOAD_P:
+            _rack_load(scene, p, rng, room)
+    elif contents == "debris":
+        kind = "debris:" + _bay_debris(scene, rng, frame, rack, top, slot_x)
+    if rng.random() < BAY_WALL_P:
+        w = frame.point(0.0, 0.0, rack.rack_depth_mm + float(rng.uniform(200.0, 2500.0)))
+        add_wall(scene, float(w[2]), yaw, float(w[0]))
+    lift = float(rng.uniform(*BAY_LIFT_MM))
+    over = float(rng.uniform(*BAY_CAMERA_OVER_LOAD_MM))
+    above = lift + 144.0 + over                            # camera above the beam top
+    dep = math.degrees(math.atan2(above, d))               # the beam's top edge below the horizon
+    vh = math.degrees(view.v_half)
+    pitch = float(rng.uniform(max(0.0, dep - 0.2 * vh), dep + 0.5 * vh))
+    # the carried pallet's front: inside the image's bottom, and low enough in the view not to hide the beam
+    f_lo = over / math.tan(math.radians(vh + pitch - 2.0))
+    f_hi = min(0.85 * over * d / above, d - 600.0)
+    front = float(rng.uniform(f_lo, f_hi)) if f_hi > f_lo else f_hi
+    _carried_pallet(scene, max(150.0, front), top + lift)
+    _, roll = _tilt(rng)
+    scene.putaway = BayTruth(frame, rack, top, u, kind)
+    return scene, Mount(round(top + above, 1), round(-pitch, 3), round(roll, 3))
+
+
+def bay_empty(rng: np.random.Generator, view: View) -> tuple[Scene, Mount]:
+    """The drop slot empty (:func:`bay_scene`)."""
+    return bay_scene(rng, view, "empty")
+
+
+def bay_occupied(rng: np.random.Generator, view: View) -> tuple[Scene, Mount]:
+    """A pallet (loaded in 70 %) already in the drop slot (:func:`bay_scene`)."""
+    return bay_scene(rng, view, "pallet")
+
+
+def bay_debris(rng: np.random.Generator, view: View) -> tuple[Scene, Mount]:
+    """Debris in the drop slot: a carton, a fallen board with its blocks, or a person-sized cylinder
+    (:func:`bay_scene`)."""
+    return bay_scene(rng, view, "debris")
+
+
+PUTAWAY = {"bay-empty": bay_empty, "bay-occupied": bay_occupied, "bay-debris": bay_debris}
+assert tuple(PUTAWAY) == PUTAWAY_SCENARIOS
+SINGLE_SHOT.update(PUTAWAY)
+
+
 # --- sequences --------------------------------------------------------------------------------------------------------
 
 
@@ -757,4 +927,68 @@ def ground_truth(shot: Shot, intr: Intrinsics, scenario: str, timestamp_ms: floa
         if is_target or _in_image(pose, intr):
             pallets.append({"type": p.ptype.name, **{k: round(v, 3) for k, v in pose.items()}, "target": is_target})
     pallets.sort(key=lambda g: not g["target"])
-    return {"timestamp_ms": timestamp_ms, "scenario": scenario, "mount": shot.mount.to_dict(), "pallets": pallets}
+    out = {"timestamp_ms": timestamp_ms, "scenario": scenario, "mount": shot.mount.to_dict(), "pallets": pallets}
+    if shot.scene.putaway is not None:
+        out["putaway"] = putaway_truth(shot)
+    return out
+
+
+#: objects whose box comes this close to the default drop volume are listed in the truth (for other volumes)
+PUTAWAY_OBJECT_REACH_MM = 600.0
+
+
+def putaway_truth(shot: Shot) -> dict[str, Any]:
+    """The put-away truth of a bay scene, level frame (camera at the origin, y down; docs/frames.md).
+
+    ``beam``: the drop bay's front beam, its top front edge at the bay's middle (x, y, z) turned by ``yaw_deg``
+    (PalletPose convention), its ends ``left_mm``/``right_mm`` along it (the uprights' inner faces), its profile
+    height; ``axis_mm``: where the camera's forward axis crosses the edge, along it; ``clear_width_mm`` between the
+    uprights; ``contents`` of the drop slot; ``vehicle``: the beam in the vehicle frame of a camera right above the
+    fork centre, square to the vehicle (the default ``[mount]`` x, y, yaw), x where the forward axis meets the
+    front face, z of its top edge, yaw; ``objects``: every box near the drop slot (8 level-frame corners each), so
+    an evaluation can tell what any volume there holds; ``drop_volume``: the default volume's box and its state
+    (:func:`appliance.putaway.boxes.volume_state`).
+    """
+    from appliance.putaway.boxes import drop_box, volume_state
+    from appliance.settings import PutawaySettings
+    truth = shot.scene.putaway
+    assert truth is not None
+    lift = np.array([0.0, shot.mount.height_mm, 0.0])               # ground → level frame
+    centre = truth.frame.point(0.0, 0.0, 0.0) + lift
+    edge = truth.frame.point(truth.axis_x_mm, 0.0, 0.0) + lift
+    half = truth.rack.clear_width_mm / 2.0
+    box = drop_box(edge, truth.frame.yaw_deg, PutawaySettings(), epal())
+    reach = box.grown(PUTAWAY_OBJECT_REACH_MM)
+    objects = []
+    for b in shot.scene.all_boxes():
+        corners = b.corners() + lift
+        if reach.contains(corners).any() or _yaw_box_of(b, lift).contains(reach.corners()).any() or \
+                _edges_cross(corners, reach):
+            objects.append({"label": b.label, "corners": np.round(corners, 1).tolist()})
+    state = volume_state([np.array(o["corners"]) for o in objects], box)
+    return {"beam": {"x_mm": round(float(centre[0]), 2), "y_mm": round(float(centre[1]), 2),
+                     "z_mm": round(float(centre[2]), 2), "yaw_deg": round(truth.frame.yaw_deg, 4),
+                     "left_mm": round(-half, 2), "right_mm": round(half, 2),
+                     "profile_mm": round(truth.rack.beam_height_mm, 2)},
+            "axis_mm": round(truth.axis_x_mm, 2), "clear_width_mm": round(truth.rack.clear_width_mm, 2),
+            "beam_top_mm": round(truth.beam_top_mm, 2), "contents": truth.contents,
+            "vehicle": {"beam_x_mm": round(_axis_distance(truth), 2), "beam_z_mm": round(truth.beam_top_mm, 2),
+                        "beam_yaw_deg": round(-truth.frame.yaw_deg, 4)},
+            "objects": objects, "drop_volume": {"box": box.to_dict(), "state": state}}
+
+
+def _axis_distance(truth: BayTruth) -> float:
+    """Ground z where the camera's forward axis (ground x = 0) meets the beam's front face."""
+    return float(truth.frame.point(truth.axis_x_mm, 0.0, 0.0)[2])
+
+
+def _yaw_box_of(b: SceneBox, lift: np.ndarray) -> Any:
+    from appliance.putaway.boxes import YawBox
+    return YawBox(b.lo, b.hi, b.yaw_deg, tuple(float(v) for v in np.asarray(b.origin) + lift))
+
+
+def _edges_cross(corners: np.ndarray, box: Any) -> bool:
+    """Whether a box passes through ``box`` without a corner inside either (a long beam through a volume)."""
+    from appliance.putaway.boxes import overlap_mm
+    w, h = overlap_mm(corners, box)
+    return w > 0 and h > 0

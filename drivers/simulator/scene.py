@@ -28,7 +28,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from appliance.geometry import Mount, PalletPose, level_to_camera_pose, rot_x, rot_y, rot_z
-from appliance.pallet_types import Box, PalletType
+from appliance.pallet_types import Box, PalletType, epal
 
 Vec3 = tuple[float, float, float]
 #: What a box is made of (``SceneBox.material``); ``render.MATERIALS`` numbers them (its id 0 is "no surface").
@@ -295,6 +295,8 @@ class Scene:
     boxes: list[SceneBox] = field(default_factory=list)
     pallets: list[PlacedPallet] = field(default_factory=list)
     floor: bool = True
+    #: the put-away scenes' truth (:class:`BayTruth`): the drop bay's beam, uprights and drop slot; None elsewhere
+    putaway: BayTruth | None = None
 
     def add_box(self, lo: Vec3, hi: Vec3, yaw_deg: float = 0.0, origin: Vec3 = (0.0, 0.0, 0.0),
                 label: str = "", material: str = "wood") -> SceneBox:
@@ -331,7 +333,9 @@ class Scene:
         boxes = [replace(b, origin=move(b.origin)) for b in self.boxes]
         pallets = [replace(p, pose=replace(p.pose, x_mm=p.pose.x_mm + dx_mm, z_mm=p.pose.z_mm + dz_mm))
                    for p in self.pallets]
-        return Scene(boxes, pallets, self.floor)
+        putaway = None if self.putaway is None else replace(self.putaway, frame=replace(
+            self.putaway.frame, origin=move(self.putaway.frame.origin)))
+        return Scene(boxes, pallets, self.floor, putaway)
 
     def target(self) -> PlacedPallet | None:
         return next((p for p in self.pallets if p.target), None)
@@ -508,3 +512,127 @@ def add_clutter(scene: Scene, rng: np.random.Generator, count: int, z_range: tup
             continue
         scene.boxes.append(box)
         placed += 1
+
+
+# --- put-away (issue 20): a run of rack bays in front of a vehicle that carries a pallet ------------------------------
+
+
+@dataclass(frozen=True)
+class BayRack:
+    """A run of pallet-rack bays along one beam line (numbers a warehouse would use), in its *rack frame*: x along
+    the beams (right as the vehicle faces the rack), y down, z into the rack, origin on the front beam's front face
+    at the top edge, in the middle of the drop bay (bay 0).
+
+    Each bay holds ``slots`` pallets side by side with ``gap_mm`` between them and to the uprights; the uprights'
+    front faces are flush with the beams' front faces (the beams hook onto them); every level has a front and a
+    rear beam, the rear one's back ``rack_depth_mm`` behind the front face (an EPAL overhangs both).
+    """
+
+    slots: int = 1
+    gap_mm: float = 100.0
+    slot_width_mm: float = 800.0
+    upright_width_mm: float = 100.0
+    upright_depth_mm: float = 80.0
+    beam_height_mm: float = 120.0
+    beam_depth_mm: float = 50.0
+    rack_depth_mm: float = 1100.0
+    level_pitch_mm: float = 1500.0
+    upright_height_mm: float = 6000.0
+    bays_each_side: int = 2
+
+    @property
+    def clear_width_mm(self) -> float:
+        """Between the inner faces of a bay's two uprights."""
+        return self.slots * self.slot_width_mm + (self.slots + 1) * self.gap_mm
+
+    @property
+    def bay_pitch_mm(self) -> float:
+        return self.clear_width_mm + self.upright_width_mm
+
+    def slot_x_mm(self, bay: int, slot: int) -> float:
+        """Rack-frame x of the middle of ``slot`` (0 = leftmost) of ``bay`` (0 = the drop bay, −1 left of it)."""
+        return bay * self.bay_pitch_mm + (slot - (self.slots - 1) / 2.0) * (self.slot_width_mm + self.gap_mm)
+
+
+@dataclass(frozen=True)
+class RackFrame:
+    """Where a :class:`BayRack`'s frame lies in the ground frame: its origin and its yaw (``SceneBox`` convention,
+    so a box given in the rack frame is a SceneBox with this yaw and origin)."""
+
+    origin: Vec3
+    yaw_deg: float
+
+    def point(self, x: float, y: float, z: float) -> np.ndarray:
+        return rot_y(math.radians(self.yaw_deg)) @ np.array([x, y, z]) + np.asarray(self.origin, float)
+
+    def box(self, lo: Vec3, hi: Vec3, label: str, material: str = "wood") -> SceneBox:
+        return SceneBox(lo, hi, self.yaw_deg, self.origin, label, material)
+
+
+def bay_levels(rack: BayRack, beam_top_mm: float) -> list[int]:
+    """The levels (0 = the drop level, +1 the one above) whose beams stand clear of the floor and the uprights' top."""
+    out = []
+    for k in range(-3, 4):
+        top = beam_top_mm + k * rack.level_pitch_mm
+        if top - rack.beam_height_mm >= 100.0 and top <= rack.upright_height_mm - 100.0:
+            out.append(k)
+    return out
+
+
+def add_bay_rack(scene: Scene, frame: RackFrame, rack: BayRack, beam_top_mm: float) -> None:
+    """Beams (front and rear, every level of :func:`bay_levels`, each bay its own between its uprights) and the
+    uprights at both ends of the drop bay and of ``bays_each_side`` bays either side of it, all metal."""
+    n = rack.bays_each_side
+    floor_y = beam_top_mm                                     # rack-frame y of the floor
+    front = (0.0, rack.beam_depth_mm)
+    rear = (rack.rack_depth_mm - rack.beam_depth_mm, rack.rack_depth_mm)
+    half = rack.clear_width_mm / 2.0
+    for k in bay_levels(rack, beam_top_mm):
+        top = -k * rack.level_pitch_mm
+        for bay in range(-n, n + 1):
+            c = bay * rack.bay_pitch_mm
+            for z0, z1 in (front, rear):
+                scene.boxes.append(frame.box((c - half, top, z0), (c + half, top + rack.beam_height_mm, z1),
+                                             f"rack:beam{k:+d}", "metal"))
+    y_top = floor_y - rack.upright_height_mm
+    for b in range(-n, n + 2):                                # the upright left of bay b
+        x1 = b * rack.bay_pitch_mm - half
+        x0 = x1 - rack.upright_width_mm
+        for z0 in (0.0, rack.rack_depth_mm - rack.upright_depth_mm):
+            scene.boxes.append(frame.box((x0, y_top, z0), (x1, floor_y, z0 + rack.upright_depth_mm),
+                                         "rack:upright", "metal"))
+
+
+def add_rack_pallet(scene: Scene, frame: RackFrame, rack: BayRack, beam_top_mm: float, x_mm: float, level: int,
+                    overhang_mm: float, dyaw_deg: float = 0.0, ptype: PalletType | None = None) -> PlacedPallet:
+    """A pallet on the beams of ``level`` at rack-frame x, its face ``overhang_mm`` ahead of the front beam."""
+    t = ptype or epal()
+    p = frame.point(x_mm, 0.0, -overhang_mm)
+    return scene.add_pallet(t, float(p[0]), float(p[2]), frame.yaw_deg + dyaw_deg,
+                            beam_top_mm + level * rack.level_pitch_mm)
+
+
+def add_cylinder(scene: Scene, x_mm: float, z_mm: float, radius_mm: float, bottom_mm: float, height_mm: float,
+                 label: str, steps: int = 8, material: str = "wood") -> None:
+    """A standing cylinder (a person, a drum) as the scene's boxes can draw one (they only turn about gravity): a
+    stepped circle of ``steps`` axis-aligned boxes sharing its axis, box k spanning ±r·cos φ by ±r·sin φ
+    (φ = (k + ½)·90°/steps): the steps' outer corners lie on the circle, their inner corners at least 0.90 r from
+    the axis with 8 steps (0.84 r with 5)."""
+    for k in range(steps):
+        phi = math.radians((k + 0.5) * 90.0 / steps)
+        a, b = radius_mm * math.cos(phi), radius_mm * math.sin(phi)
+        scene.add_box((-a, -bottom_mm - height_mm, -b), (a, -bottom_mm, b), 0.0, (x_mm, 0.0, z_mm), label, material)
+
+
+@dataclass(frozen=True)
+class BayTruth:
+    """What a put-away scene's ground truth says (rack frame, :class:`BayRack`): the drop bay's front beam (its
+    top edge at the rack frame's origin, ``beam_top_mm`` above the floor, running between the bay's uprights), the
+    bay's clear width, the rack-frame x where the vehicle's forward axis crosses the beam, and what the drop slot
+    holds (``contents``: "empty", "pallet", or "debris:KIND")."""
+
+    frame: RackFrame
+    rack: BayRack
+    beam_top_mm: float
+    axis_x_mm: float
+    contents: str

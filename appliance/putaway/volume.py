@@ -1,0 +1,107 @@
+"""Is a box-shaped volume free? Points inside after outlier rejection, and how much of it was seen.
+
+A volume is **occupied** when enough measured points lie inside it in 50 mm cells that each hold more than a
+stray pixel's worth (flying pixels at depth jumps and isolated noise fall alone into a cell); **free** when it
+holds none of those *and* at least ``min_seen_fraction`` of it was seen; **unknown** otherwise. "Seen" is a ray
+cast: the volume is sampled on a grid and each sample projected into the depth image; it is seen when the
+measured depth along its pixel's ray reaches it (the ray passed through it, or ended on a surface there),
+occluded when a surface lies in front, and unseen when the pixel has no depth or lies outside the image. So an
+empty volume behind a load, or one the camera sees only as holes, is never reported free.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from appliance.putaway.boxes import YawBox
+from appliance.putaway.points import LevelCloud
+
+CELL_MM = 50.0
+#: a cell counts when it holds at least this fraction of the pixels a surface filling one cell face would give
+#: at its depth, and at least MIN_CELL_POINTS
+CELL_FILL = 0.15
+MIN_CELL_POINTS = 3
+SAMPLE_MM = 75.0
+#: a sample is seen when the measured depth reaches to within this of it
+SEEN_TOLERANCE_MM = 30.0
+
+STATES = ("free", "occupied", "unknown")
+
+
+@dataclass(frozen=True)
+class VolumeResult:
+    state: str
+    points: int                  # measured points inside, in counted cells
+    cells: int                   # counted cells
+    seen_fraction: float
+    occluded_fraction: float
+    invalid_fraction: float      # no depth, or outside the image
+
+    def to_dict(self) -> dict[str, object]:
+        return {"state": self.state, "points": self.points, "cells": self.cells,
+                "seen_fraction": round(self.seen_fraction, 4), "occluded_fraction": round(self.occluded_fraction, 4),
+                "invalid_fraction": round(self.invalid_fraction, 4)}
+
+
+def _grid(box: YawBox) -> np.ndarray:
+    """Level-frame sample points filling the box, SAMPLE_MM apart (cell centres)."""
+    axes = []
+    for lo, hi in zip(box.lo, box.hi, strict=True):
+        n = max(1, round((hi - lo) / SAMPLE_MM))
+        axes.append(lo + (np.arange(n) + 0.5) * (hi - lo) / n)
+    g = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+    return g @ box.rotation().T + np.asarray(box.origin)
+
+
+def seen(cloud: LevelCloud, box: YawBox) -> tuple[float, float, float]:
+    """(seen, occluded, invalid) fractions of the box's samples (module docstring)."""
+    pts = _grid(box)
+    u, v, zc = cloud.project(pts)
+    h, w = cloud.depth.shape
+    ui, vi = np.round(u).astype(np.int64), np.round(v).astype(np.int64)
+    inside = (zc > 1.0) & (ui >= 0) & (ui < w) & (vi >= 0) & (vi < h)
+    d = np.zeros(len(pts), dtype=np.float64)
+    d[inside] = cloud.depth[vi[inside], ui[inside]]
+    valid = inside & (d > 0)
+    is_seen = valid & (d >= zc - SEEN_TOLERANCE_MM)
+    n = float(len(pts))
+    return float(is_seen.sum()) / n, float((valid & ~is_seen).sum()) / n, float((~valid).sum()) / n
+
+
+def check_volume(cloud: LevelCloud, box: YawBox, min_seen_fraction: float) -> VolumeResult:
+    """The state of ``box`` in this frame (module docstring)."""
+    ok = cloud.valid
+    px, py, pz = cloud.x[ok], cloud.y[ok], cloud.z[ok]
+    # a cheap bounding test first: the box's level-frame corners' extent
+    c = box.corners()
+    lo, hi = c.min(axis=0), c.max(axis=0)
+    near = (px >= lo[0]) & (px <= hi[0]) & (py >= lo[1]) & (py <= hi[1]) & (pz >= lo[2]) & (pz <= hi[2])
+    pts = np.stack([px[near], py[near], pz[near]], axis=1).astype(np.float64)
+    depth = cloud.depth[ok][near].astype(np.float64)
+    cells = points = 0
+    if len(pts):
+        q = box.to_local(pts)
+        inb = np.all((q >= np.asarray(box.lo)) & (q <= np.asarray(box.hi)), axis=1)
+        q, depth = q[inb], depth[inb]
+        if len(q):
+            idx = np.floor((q - np.asarray(box.lo)) / CELL_MM).astype(np.int64)
+            dims = idx.max(axis=0) + 1
+            flat = (idx[:, 0] * dims[1] + idx[:, 1]) * dims[2] + idx[:, 2]
+            uniq, inv, counts = np.unique(flat, return_inverse=True, return_counts=True)
+            # pixels a filled 50 mm cell face gives at the cell's depth (its nearest point's)
+            near_depth = np.full(len(uniq), np.inf)
+            np.minimum.at(near_depth, inv, depth)
+            pixel_mm = near_depth * cloud.step / cloud.intrinsics.fx
+            need = np.maximum(MIN_CELL_POINTS, CELL_FILL * (CELL_MM / pixel_mm) ** 2)
+            keep = counts >= need
+            cells, points = int(keep.sum()), int(counts[keep].sum())
+    seen_f, occ_f, inv_f = seen(cloud, box)
+    if cells > 0:
+        state = "occupied"
+    elif seen_f >= min_seen_fraction:
+        state = "free"
+    else:
+        state = "unknown"
+    return VolumeResult(state, points, cells, seen_f, occ_f, inv_f)

@@ -1,0 +1,110 @@
+"""Put-away (issue 20): the bay scenes' truth, the beam and the volume check on simulated frames through the real
+code, and ``palletd replay/evaluate --mode``. The accuracy over many seeds is ``benchmarks/accuracy.py --group
+putaway``; these few frames check that each part does its job."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from appliance.cli import main
+from appliance.pallet_types import epal
+from appliance.putaway.boxes import YawBox, overlap_mm, volume_state
+from appliance.putaway.metrics import truth_edge
+from appliance.putaway.stage import PutawayStage
+from appliance.settings import MountSettings, PUTAWAY_SCENARIOS, Settings
+from appliance.vehicle import VehicleFrame
+from drivers.simulator import SimulatedD415, write_recording
+
+
+def _vf(frame) -> VehicleFrame:
+    m = frame.mount
+    return VehicleFrame(MountSettings(height_mm=m.height_mm, pitch_deg=m.pitch_deg, roll_deg=m.roll_deg))
+
+
+def test_overlap_of_turned_boxes() -> None:
+    box = YawBox((0.0, -100.0, 0.0), (1000.0, 0.0, 1000.0), 0.0, (0.0, 0.0, 0.0))
+    inside = YawBox((100.0, -80.0, 100.0), (300.0, -20.0, 200.0), 30.0, (0.0, 0.0, 0.0)).corners()
+    w, h = overlap_mm(inside, box)
+    assert h == pytest.approx(60.0) and 80.0 < w < 200.0
+    sliver = YawBox((990.0, -50.0, 0.0), (1100.0, 0.0, 500.0), 0.0, (0.0, 0.0, 0.0)).corners()
+    assert overlap_mm(sliver, box)[0] == pytest.approx(10.0)
+    assert volume_state([sliver], box) == "marginal" and volume_state([inside], box) == "occupied"
+    away = YawBox((2000.0, -50.0, 0.0), (2100.0, 0.0, 500.0), 0.0, (0.0, 0.0, 0.0)).corners()
+    assert volume_state([away], box) == "empty"
+
+
+@pytest.mark.parametrize("scenario", PUTAWAY_SCENARIOS)
+def test_bay_scenes_carry_the_beam_and_what_the_drop_volume_holds(scenario: str) -> None:
+    for frame in SimulatedD415(scenario, seed=21, n_frames=2):
+        pa = frame.ground_truth["putaway"]
+        m = frame.mount
+        top = m.height_mm - pa["beam"]["y_mm"]
+        assert 300.0 <= top <= 3000.0 and top == pytest.approx(pa["beam_top_mm"], abs=0.1)
+        assert 1000.0 <= pa["vehicle"]["beam_x_mm"] <= 3100.0 and abs(pa["beam"]["yaw_deg"]) <= 8.0
+        assert pa["clear_width_mm"] > 800.0
+        assert (frame.depth > 0).mean() > 0.3
+        expected = {"bay-empty": ("empty", "marginal"), "bay-occupied": ("occupied",),
+                    "bay-debris": ("occupied",)}[scenario]
+        assert pa["drop_volume"]["state"] in expected
+        # the truth's edge on the forward axis is the vehicle-frame beam the truth states
+        edge, _ = truth_edge(frame.ground_truth, _vf(frame))
+        v = _vf(frame).point_from_level(edge)
+        assert v[0] == pytest.approx(pa["vehicle"]["beam_x_mm"], abs=0.5) and v[1] == pytest.approx(0.0, abs=0.5)
+
+
+def test_beam_and_volume_on_simulated_frames() -> None:
+    stage = PutawayStage(Settings(), epal())
+    seen_states = {}
+    for scenario in PUTAWAY_SCENARIOS:
+        for frame in SimulatedD415(scenario, seed=31, n_frames=2, noise="d415-real"):
+            r = stage.process(frame, frame.mount, _vf(frame), "volume")
+            pa = frame.ground_truth["putaway"]
+            assert r.beam is not None, f"{scenario} {frame.frame_number}: no beam"
+            assert abs(r.beam.x_mm - pa["vehicle"]["beam_x_mm"]) < 20.0
+            assert abs(r.beam.z_mm - pa["vehicle"]["beam_z_mm"]) < 25.0
+            assert abs(r.beam.yaw_deg - pa["vehicle"]["beam_yaw_deg"]) < 1.0
+            if pa["drop_volume"]["state"] == "occupied":
+                assert r.volume.state != "free", f"{scenario} {frame.frame_number}: free on occupied"
+            seen_states.setdefault(scenario, set()).add(r.volume.state)
+    assert "occupied" in seen_states["bay-occupied"] and "occupied" in seen_states["bay-debris"]
+
+
+def test_no_beam_in_a_hall_without_racks() -> None:
+    stage = PutawayStage(Settings(), epal())
+    for frame in SimulatedD415("loaded", seed=8, n_frames=3, noise="d415-real"):
+        assert stage.process(frame, frame.mount, _vf(frame), "rack").beam is None
+
+
+def test_unseen_volume_is_never_free() -> None:
+    """The same empty bay with the depth wiped out above the carried pallet: nothing inside, nothing seen."""
+    frame = SimulatedD415("bay-empty", seed=3, n_frames=1).frame(0)
+    stage = PutawayStage(Settings(), epal())
+    r = stage.process(frame, frame.mount, _vf(frame), "volume")
+    assert r.volume.state == "free" and r.volume.seen_fraction >= 0.8
+    depth = frame.depth.copy()
+    depth[: int(0.8 * depth.shape[0])] = 0
+    from dataclasses import replace
+    stage.plc_box = r.box
+    blind = stage.process(replace(frame, depth=depth), frame.mount, _vf(frame), "volume")
+    assert blind.volume.state == "unknown" and blind.volume.seen_fraction < 0.2
+
+
+def test_replay_and_evaluate_modes(tmp_path, capsys) -> None:
+    rec = tmp_path / "bay"
+    write_recording("bay-debris", 2, 41, rec)
+    assert main(["replay", str(rec), "--mode", "volume"]) == 0
+    lines = [json.loads(x) for x in capsys.readouterr().out.splitlines()]
+    assert len(lines) == 2 and all(x["mode"] == "volume" and x["volume"]["state"] in ("free", "occupied", "unknown")
+                                   for x in lines)
+    assert main(["evaluate", str(rec), "--mode", "rack", "--json"]) == 0
+    m = json.loads(capsys.readouterr().out)
+    assert m["frames_with_bay"] == 2 and m["found"] == 2 and m["height_error_mm"]["max"] < 25.0
+    assert main(["evaluate", str(rec), "--mode", "volume", "--json"]) == 0
+    v = json.loads(capsys.readouterr().out)
+    assert v["free_on_occupied"] == 0 and v["frames"] == 2
+    assert not math.isnan(v["unknown_rate"])
+    assert np.isfinite(m["distance_error_mm"]["p95"])
