@@ -9,9 +9,10 @@ sets a pallet down looks at it from above. The search, in the level frame:
    (2° apart), for its plane offset ρ = x·sin ψ + z·cos ψ and its height, weighted by the length of face it
    stands for (its footprint width at its depth). A beam is a cell whose height profile is a band 60–250 mm tall
    at least ``BEAM_MIN_LENGTH_MM`` long; loads and uprights are taller, pallet faces are broken by their pockets.
-3. *Which beam*: of the bands at least half as long as the longest, the highest one below the camera (the
-   drop level: the one above is above the carriage, the one below lower), and of those at that height the
-   nearest (the rear beam runs behind it at the same height).
+3. *Which beam*: a band with open space under it (what stands on a beam has the beam under it), at least half
+   as long as the longest such band; of those the nearest face plane (the rear beam and walls lie behind it),
+   and on that plane the highest band below the camera (the drop level: the one above is above the carriage,
+   the one below lower).
 4. *Refinement*: a total-least-squares line through the band's face points (trimmed twice) gives yaw and offset;
    the top edge is the median height of the beam's top surface where it is seen (a horizontal surface: its
    height does not depend on the depth noise), else the band's upper edge; the extent is the run of face
@@ -50,6 +51,8 @@ BEAM_COVERAGE = 0.8
 #: nothing stands under a beam: 40-140 mm below its band, from 30 mm ahead to 150 mm behind its face, less face
 #: than this fraction of its length (the uprights and a pallet's own face under it are narrow or far)
 BEAM_OPEN_BELOW = 0.35
+#: bands whose face planes lie within this of the nearest one's are on one rack face
+SAME_PLANE_MM = 150.0
 #: a vertical pixel: level x and z change by less than this fraction of the height change over ±2 rows
 VERTICAL_SLOPE = 0.5
 FACE_BAND_MM = 40.0
@@ -170,12 +173,13 @@ class BeamFinder:
             return None
         longest = max(c[0] for c in cand)
         good = [c for c in cand if c[0] >= 0.5 * longest]
-        top_bin = min(c[3] for c in good)
-        level = [c for c in good if c[3] * HEIGHT_BIN_MM <= top_bin * HEIGHT_BIN_MM + 100.0]
-        # nearest first; of one offset the longest yaw
-        nearest_r = min(c[2] for c in level)
-        near = [c for c in level if c[2] <= nearest_r + 2]
-        _, k, r, j, j1 = max(near, key=lambda c: c[0])
+        # the nearest face plane holding a beam (the rear beam and walls lie behind it), then on that plane the
+        # highest band below the camera (the drop level; the level below is lower), the longest yaw there
+        nearest_r = min(c[2] for c in good)
+        plane = [c for c in good if c[2] <= nearest_r + SAME_PLANE_MM / RHO_BIN_MM]
+        top_bin = min(c[3] for c in plane)
+        level = [c for c in plane if c[3] <= top_bin + 100.0 / HEIGHT_BIN_MM]
+        _, k, r, j, j1 = max(level, key=lambda c: c[0])
         rho_c = r0 + (r + 1.0) * RHO_BIN_MM
         return float(self.yaws_deg[k]), rho_c, y0 + j * HEIGHT_BIN_MM, y0 + (j1 + 1) * HEIGHT_BIN_MM
 
