@@ -30,6 +30,8 @@ class LevelCloud:
     step: int
     intrinsics: Intrinsics
     level_from_camera: np.ndarray
+    #: level y of the floor (the mount's height: the camera height above the floor)
+    floor_y_mm: float
 
     def project(self, points_level: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """N×3 level points → (working column, working row, camera depth mm) per point (floats)."""
@@ -70,4 +72,5 @@ class CloudMaker:
         fx = self._fx(intr, mount, step)
         # points beyond the range are not measured ones, but their depth still says the ray got that far
         valid = (work > 0) & (work <= max_range_mm)
-        return LevelCloud(work * fx, work * fy, work * fz, valid, work, step, intr, mount.level_from_camera())
+        return LevelCloud(work * fx, work * fy, work * fz, valid, work, step, intr, mount.level_from_camera(),
+                          float(mount.height_mm))

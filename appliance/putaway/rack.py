@@ -9,10 +9,11 @@ sets a pallet down looks at it from above. The search, in the level frame:
    (2° apart), for its plane offset ρ = x·sin ψ + z·cos ψ and its height, weighted by the length of face it
    stands for (its footprint width at its depth). A beam is a cell whose height profile is a band 60–250 mm tall
    at least ``BEAM_MIN_LENGTH_MM`` long; loads and uprights are taller, pallet faces are broken by their pockets.
-3. *Which beam*: a band with open space under it (what stands on a beam has the beam under it), at least half
-   as long as the longest such band; of those the nearest face plane (the rear beam and walls lie behind it),
-   and on that plane the highest band below the camera (the drop level: the one above is above the carriage,
-   the one below lower).
+3. *Which beam*: a band with open space under it (what stands on a beam has the beam under it), whose rows
+   run on along it for at least a metre, 70-250 mm tall, clear of the floor, at least half as long as the
+   longest such band; of those the nearest face plane (the rear beam and walls lie behind it), on that plane
+   the highest level (the one above is above the carriage, the one below at least a level pitch lower), and
+   there the longest band (loads and debris standing on the beam are shorter).
 4. *Refinement*: a total-least-squares line through the band's face points (trimmed twice) gives yaw and offset;
    the top edge is the median height of the beam's top surface where it is seen (a horizontal surface: its
    height does not depend on the depth noise), else the band's upper edge; the extent is the run of face
@@ -44,7 +45,7 @@ RHO_BIN_MM = 30.0
 HEIGHT_BIN_MM = 20.0
 #: the beams searched lie this far below the camera (level y): the drop level's beam is under the carriage
 SEARCH_BELOW_CAMERA_MM = (30.0, 2500.0)
-BEAM_PROFILE_MM = (60.0, 250.0)
+BEAM_PROFILE_MM = (70.0, 250.0)
 BEAM_MIN_LENGTH_MM = 500.0
 #: a beam's face covers at least this fraction of its length (a row of pallet faces has pockets and gaps)
 BEAM_COVERAGE = 0.8
@@ -53,6 +54,18 @@ BEAM_COVERAGE = 0.8
 BEAM_OPEN_BELOW = 0.35
 #: bands whose face planes lie within this of the nearest one's are on one rack face
 SAME_PLANE_MM = 150.0
+#: a pallet standing on a beam overhangs it by 20-60 mm: in the Hough's 60 mm offset cells its face and the
+#: beam's make one band up to ~150 mm taller than the beam; such bands are measured (_band), not refused
+MERGED_BAND_MM = 420.0
+BANDS_MEASURED = 12
+LEVEL_SPAN_MM = 1000.0
+#: a beam's bottom edge is at least this far above the floor
+BEAM_ABOVE_FLOOR_MM = 80.0
+#: a beam's face covers at least this much along it in the image (a pallet's face is 800 mm, the view of a beam
+#: 1 m away 1.28 m)
+BEAM_MIN_EXTENT_MM = 1000.0
+#: a row of a beam's band: at least this fraction of the 50 mm bins along the band holds face points
+ROW_COVERAGE = 0.6
 #: a vertical pixel: level x and z change by less than this fraction of the height change over ±2 rows
 VERTICAL_SLOPE = 0.5
 FACE_BAND_MM = 40.0
@@ -95,15 +108,35 @@ class Beam:
                 "face_points": self.face_points, "top_from_surface": self.top_from_surface}
 
 
+def _neighbour_rows(a: np.ndarray, ok: np.ndarray, direction: int) -> tuple[np.ndarray, np.ndarray]:
+    """Per pixel, ``a`` at the nearest valid pixel 2, 3 or 1 rows up (direction −1) or down (+1) the column, and
+    whether there is one: a metal beam's face loses a third of its pixels to holes on a D4xx, and a test that
+    needed both pixels two rows away would lose most of it."""
+    h = a.shape[0]
+    out = np.zeros_like(a)
+    have = np.zeros(ok.shape, dtype=bool)
+    for k in (1, 3, 2):                                   # the preferred distance last: it overwrites
+        src = slice(0, h - k) if direction < 0 else slice(k, h)
+        dst = slice(k, h) if direction < 0 else slice(0, h - k)
+        take = ok[src]
+        view_out, view_have = out[dst], have[dst]
+        view_out[take] = a[src][take]
+        view_have |= take
+    return out, have
+
+
 def vertical_pixels(cloud: LevelCloud) -> np.ndarray:
-    """Working pixels on a surface that runs straight down (step 1 of the module docstring)."""
-    x, y, z, ok = cloud.x, cloud.y, cloud.z, cloud.valid
-    out = np.zeros(ok.shape, dtype=bool)
-    dy = y[4:] - y[:-4]
-    dxz = np.abs(x[4:] - x[:-4]) + np.abs(z[4:] - z[:-4])
-    both = ok[4:] & ok[:-4] & ok[2:-2]
-    out[2:-2] = both & (dy > 0) & (dxz < VERTICAL_SLOPE * dy)
-    return out
+    """Working pixels on a surface that runs straight down (step 1 of the module docstring): between the
+    nearest valid pixels above and below (1-3 rows), level x and z change by less than VERTICAL_SLOPE of y."""
+    ok = cloud.valid
+    yu, hu = _neighbour_rows(cloud.y, ok, -1)
+    yd, hd = _neighbour_rows(cloud.y, ok, +1)
+    xu, _ = _neighbour_rows(cloud.x, ok, -1)
+    xd, _ = _neighbour_rows(cloud.x, ok, +1)
+    zu, _ = _neighbour_rows(cloud.z, ok, -1)
+    zd, _ = _neighbour_rows(cloud.z, ok, +1)
+    dy = yd - yu
+    return ok & hu & hd & (dy > 0) & (np.abs(xd - xu) + np.abs(zd - zu) < VERTICAL_SLOPE * dy)
 
 
 class BeamFinder:
@@ -124,14 +157,14 @@ class BeamFinder:
         x, y, z = cloud.x[rows, cols], cloud.y[rows, cols], cloud.z[rows, cols]
         # the length of face a working pixel stands for: its footprint width at its depth
         w = cloud.depth[rows, cols] * (cloud.step / cloud.intrinsics.fx)
-        best = self._hough(x, y, z, w)
+        best = self._hough(x, y, z, w, cloud.floor_y_mm)
         if best is None:
             return None
         yaw, rho, top, bottom = best
         return self._refine(cloud, vf, x, y, z, yaw, rho, top, bottom)
 
-    def _hough(self, x: np.ndarray, y: np.ndarray, z: np.ndarray,
-               w: np.ndarray) -> tuple[float, float, float, float] | None:
+    def _hough(self, x: np.ndarray, y: np.ndarray, z: np.ndarray, w: np.ndarray,
+               floor_y_mm: float) -> tuple[float, float, float, float] | None:
         """(yaw °, ρ, band top y, band bottom y) of the chosen beam band, or None (steps 2 and 3)."""
         y0 = SEARCH_BELOW_CAMERA_MM[0]
         ny = math.ceil((SEARCH_BELOW_CAMERA_MM[1] - y0) / HEIGHT_BIN_MM)
@@ -161,43 +194,55 @@ class BeamFinder:
                 j1 = j
                 while j1 + 1 < ny and prof[j1 + 1]:
                     j1 += 1
-                height = (j1 - j + 1) * HEIGHT_BIN_MM
-                length = float(acc[k, r, j:j1 + 1].mean())
+                # what stands on a beam joins its band (pallets 20-60 mm ahead, uprights flush): the beam is at the
+                # run's bottom, so the run's lowest MERGED_BAND_MM are measured
+                jb = max(j, j1 + 1 - int(MERGED_BAND_MM / HEIGHT_BIN_MM))
+                length = float(acc[k, r, jb:j1 + 1].mean())
                 # open below: what stands on a beam has the beam under it (a pallet's face has it 20-60 mm behind)
                 below = single[k, max(0, r - 1):r + 6, j1 + 2:j1 + 7].sum(axis=0)
-                if BEAM_PROFILE_MM[0] <= height <= BEAM_PROFILE_MM[1] and \
-                        (below.size == 0 or float(below.max()) < BEAM_OPEN_BELOW * length):
-                    cand.append((length, k, r, j, j1))
+                if below.size == 0 or float(below.max()) < BEAM_OPEN_BELOW * length:
+                    cand.append((length, k, r, jb, j1))
                 j = j1 + 1
         if not cand:
             return None
-        longest = max(c[0] for c in cand)
-        good = [c for c in cand if c[0] >= 0.5 * longest]
-        # the nearest face plane holding a beam (the rear beam and walls lie behind it), then on that plane the
-        # highest band below the camera (the drop level; the level below is lower), the longest yaw there
-        nearest_r = min(c[2] for c in good)
-        plane = [c for c in good if c[2] <= nearest_r + SAME_PLANE_MM / RHO_BIN_MM]
-        top_bin = min(c[3] for c in plane)
-        level = [c for c in plane if c[3] <= top_bin + 100.0 / HEIGHT_BIN_MM]
-        _, k, r, j, j1 = max(level, key=lambda c: c[0])
-        rho_c = r0 + (r + 1.0) * RHO_BIN_MM
-        return float(self.yaws_deg[k]), rho_c, y0 + j * HEIGHT_BIN_MM, y0 + (j1 + 1) * HEIGHT_BIN_MM
-
-    def _continuous(self, x: np.ndarray, y: np.ndarray, z: np.ndarray, c: tuple[float, int, int, int, int],
-                    r0: float, y0: float) -> bool:
-        """Whether a candidate band's face runs on without the gaps of pallet pockets: at least
-        BEAM_COVERAGE of the 50 mm bins along it between its 5th and 95th percentile hold points."""
-        _, k, r, j, j1 = c
-        psi = math.radians(float(self.yaws_deg[k]))
-        rho = x * math.sin(psi) + z * math.cos(psi)
-        sel = (rho >= r0 + r * RHO_BIN_MM) & (rho < r0 + (r + 2) * RHO_BIN_MM) & \
-            (y >= y0 + j * HEIGHT_BIN_MM) & (y < y0 + (j1 + 1) * HEIGHT_BIN_MM)
-        s = x[sel] * math.cos(psi) - z[sel] * math.sin(psi)
-        if s.size < 20:
-            return False
-        a, b = np.percentile(s, [5.0, 95.0])
-        bins = np.unique(((s[(s >= a) & (s <= b)] - a) / 50.0).astype(np.int64))
-        return bins.size >= BEAM_COVERAGE * max(1.0, (b - a) / 50.0)
+        # the longest few, each measured from its points: the rows that run on along the beam, up from the bottom
+        if __import__("os").environ.get("RACKDBG"):
+            for c in sorted(cand, key=lambda c: c[2])[:40]:
+                print("cand len %.0f yaw %.0f rho %.0f top %.0f bottom %.0f" % (
+                    c[0], self.yaws_deg[c[1]], r0 + (c[2] + 1) * RHO_BIN_MM, y0 + c[3] * HEIGHT_BIN_MM,
+                    y0 + (c[4] + 1) * HEIGHT_BIN_MM))
+        # one per face plane and height (the best yaw of it): the far beams are longer in view and their yaws
+        # would otherwise crowd the near beam out of the measured few
+        best: dict[tuple[int, int], tuple[float, int, int, int, int]] = {}
+        for c in cand:
+            key = (c[2] // 3, c[3] // 3)
+            if key not in best or c[0] > best[key][0]:
+                best[key] = c
+        bands = []
+        for length, k, r, j, j1 in sorted(best.values(), reverse=True)[:BANDS_MEASURED]:
+            yaw = float(self.yaws_deg[k])
+            band = _band(x, y, z, yaw, r0 + r * RHO_BIN_MM, r0 + (r + 2) * RHO_BIN_MM, y0 + j * HEIGHT_BIN_MM,
+                         y0 + (j1 + 1) * HEIGHT_BIN_MM)
+            # a beam stands clear of the floor: a face on the floor is a pallet's, a box's, a wall's
+            # (and a band at the search window's top may go on above it: a load's face)
+            if band is not None and band[1] < floor_y_mm - BEAM_ABOVE_FLOOR_MM and band[0] > y0 + HEIGHT_BIN_MM:
+                bands.append((length, yaw, r0 + (r + 1.0) * RHO_BIN_MM, *band))
+        if not bands:
+            return None
+        longest = max(c[0] for c in bands)
+        if __import__("os").environ.get("RACKDBG"):
+            for c in bands:
+                print("band len %.0f yaw %.0f rho %.0f top %.0f bottom %.0f" % c)
+        good = [c for c in bands if c[0] >= 0.5 * longest]
+        # the nearest face plane holding a beam (the rear beam and walls lie behind it); on that plane the bands of
+        # the highest level (a level's pallets and loads stand less than LEVEL_SPAN_MM above its beam, the next
+        # level's beam is further), and of those the longest: the drop level's beam
+        nearest = min(c[2] for c in good)
+        plane = [c for c in good if c[2] <= nearest + SAME_PLANE_MM]
+        highest = min(c[3] for c in plane)
+        level = [c for c in plane if c[3] <= highest + LEVEL_SPAN_MM]
+        _, yaw, rho_c, top, bottom = max(level, key=lambda c: c[0])
+        return yaw, rho_c, top, bottom
 
     def _refine(self, cloud: LevelCloud, vf: VehicleFrame, x: np.ndarray, y: np.ndarray, z: np.ndarray,
                 yaw_deg: float, rho: float, top: float, bottom: float) -> Beam | None:
@@ -225,20 +270,21 @@ class BeamFinder:
             return None
         s_face = px[sel] * math.cos(psi) - pz[sel] * math.sin(psi)
         y_face = py[sel]
-        # the face's top per 40 mm along the beam; where a pallet stands on the beam its face (20-60 mm ahead)
-        # may join the beam's and end 144 mm higher, so the top is the lower quartile of the bins' tops
-        tight = np.abs(px[sel] * math.sin(psi) + pz[sel] * math.cos(psi) - rho) < max(10.0, 0.6 * tol)
-        face_top = _binned_top(s_face[tight], y_face[tight])
-        if face_top is None:
-            return None
-        # the top edge: the beam's top surface just behind the face, where seen (its height is noise-free)
+        # the top edge per 250 mm segment along the beam, from the face's point density (holes thin it evenly, so
+        # its cumulative count still grows linearly from the edge); where a pallet stands on the beam its face
+        # (20-60 mm ahead) may join the beam's and move the segment's edge up, so the edge is a lower quartile
+        # every valid point on the face plane, not only the vertical ones: the vertical test needs a face pixel
+        # 1-3 rows above, so it drops the face's top rows (~10 mm)
         ok = cloud.valid
         ax, ay, az = cloud.x[ok], cloud.y[ok], cloud.z[ok]
         dist = ax * math.sin(psi) + az * math.cos(psi) - rho
-        surf = (dist > 5.0) & (dist < TOP_SURFACE_DEPTH_MM) & (np.abs(ay - face_top) < 25.0)
-        surf &= ~vertical_pixels(cloud)[ok]
-        top_from_surface = int(surf.sum()) >= 20
-        top_y = float(np.median(ay[surf])) if top_from_surface else face_top
+        tight = (np.abs(dist) < max(12.0, 0.6 * tol)) & (ay > top - 100.0) & (ay < bottom + 50.0)
+        s_all = ax * math.cos(psi) - az * math.sin(psi)
+        face_top = _density_top(s_all[tight], ay[tight])
+        if face_top is None:
+            return None
+        top_from_surface = False
+        top_y = face_top
         # the extent: the run of face points along the beam around the forward axis
         axis_s = self._axis_s(vf, psi, rho, top_y)
         left, right = _run_around(s_face, axis_s, gap_mm=250.0)
@@ -266,6 +312,64 @@ class BeamFinder:
         if abs(b[1] - a[1]) < 1e-9:
             return 0.0
         return -1000.0 + 2000.0 * (0.0 - a[1]) / (b[1] - a[1])
+
+
+def _band(x: np.ndarray, y: np.ndarray, z: np.ndarray, yaw_deg: float, rho_lo: float, rho_hi: float,
+          top: float, bottom: float) -> tuple[float, float] | None:
+    """(top, bottom) level y of the beam rows of a Hough cell: from the lowest row whose face runs along at least
+    ROW_COVERAGE of the band's length upwards while the rows do (a pallet's face above a beam is broken by its
+    pockets, a load's by the gaps between pallets); None when that run is not a beam's profile."""
+    psi = math.radians(yaw_deg)
+    rho = x * math.sin(psi) + z * math.cos(psi)
+    lo_y, hi_y = top - 2 * HEIGHT_BIN_MM, bottom + HEIGHT_BIN_MM
+    sel = (rho >= rho_lo) & (rho < rho_hi) & (y >= lo_y) & (y < hi_y)
+    if int(sel.sum()) < 30:
+        return None
+    s = x[sel] * math.cos(psi) - z[sel] * math.sin(psi)
+    a, b = np.percentile(s, [2.0, 98.0])
+    ns = max(1, int((b - a) / 50.0))
+    inside = (s >= a) & (s < b)
+    sb = ((s[inside] - a) / 50.0).astype(np.int64).clip(0, ns - 1)
+    yb = ((y[sel][inside] - lo_y) / HEIGHT_BIN_MM).astype(np.int64)
+    nyb = int(math.ceil((hi_y - lo_y) / HEIGHT_BIN_MM))
+    occ = np.zeros((nyb, ns), dtype=bool)
+    occ[yb.clip(0, nyb - 1), sb] = True
+    rows = occ.mean(axis=1) >= ROW_COVERAGE
+    if not rows.any():
+        return None
+    j1 = int(np.flatnonzero(rows)[-1])
+    j = j1
+    while j > 0 and rows[j - 1]:
+        j -= 1
+    t, btm = lo_y + j * HEIGHT_BIN_MM, lo_y + (j1 + 1) * HEIGHT_BIN_MM
+    if not BEAM_PROFILE_MM[0] <= btm - t <= BEAM_PROFILE_MM[1]:
+        return None
+    # a beam runs on: its rows' face covers BEAM_MIN_EXTENT_MM along it (a pallet's face is 800 mm)
+    if float(occ[j:j1 + 1].any(axis=0).sum()) * 50.0 < BEAM_MIN_EXTENT_MM:
+        if __import__("os").environ.get("RACKDBG"):
+            print("short", yaw_deg, rho_lo, t, btm, float(occ[j:j1 + 1].any(axis=0).sum()) * 50.0)
+        return None
+    return t, btm
+
+
+def _density_top(s: np.ndarray, y: np.ndarray, segment_mm: float = 250.0) -> float | None:
+    """The face's top edge (level y): per segment along the beam, the intercept of the points' height against
+    their rank (from the top) fitted over the 20-70 % ranks; the 75th percentile over segments of >= 30 points."""
+    if s.size < 30:
+        return None
+    seg = ((s - s.min()) / segment_mm).astype(np.int64)
+    tops = []
+    for k in np.unique(seg):
+        ys = np.sort(y[seg == k])
+        n = ys.size
+        if n < 30:
+            continue
+        i = np.arange(int(0.2 * n), int(0.7 * n))
+        slope, intercept = np.polyfit(i.astype(np.float64), ys[i].astype(np.float64), 1)
+        tops.append(float(intercept))
+    if not tops:
+        return None
+    return float(np.percentile(tops, 75.0))
 
 
 def _binned_top(s: np.ndarray, y: np.ndarray, bin_mm: float = 40.0) -> float | None:

@@ -73,7 +73,7 @@ class PutawayStage:
             raise ValueError(f"put-away mode {mode!r}: choose rack or volume")
         t0 = time.thread_time()
         cloud = self.clouds(frame.depth, frame.depth_scale_m, frame.intrinsics, mount,
-                            self.settings.estimator.max_range_mm + 2000.0)
+                            self.settings.estimator.max_range_mm)
         beam = self.finder.find(cloud, vf)
         volume = box = None
         if mode == "volume":

@@ -670,9 +670,10 @@ def bay_scene(rng: np.random.Generator, view: View, contents: str) -> tuple[Scen
     dep = math.degrees(math.atan2(above, d))               # the beam's top edge below the horizon
     vh = math.degrees(view.v_half)
     pitch = float(rng.uniform(max(0.0, dep - 0.2 * vh), dep + 0.5 * vh))
-    # the carried pallet's front: inside the image's bottom, and low enough in the view not to hide the beam
+    # the carried pallet's front: inside the image's bottom, and low enough in the view not to hide the beam's
+    # face down to its bottom edge
     f_lo = over / math.tan(math.radians(vh + pitch - 2.0))
-    f_hi = min(0.85 * over * d / above, d - 600.0)
+    f_hi = min(0.85 * over * d / (above + rack.beam_height_mm), d - 600.0)
     front = float(rng.uniform(f_lo, f_hi)) if f_hi > f_lo else f_hi
     _carried_pallet(scene, max(150.0, front), top + lift)
     _, roll = _tilt(rng)
