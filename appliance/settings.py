@@ -229,6 +229,10 @@ class PutawaySettings:
     min_seen_fraction: float = setting(0.8, 0.05, 1.0, doc="a volume without points is free only when at least "
                                                            "this fraction of it was seen (ray cast), else unknown")
     beam_max_yaw_deg: float = setting(20.0, 1.0, 45.0, doc="beams turned further than this are not searched")
+    edge_growth_px: float = setting(2.0, 0.0, 10.0,
+                                    doc="a stereo camera's foreground fattening at the beam's top edge (px at "
+                                        "the stream's resolution): a D4xx ~2 (drivers/simulator/d4xx.py), 0 for a "
+                                        "sensor without")
 
 
 @dataclass

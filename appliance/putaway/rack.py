@@ -108,20 +108,19 @@ class Beam:
                 "face_points": self.face_points, "top_from_surface": self.top_from_surface}
 
 
-def _neighbour_rows(a: np.ndarray, ok: np.ndarray, direction: int) -> tuple[np.ndarray, np.ndarray]:
-    """Per pixel, ``a`` at the nearest valid pixel 2, 3 or 1 rows up (direction −1) or down (+1) the column, and
-    whether there is one: a metal beam's face loses a third of its pixels to holes on a D4xx, and a test that
-    needed both pixels two rows away would lose most of it."""
-    h = a.shape[0]
-    out = np.zeros_like(a)
+def _nearest_valid(xyz: np.ndarray, ok: np.ndarray, direction: int) -> tuple[np.ndarray, np.ndarray]:
+    """Per pixel, the (3, H, W) level coordinates at the nearest valid pixel 2, 3 or 1 rows up (direction −1) or
+    down (+1) its column, and whether there is one: a metal beam's face loses a third of its pixels to holes on a
+    D4xx, and a test that needed both pixels two rows away would lose most of it."""
+    h = ok.shape[0]
+    out = np.zeros_like(xyz)
     have = np.zeros(ok.shape, dtype=bool)
     for k in (1, 3, 2):                                   # the preferred distance last: it overwrites
         src = slice(0, h - k) if direction < 0 else slice(k, h)
         dst = slice(k, h) if direction < 0 else slice(0, h - k)
         take = ok[src]
-        view_out, view_have = out[dst], have[dst]
-        view_out[take] = a[src][take]
-        view_have |= take
+        np.copyto(out[:, dst], xyz[:, src], where=take[None])
+        have[dst] |= take
     return out, have
 
 
@@ -129,14 +128,11 @@ def vertical_pixels(cloud: LevelCloud) -> np.ndarray:
     """Working pixels on a surface that runs straight down (step 1 of the module docstring): between the
     nearest valid pixels above and below (1-3 rows), level x and z change by less than VERTICAL_SLOPE of y."""
     ok = cloud.valid
-    yu, hu = _neighbour_rows(cloud.y, ok, -1)
-    yd, hd = _neighbour_rows(cloud.y, ok, +1)
-    xu, _ = _neighbour_rows(cloud.x, ok, -1)
-    xd, _ = _neighbour_rows(cloud.x, ok, +1)
-    zu, _ = _neighbour_rows(cloud.z, ok, -1)
-    zd, _ = _neighbour_rows(cloud.z, ok, +1)
-    dy = yd - yu
-    return ok & hu & hd & (dy > 0) & (np.abs(xd - xu) + np.abs(zd - zu) < VERTICAL_SLOPE * dy)
+    xyz = np.stack([cloud.x, cloud.y, cloud.z])
+    up, hu = _nearest_valid(xyz, ok, -1)
+    down, hd = _nearest_valid(xyz, ok, +1)
+    d = down - up
+    return ok & hu & hd & (d[1] > 0) & (np.abs(d[0]) + np.abs(d[2]) < VERTICAL_SLOPE * d[1])
 
 
 class BeamFinder:
@@ -155,84 +151,90 @@ class BeamFinder:
         if rows.size < 50:
             return None
         x, y, z = cloud.x[rows, cols], cloud.y[rows, cols], cloud.z[rows, cols]
-        # the length of face a working pixel stands for: its footprint width at its depth
-        w = cloud.depth[rows, cols] * (cloud.step / cloud.intrinsics.fx)
-        best = self._hough(x, y, z, w, cloud.floor_y_mm)
+        # every other working column votes (a beam is long: half its columns measure it as well, at half the
+        # cost), each for the footprint width of two working columns at its depth
+        votes = (cols & 1) == 0
+        w = cloud.depth[rows[votes], cols[votes]] * (2.0 * cloud.step / cloud.intrinsics.fx)
+        best = self._hough(x, y, z, votes, w, cloud.floor_y_mm)
         if best is None:
             return None
         yaw, rho, top, bottom = best
         return self._refine(cloud, vf, x, y, z, yaw, rho, top, bottom)
 
-    def _hough(self, x: np.ndarray, y: np.ndarray, z: np.ndarray, w: np.ndarray,
+    def _hough(self, x_all: np.ndarray, y_all: np.ndarray, z_all: np.ndarray, votes: np.ndarray, w: np.ndarray,
                floor_y_mm: float) -> tuple[float, float, float, float] | None:
-        """(yaw °, ρ, band top y, band bottom y) of the chosen beam band, or None (steps 2 and 3)."""
+        """(yaw °, ρ, band top y, band bottom y) of the chosen beam band, or None (steps 2 and 3): the vertical
+        pixels ``votes`` marks fill the accumulator, all of them measure its bands."""
+        x, y, z = x_all[votes], y_all[votes], z_all[votes]
         y0 = SEARCH_BELOW_CAMERA_MM[0]
         ny = math.ceil((SEARCH_BELOW_CAMERA_MM[1] - y0) / HEIGHT_BIN_MM)
-        yb = ((y - y0) / HEIGHT_BIN_MM).astype(np.int64)
+        yb = ((y - y0) * (1.0 / HEIGHT_BIN_MM)).astype(np.int32)
         rad = np.radians(self.yaws_deg)
-        rho = x[None, :] * np.sin(rad)[:, None] + z[None, :] * np.cos(rad)[:, None]
-        r0 = float(rho.min())
+        rho = np.sin(rad).astype(np.float32)[:, None] * x[None, :]
+        rho += np.cos(rad).astype(np.float32)[:, None] * z[None, :]
+        r0 = max(float(rho.min()), 0.0)
         nr = int((float(rho.max()) - r0) / RHO_BIN_MM) + 2
-        rb = ((rho - r0) / RHO_BIN_MM).astype(np.int64)
-        ny_all = len(self.yaws_deg)
-        idx = (np.arange(ny_all)[:, None] * nr + rb) * ny + yb[None, :]
-        acc = np.bincount(idx.ravel(), weights=np.broadcast_to(w, idx.shape).ravel(),
-                          minlength=ny_all * nr * ny).reshape(ny_all, nr, ny)
-        single = acc
-        acc = acc[:, :-1] + acc[:, 1:]                       # a face straddling two offset bins
-        # a beam band: per (yaw, ρ) the height bins holding at least BEAM_MIN_LENGTH_MM of face
+        nk = len(self.yaws_deg)
+        idx = ((np.maximum(rho, np.float32(r0)) - np.float32(r0)) * np.float32(1.0 / RHO_BIN_MM)).astype(np.int32)
+        idx += (np.arange(nk, dtype=np.int32) * nr)[:, None]
+        idx *= ny
+        idx += yb[None, :]
+        single = np.bincount(idx.ravel(), weights=np.tile(w, nk), minlength=nk * nr * ny).reshape(nk, nr, ny)
+        acc = single[:, :-1] + single[:, 1:]                 # a face straddling two offset bins
+        # runs of height bins holding at least BEAM_MIN_LENGTH_MM of face, per (yaw, ρ)
         long_ = acc >= BEAM_MIN_LENGTH_MM
-        cand: list[tuple[float, int, int, int, int]] = []
-        ks, rs = np.nonzero(long_.any(axis=2))
-        for k, r in zip(ks.tolist(), rs.tolist(), strict=True):
-            prof = long_[k, r]
-            j = 0
-            while j < ny:
-                if not prof[j]:
-                    j += 1
-                    continue
-                j1 = j
-                while j1 + 1 < ny and prof[j1 + 1]:
-                    j1 += 1
-                # what stands on a beam joins its band (pallets 20-60 mm ahead, uprights flush): the beam is at the
-                # run's bottom, so the run's lowest MERGED_BAND_MM are measured
-                jb = max(j, j1 + 1 - int(MERGED_BAND_MM / HEIGHT_BIN_MM))
-                length = float(acc[k, r, jb:j1 + 1].mean())
-                # open below: what stands on a beam has the beam under it (a pallet's face has it 20-60 mm behind)
-                below = single[k, max(0, r - 1):r + 6, j1 + 2:j1 + 7].sum(axis=0)
-                if below.size == 0 or float(below.max()) < BEAM_OPEN_BELOW * length:
-                    cand.append((length, k, r, jb, j1))
-                j = j1 + 1
-        if not cand:
+        edges = np.diff(np.pad(long_, ((0, 0), (0, 0), (1, 1))).astype(np.int8), axis=2)
+        ks, rs, js = np.nonzero(edges == 1)
+        j1s = np.nonzero(edges == -1)[2] - 1                  # same (yaw, ρ) order: run ends pair with starts
+        if ks.size == 0:
             return None
-        # the longest few, each measured from its points: the rows that run on along the beam, up from the bottom
-        if __import__("os").environ.get("RACKDBG"):
-            for c in sorted(cand, key=lambda c: c[2])[:40]:
-                print("cand len %.0f yaw %.0f rho %.0f top %.0f bottom %.0f" % (
-                    c[0], self.yaws_deg[c[1]], r0 + (c[2] + 1) * RHO_BIN_MM, y0 + c[3] * HEIGHT_BIN_MM,
-                    y0 + (c[4] + 1) * HEIGHT_BIN_MM))
-        # one per face plane and height (the best yaw of it): the far beams are longer in view and their yaws
-        # would otherwise crowd the near beam out of the measured few
-        best: dict[tuple[int, int], tuple[float, int, int, int, int]] = {}
-        for c in cand:
-            key = (c[2] // 3, c[3] // 3)
-            if key not in best or c[0] > best[key][0]:
-                best[key] = c
+        # what stands on a beam joins its band (pallets 20-60 mm ahead, uprights flush): the beam is at the run's
+        # bottom, so the run's lowest MERGED_BAND_MM are measured
+        jbs = np.maximum(js, j1s + 1 - int(MERGED_BAND_MM / HEIGHT_BIN_MM))
+        total = np.zeros(ks.size)
+        for t in range(int(MERGED_BAND_MM / HEIGHT_BIN_MM)):
+            jt = jbs + t
+            total += np.where(jt <= j1s, acc[ks, rs, np.minimum(jt, ny - 1)], 0.0)
+        length = total / (j1s + 1 - jbs)
+        # open below: 40-140 mm under the band, from 30 mm ahead to 150 mm behind its face, hardly any face (what
+        # stands on a beam has the beam under it; a pallet's face has it 20-60 mm behind)
+        below = np.zeros(ks.size)
+        for t in range(2, 7):
+            jt = np.minimum(j1s + t, ny - 1)
+            inside = j1s + t < ny
+            row = np.zeros(ks.size)
+            for dr in range(-1, 6):
+                rr = rs + dr
+                ok = inside & (rr >= 0) & (rr < nr)
+                row += np.where(ok, single[ks, np.clip(rr, 0, nr - 1), jt], 0.0)
+            below = np.maximum(below, row)
+        keep = below < BEAM_OPEN_BELOW * length
+        if not keep.any():
+            return None
+        ks, rs, jbs, j1s, length = ks[keep], rs[keep], jbs[keep], j1s[keep], length[keep]
+        # one per face plane and height (the best yaw of it): far beams are longer in view and their yaws would
+        # otherwise crowd the near beam out of the measured few
+        order = np.argsort(-length, kind="stable")
+        seen: set[tuple[int, int]] = set()
         bands = []
-        for length, k, r, j, j1 in sorted(best.values(), reverse=True)[:BANDS_MEASURED]:
-            yaw = float(self.yaws_deg[k])
-            band = _band(x, y, z, yaw, r0 + r * RHO_BIN_MM, r0 + (r + 2) * RHO_BIN_MM, y0 + j * HEIGHT_BIN_MM,
-                         y0 + (j1 + 1) * HEIGHT_BIN_MM)
-            # a beam stands clear of the floor: a face on the floor is a pallet's, a box's, a wall's
-            # (and a band at the search window's top may go on above it: a load's face)
+        for i in order.tolist():
+            key = (int(rs[i]) // 3, int(jbs[i]) // 3)
+            if key in seen:
+                continue
+            seen.add(key)
+            k, r = int(ks[i]), int(rs[i])
+            band = _band(x_all, y_all, z_all, float(self.yaws_deg[k]), r0 + r * RHO_BIN_MM,
+                         r0 + (r + 2) * RHO_BIN_MM, y0 + int(jbs[i]) * HEIGHT_BIN_MM,
+                         y0 + (int(j1s[i]) + 1) * HEIGHT_BIN_MM)
+            # a beam stands clear of the floor (a face on the floor is a pallet's, a box's, a wall's), and a band
+            # at the search window's top may go on above it (a load's face)
             if band is not None and band[1] < floor_y_mm - BEAM_ABOVE_FLOOR_MM and band[0] > y0 + HEIGHT_BIN_MM:
-                bands.append((length, yaw, r0 + (r + 1.0) * RHO_BIN_MM, *band))
+                bands.append((float(length[i]), float(self.yaws_deg[k]), r0 + (r + 1.0) * RHO_BIN_MM, *band))
+            if len(seen) >= BANDS_MEASURED:
+                break
         if not bands:
             return None
         longest = max(c[0] for c in bands)
-        if __import__("os").environ.get("RACKDBG"):
-            for c in bands:
-                print("band len %.0f yaw %.0f rho %.0f top %.0f bottom %.0f" % c)
         good = [c for c in bands if c[0] >= 0.5 * longest]
         # the nearest face plane holding a beam (the rear beam and walls lie behind it); on that plane the bands of
         # the highest level (a level's pallets and loads stand less than LEVEL_SPAN_MM above its beam, the next
@@ -248,7 +250,7 @@ class BeamFinder:
                 yaw_deg: float, rho: float, top: float, bottom: float) -> Beam | None:
         """Step 4 and 5: the line fit, the top edge, the extent, the uprights, the vehicle frame."""
         band = (y >= top - HEIGHT_BIN_MM) & (y <= bottom + HEIGHT_BIN_MM)
-        px, pz, py = x[band].astype(np.float64), z[band].astype(np.float64), y[band].astype(np.float64)
+        px, pz = x[band].astype(np.float64), z[band].astype(np.float64)
         psi = math.radians(yaw_deg)
         tol = FACE_BAND_MM
         sel = np.zeros(px.shape, dtype=bool)
@@ -269,7 +271,6 @@ class BeamFinder:
         if abs(math.degrees(psi)) > self.settings.beam_max_yaw_deg:
             return None
         s_face = px[sel] * math.cos(psi) - pz[sel] * math.sin(psi)
-        y_face = py[sel]
         # the top edge per 250 mm segment along the beam, from the face's point density (holes thin it evenly, so
         # its cumulative count still grows linearly from the edge); where a pallet stands on the beam its face
         # (20-60 mm ahead) may join the beam's and move the segment's edge up, so the edge is a lower quartile
@@ -284,7 +285,8 @@ class BeamFinder:
         if face_top is None:
             return None
         top_from_surface = False
-        top_y = face_top
+        # a D4xx grows the beam's face ~2 px into the background above its top edge (foreground fattening)
+        top_y = face_top + self.settings.edge_growth_px * rho / cloud.intrinsics.fy
         # the extent: the run of face points along the beam around the forward axis
         axis_s = self._axis_s(vf, psi, rho, top_y)
         left, right = _run_around(s_face, axis_s, gap_mm=250.0)
@@ -320,8 +322,10 @@ def _band(x: np.ndarray, y: np.ndarray, z: np.ndarray, yaw_deg: float, rho_lo: f
     ROW_COVERAGE of the band's length upwards while the rows do (a pallet's face above a beam is broken by its
     pockets, a load's by the gaps between pallets); None when that run is not a beam's profile."""
     psi = math.radians(yaw_deg)
-    rho = x * math.sin(psi) + z * math.cos(psi)
     lo_y, hi_y = top - 2 * HEIGHT_BIN_MM, bottom + HEIGHT_BIN_MM
+    near = (y >= lo_y) & (y < hi_y)
+    x, y, z = x[near], y[near], z[near]
+    rho = x * math.sin(psi) + z * math.cos(psi)
     sel = (rho >= rho_lo) & (rho < rho_hi) & (y >= lo_y) & (y < hi_y)
     if int(sel.sum()) < 30:
         return None
@@ -331,7 +335,7 @@ def _band(x: np.ndarray, y: np.ndarray, z: np.ndarray, yaw_deg: float, rho_lo: f
     inside = (s >= a) & (s < b)
     sb = ((s[inside] - a) / 50.0).astype(np.int64).clip(0, ns - 1)
     yb = ((y[sel][inside] - lo_y) / HEIGHT_BIN_MM).astype(np.int64)
-    nyb = int(math.ceil((hi_y - lo_y) / HEIGHT_BIN_MM))
+    nyb = math.ceil((hi_y - lo_y) / HEIGHT_BIN_MM)
     occ = np.zeros((nyb, ns), dtype=bool)
     occ[yb.clip(0, nyb - 1), sb] = True
     rows = occ.mean(axis=1) >= ROW_COVERAGE
@@ -346,8 +350,6 @@ def _band(x: np.ndarray, y: np.ndarray, z: np.ndarray, yaw_deg: float, rho_lo: f
         return None
     # a beam runs on: its rows' face covers BEAM_MIN_EXTENT_MM along it (a pallet's face is 800 mm)
     if float(occ[j:j1 + 1].any(axis=0).sum()) * 50.0 < BEAM_MIN_EXTENT_MM:
-        if __import__("os").environ.get("RACKDBG"):
-            print("short", yaw_deg, rho_lo, t, btm, float(occ[j:j1 + 1].any(axis=0).sum()) * 50.0)
         return None
     return t, btm
 
@@ -365,7 +367,7 @@ def _density_top(s: np.ndarray, y: np.ndarray, segment_mm: float = 250.0) -> flo
         if n < 30:
             continue
         i = np.arange(int(0.2 * n), int(0.7 * n))
-        slope, intercept = np.polyfit(i.astype(np.float64), ys[i].astype(np.float64), 1)
+        _, intercept = np.polyfit(i.astype(np.float64), ys[i].astype(np.float64), 1)
         tops.append(float(intercept))
     if not tops:
         return None
