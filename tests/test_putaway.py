@@ -60,7 +60,7 @@ def test_beam_and_volume_on_simulated_frames() -> None:
     stage = PutawayStage(Settings(), epal())
     seen_states = {}
     for scenario in PUTAWAY_SCENARIOS:
-        for frame in SimulatedD415(scenario, seed=31, n_frames=2):     # d415: d415-real is not robust yet
+        for frame in SimulatedD415(scenario, seed=31, n_frames=2, noise="d415-real"):
             r = stage.process(frame, frame.mount, _vf(frame), "volume")
             pa = frame.ground_truth["putaway"]
             assert r.beam is not None, f"{scenario} {frame.frame_number}: no beam"
@@ -73,8 +73,6 @@ def test_beam_and_volume_on_simulated_frames() -> None:
     assert "occupied" in seen_states["bay-occupied"] and "occupied" in seen_states["bay-debris"]
 
 
-@pytest.mark.xfail(strict=True, reason="issue 20 not met yet: with d415-real the beam finder reports a beam in "
-                   "frames of a hall without racks (load and pallet faces pass the band test); see docs/tuning.md")
 def test_no_beam_in_a_hall_without_racks() -> None:
     stage = PutawayStage(Settings(), epal())
     for frame in SimulatedD415("loaded", seed=8, n_frames=3, noise="d415-real"):

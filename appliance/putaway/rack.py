@@ -58,6 +58,10 @@ SAME_PLANE_MM = 150.0
 #: beam's make one band up to ~150 mm taller than the beam; such bands are measured (_band), not refused
 MERGED_BAND_MM = 420.0
 BANDS_MEASURED = 12
+VOTE_STRIDE = 2
+#: the Hough searches this far either side of the faces' dominant yaw first (dominant_yaw_deg)
+YAW_WINDOW_DEG = 6.0
+YAW_PAIR_COLUMNS = 16
 LEVEL_SPAN_MM = 1000.0
 #: a beam's bottom edge is at least this far above the floor
 BEAM_ABOVE_FLOOR_MM = 80.0
@@ -135,6 +139,29 @@ def vertical_pixels(cloud: LevelCloud) -> np.ndarray:
     return ok & hu & hd & (d[1] > 0) & (np.abs(d[0]) + np.abs(d[2]) < VERTICAL_SLOPE * d[1])
 
 
+def dominant_yaw_deg(cloud: LevelCloud, vert: np.ndarray, limit_deg: float) -> float | None:
+    """The yaw most vertical faces run at (level frame, PalletPose convention), from pairs of vertical pixels
+    YAW_PAIR_COLUMNS apart in a row, each weighted by its length: the rack's beams, its pallets and their loads
+    all face the aisle, so one direction dominates. The pairs are far apart because a D4xx's depth comes in
+    disparity steps: neighbouring pixels of a slanted face often share one depth, and would vote for 0°.
+    None when fewer than 100 pairs are there."""
+    k = YAW_PAIR_COLUMNS
+    both = vert[:, :-k] & vert[:, k:]
+    dx = cloud.x[:, k:][both] - cloud.x[:, :-k][both]
+    dz = cloud.z[:, k:][both] - cloud.z[:, :-k][both]
+    if dx.size < 100:
+        return None
+    ok = dx > 0
+    ang = np.degrees(np.arctan2(-dz[ok], dx[ok]))               # along the face (cos ψ, −sin ψ) in (x, z)
+    keep = np.abs(ang) <= limit_deg + YAW_WINDOW_DEG
+    if int(keep.sum()) < 100:
+        return None
+    edges = np.arange(-limit_deg - YAW_WINDOW_DEG, limit_deg + YAW_WINDOW_DEG + 1.0, 1.0)
+    hist, _ = np.histogram(ang[keep], bins=edges, weights=dx[ok][keep])
+    smooth = np.convolve(hist, np.ones(5), mode="same")
+    return float(np.clip(edges[int(np.argmax(smooth))] + 0.5, -limit_deg, limit_deg))
+
+
 class BeamFinder:
     """Finds the drop level's front beam in a :class:`LevelCloud` (the module docstring's steps)."""
 
@@ -151,30 +178,38 @@ class BeamFinder:
         if rows.size < 50:
             return None
         x, y, z = cloud.x[rows, cols], cloud.y[rows, cols], cloud.z[rows, cols]
-        # every other working column votes (a beam is long: half its columns measure it as well, at half the
-        # cost), each for the footprint width of two working columns at its depth
-        votes = (cols & 1) == 0
-        w = cloud.depth[rows[votes], cols[votes]] * (2.0 * cloud.step / cloud.intrinsics.fx)
-        best = self._hough(x, y, z, votes, w, cloud.floor_y_mm)
+        # every VOTE_STRIDE-th working column votes (a beam is long: a third of its columns find it as well, at a
+        # third of the cost), each for the footprint width of that many working columns at its depth
+        votes = cols % VOTE_STRIDE == 0
+        w = cloud.depth[rows[votes], cols[votes]] * (VOTE_STRIDE * cloud.step / cloud.intrinsics.fx)
+        # the Hough's yaws: around the faces' dominant direction (a rack's beams, pallets and loads share it),
+        # every yaw when that finds no beam
+        best = None
+        yaw0 = dominant_yaw_deg(cloud, vert, self.settings.beam_max_yaw_deg)
+        if yaw0 is not None:
+            near = self.yaws_deg[np.abs(self.yaws_deg - yaw0) <= YAW_WINDOW_DEG + 1e-9]
+            best = self._hough(x, y, z, votes, w, cloud.floor_y_mm, near)
+        if best is None:
+            best = self._hough(x, y, z, votes, w, cloud.floor_y_mm, self.yaws_deg)
         if best is None:
             return None
         yaw, rho, top, bottom = best
         return self._refine(cloud, vf, x, y, z, yaw, rho, top, bottom)
 
     def _hough(self, x_all: np.ndarray, y_all: np.ndarray, z_all: np.ndarray, votes: np.ndarray, w: np.ndarray,
-               floor_y_mm: float) -> tuple[float, float, float, float] | None:
+               floor_y_mm: float, yaws_deg: np.ndarray) -> tuple[float, float, float, float] | None:
         """(yaw °, ρ, band top y, band bottom y) of the chosen beam band, or None (steps 2 and 3): the vertical
         pixels ``votes`` marks fill the accumulator, all of them measure its bands."""
         x, y, z = x_all[votes], y_all[votes], z_all[votes]
         y0 = SEARCH_BELOW_CAMERA_MM[0]
         ny = math.ceil((SEARCH_BELOW_CAMERA_MM[1] - y0) / HEIGHT_BIN_MM)
         yb = ((y - y0) * (1.0 / HEIGHT_BIN_MM)).astype(np.int32)
-        rad = np.radians(self.yaws_deg)
+        rad = np.radians(yaws_deg)
         rho = np.sin(rad).astype(np.float32)[:, None] * x[None, :]
         rho += np.cos(rad).astype(np.float32)[:, None] * z[None, :]
         r0 = max(float(rho.min()), 0.0)
         nr = int((float(rho.max()) - r0) / RHO_BIN_MM) + 2
-        nk = len(self.yaws_deg)
+        nk = len(yaws_deg)
         idx = ((np.maximum(rho, np.float32(r0)) - np.float32(r0)) * np.float32(1.0 / RHO_BIN_MM)).astype(np.int32)
         idx += (np.arange(nk, dtype=np.int32) * nr)[:, None]
         idx *= ny
@@ -183,11 +218,15 @@ class BeamFinder:
         acc = single[:, :-1] + single[:, 1:]                 # a face straddling two offset bins
         # runs of height bins holding at least BEAM_MIN_LENGTH_MM of face, per (yaw, ρ)
         long_ = acc >= BEAM_MIN_LENGTH_MM
-        edges = np.diff(np.pad(long_, ((0, 0), (0, 0), (1, 1))).astype(np.int8), axis=2)
-        ks, rs, js = np.nonzero(edges == 1)
-        j1s = np.nonzero(edges == -1)[2] - 1                  # same (yaw, ρ) order: run ends pair with starts
-        if ks.size == 0:
+        live_k, live_r = np.nonzero(long_.any(axis=2))        # only the (yaw, ρ) cells holding a run
+        if live_k.size == 0:
             return None
+        edges = np.diff(np.pad(long_[live_k, live_r], ((0, 0), (1, 1))).astype(np.int8), axis=1)
+        flat = np.flatnonzero(edges)
+        sign = edges.ravel()[flat]
+        cell, js = np.divmod(flat[sign == 1], ny + 1)
+        j1s = np.divmod(flat[sign == -1], ny + 1)[1] - 1       # same cell order: run ends pair with starts
+        ks, rs = live_k[cell], live_r[cell]
         # what stands on a beam joins its band (pallets 20-60 mm ahead, uprights flush): the beam is at the run's
         # bottom, so the run's lowest MERGED_BAND_MM are measured
         jbs = np.maximum(js, j1s + 1 - int(MERGED_BAND_MM / HEIGHT_BIN_MM))
@@ -223,18 +262,21 @@ class BeamFinder:
                 continue
             seen.add(key)
             k, r = int(ks[i]), int(rs[i])
-            band = _band(x_all, y_all, z_all, float(self.yaws_deg[k]), r0 + r * RHO_BIN_MM,
+            band = _band(x_all, y_all, z_all, float(yaws_deg[k]), r0 + r * RHO_BIN_MM,
                          r0 + (r + 2) * RHO_BIN_MM, y0 + int(jbs[i]) * HEIGHT_BIN_MM,
                          y0 + (int(j1s[i]) + 1) * HEIGHT_BIN_MM)
             # a beam stands clear of the floor (a face on the floor is a pallet's, a box's, a wall's), and a band
             # at the search window's top may go on above it (a load's face)
             if band is not None and band[1] < floor_y_mm - BEAM_ABOVE_FLOOR_MM and band[0] > y0 + HEIGHT_BIN_MM:
-                bands.append((float(length[i]), float(self.yaws_deg[k]), r0 + (r + 1.0) * RHO_BIN_MM, *band))
+                bands.append((float(length[i]), float(yaws_deg[k]), r0 + (r + 1.0) * RHO_BIN_MM, *band))
             if len(seen) >= BANDS_MEASURED:
                 break
         if not bands:
             return None
         longest = max(c[0] for c in bands)
+        if __import__("os").environ.get("RACKDBG"):
+            for c in bands:
+                print("band len %.0f yaw %.0f rho %.0f top %.0f bottom %.0f" % c)
         good = [c for c in bands if c[0] >= 0.5 * longest]
         # the nearest face plane holding a beam (the rear beam and walls lie behind it); on that plane the bands of
         # the highest level (a level's pallets and loads stand less than LEVEL_SPAN_MM above its beam, the next
@@ -276,7 +318,8 @@ class BeamFinder:
         # (20-60 mm ahead) may join the beam's and move the segment's edge up, so the edge is a lower quartile
         # every valid point on the face plane, not only the vertical ones: the vertical test needs a face pixel
         # 1-3 rows above, so it drops the face's top rows (~10 mm)
-        ok = cloud.valid
+        # (the points from the band's bottom up to the uprights' window above it: one gather for both)
+        ok = cloud.valid & (cloud.y > top - UPRIGHT_ABOVE_MM[1] - 50.0) & (cloud.y < bottom + 50.0)
         ax, ay, az = cloud.x[ok], cloud.y[ok], cloud.z[ok]
         dist = ax * math.sin(psi) + az * math.cos(psi) - rho
         tight = (np.abs(dist) < max(12.0, 0.6 * tol)) & (ay > top - 100.0) & (ay < bottom + 50.0)
@@ -323,7 +366,7 @@ def _band(x: np.ndarray, y: np.ndarray, z: np.ndarray, yaw_deg: float, rho_lo: f
     pockets, a load's by the gaps between pallets); None when that run is not a beam's profile."""
     psi = math.radians(yaw_deg)
     lo_y, hi_y = top - 2 * HEIGHT_BIN_MM, bottom + HEIGHT_BIN_MM
-    near = (y >= lo_y) & (y < hi_y)
+    near = (y >= lo_y) & (y < hi_y + 160.0)
     x, y, z = x[near], y[near], z[near]
     rho = x * math.sin(psi) + z * math.cos(psi)
     sel = (rho >= rho_lo) & (rho < rho_hi) & (y >= lo_y) & (y < hi_y)
@@ -349,7 +392,16 @@ def _band(x: np.ndarray, y: np.ndarray, z: np.ndarray, yaw_deg: float, rho_lo: f
     if not BEAM_PROFILE_MM[0] <= btm - t <= BEAM_PROFILE_MM[1]:
         return None
     # a beam runs on: its rows' face covers BEAM_MIN_EXTENT_MM along it (a pallet's face is 800 mm)
-    if float(occ[j:j1 + 1].any(axis=0).sum()) * 50.0 < BEAM_MIN_EXTENT_MM:
+    span = occ[j:j1 + 1].any(axis=0)
+    if float(span.sum()) * 50.0 < BEAM_MIN_EXTENT_MM:
+        return None
+    # and nothing stands under it: 40-140 mm below its bottom, from 30 mm ahead of its face to 150 mm behind,
+    # faces cover less than BEAM_OPEN_BELOW of its length (a load's face has the pallet's under it)
+    under = (rho >= rho_lo - 30.0) & (rho < rho_hi + 150.0) & (y >= btm + 40.0) & (y < btm + 140.0)
+    su = x[under] * math.cos(psi) - z[under] * math.sin(psi)
+    su = su[(su >= a) & (su < b)]
+    covered = np.unique(((su - a) / 50.0).astype(np.int64).clip(0, ns - 1))
+    if covered.size > BEAM_OPEN_BELOW * span.sum():
         return None
     return t, btm
 
@@ -366,9 +418,11 @@ def _density_top(s: np.ndarray, y: np.ndarray, segment_mm: float = 250.0) -> flo
         n = ys.size
         if n < 30:
             continue
-        i = np.arange(int(0.2 * n), int(0.7 * n))
-        _, intercept = np.polyfit(i.astype(np.float64), ys[i].astype(np.float64), 1)
-        tops.append(float(intercept))
+        i = np.arange(int(0.2 * n), int(0.7 * n), dtype=np.float64)
+        v = ys[int(0.2 * n):int(0.7 * n)].astype(np.float64)
+        di = i - i.mean()
+        slope = float(di @ (v - v.mean())) / float(di @ di)
+        tops.append(float(v.mean() - slope * i.mean()))
     if not tops:
         return None
     return float(np.percentile(tops, 75.0))
@@ -392,16 +446,16 @@ def _binned_top(s: np.ndarray, y: np.ndarray, bin_mm: float = 40.0) -> float | N
 
 def _run_around(s: np.ndarray, s0: float, gap_mm: float) -> tuple[float, float]:
     """The extent of the points along s that reach s0 with no gap over ``gap_mm`` (s0 itself when none do)."""
-    ss = np.sort(s)
-    if ss.size == 0:
+    if s.size == 0:
         return s0, s0
-    i = int(np.searchsorted(ss, s0))
-    i = min(max(i, 0), ss.size - 1)
-    lo = hi = i
-    while lo > 0 and ss[lo] - ss[lo - 1] < gap_mm:
-        lo -= 1
-    while hi < ss.size - 1 and ss[hi + 1] - ss[hi] < gap_mm:
-        hi += 1
+    ss = np.sort(s)
+    breaks = np.flatnonzero(np.diff(ss) >= gap_mm)           # a run ends at ss[b], the next starts at ss[b + 1]
+    i = min(int(np.searchsorted(ss, s0)), ss.size - 1)
+    k = int(np.searchsorted(breaks, i))                       # runs before the one holding i
+    lo = 0 if k == 0 else int(breaks[k - 1]) + 1
+    hi = ss.size - 1 if k == breaks.size else int(breaks[k])
+    if i == lo and i > 0 and k > 0 and s0 - ss[i - 1] < ss[i] - s0:
+        hi, lo = lo - 1, 0 if k == 1 else int(breaks[k - 2]) + 1   # s0 in a gap, nearer the run before it
     return float(ss[lo]), float(ss[hi])
 
 
