@@ -56,17 +56,21 @@ def test_bay_scenes_carry_the_beam_and_what_the_drop_volume_holds(scenario: str)
         assert v[0] == pytest.approx(pa["vehicle"]["beam_x_mm"], abs=0.5) and v[1] == pytest.approx(0.0, abs=0.5)
 
 
-def test_beam_and_volume_on_simulated_frames() -> None:
+@pytest.mark.parametrize("noise, height_mm", [("d415", 15.0), ("d415-real", 60.0)])
+def test_beam_and_volume_on_simulated_frames(noise: str, height_mm: float) -> None:
+    """The beam within a few mm, and never "free" on an occupied volume. With d415-real one frame's top edge is up
+    to ~50 mm high: the D4xx fills the narrow see-through gap between the front beam's top and the rear beam
+    behind it with the front beam's depth (drivers/simulator/d4xx.py fattening); docs/tuning.md has the p95."""
     stage = PutawayStage(Settings(), epal())
     seen_states = {}
     for scenario in PUTAWAY_SCENARIOS:
-        for frame in SimulatedD415(scenario, seed=31, n_frames=2, noise="d415-real"):
+        for frame in SimulatedD415(scenario, seed=31, n_frames=2, noise=noise):
             r = stage.process(frame, frame.mount, _vf(frame), "volume")
             pa = frame.ground_truth["putaway"]
             assert r.beam is not None, f"{scenario} {frame.frame_number}: no beam"
-            assert abs(r.beam.x_mm - pa["vehicle"]["beam_x_mm"]) < 20.0
-            assert abs(r.beam.z_mm - pa["vehicle"]["beam_z_mm"]) < 25.0
-            assert abs(r.beam.yaw_deg - pa["vehicle"]["beam_yaw_deg"]) < 1.0
+            assert abs(r.beam.x_mm - pa["vehicle"]["beam_x_mm"]) < 15.0
+            assert abs(r.beam.z_mm - pa["vehicle"]["beam_z_mm"]) < height_mm
+            assert abs(r.beam.yaw_deg - pa["vehicle"]["beam_yaw_deg"]) < 0.6
             if pa["drop_volume"]["state"] == "occupied":
                 assert r.volume.state != "free", f"{scenario} {frame.frame_number}: free on occupied"
             seen_states.setdefault(scenario, set()).add(r.volume.state)

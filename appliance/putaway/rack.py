@@ -274,9 +274,6 @@ class BeamFinder:
         if not bands:
             return None
         longest = max(c[0] for c in bands)
-        if __import__("os").environ.get("RACKDBG"):
-            for c in bands:
-                print("band len %.0f yaw %.0f rho %.0f top %.0f bottom %.0f" % c)
         good = [c for c in bands if c[0] >= 0.5 * longest]
         # the nearest face plane holding a beam (the rear beam and walls lie behind it); on that plane the bands of
         # the highest level (a level's pallets and loads stand less than LEVEL_SPAN_MM above its beam, the next
