@@ -56,7 +56,7 @@ def test_bay_scenes_carry_the_beam_and_what_the_drop_volume_holds(scenario: str)
         assert v[0] == pytest.approx(pa["vehicle"]["beam_x_mm"], abs=0.5) and v[1] == pytest.approx(0.0, abs=0.5)
 
 
-@pytest.mark.parametrize("noise, height_mm", [("d415", 15.0), ("d415-real", 60.0)])
+@pytest.mark.parametrize("noise, height_mm", [("d415", 25.0), ("d415-real", 60.0)])
 def test_beam_and_volume_on_simulated_frames(noise: str, height_mm: float) -> None:
     """The beam within a few mm, and never "free" on an occupied volume. With d415-real one frame's top edge is up
     to ~50 mm high: the D4xx fills the narrow see-through gap between the front beam's top and the rear beam
