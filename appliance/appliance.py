@@ -144,6 +144,8 @@ class Appliance:
         self._apply_commands()
         self.pipeline.fps = self.loop.stats.fps()
         result = None
+        if self._applied.enabled and self._applied.mode != "pick":
+            return self._process_putaway(frame)
         if self._applied.enabled:
             result = self.pipeline.process(frame)
             snap = result.snapshot
@@ -168,6 +170,22 @@ class Appliance:
         if s.tracked_valid:
             out.update(distance_mm=round(s.distance_mm), alpha_deg=round(s.alpha_deg, 2),
                        beta_deg=round(s.beta_deg, 2))
+        return out
+
+    def _process_putaway(self, frame: Frame) -> dict[str, Any]:
+        """Modes rack and volume (issue 20): put-away instead of the pick chain; the buses get its registers."""
+        r = self.pipeline.process_putaway(frame, self._applied.mode)
+        snap = r.snapshot(self.pipeline.sequence, self.pipeline.fps)
+        self._publish(snap)
+        if self.incidents is not None:
+            self.incidents.add(frame, None, self.pipeline.odometry)
+        self.notifier.frame_processed()
+        if self.diagnostics is not None:         # the page shows the frame and the snapshot; no pick result
+            self.diagnostics.feed(frame, snap, None, self.pipeline.estimator, self._applied)
+        out: dict[str, Any] = {"mode": r.mode, "beam": r.beam is not None, "reason": snap.reason,
+                               "latency_ms": round(r.latency_ms, 1)}
+        if r.beam is not None:
+            out.update(beam_x_mm=round(r.beam.x_mm), beam_z_mm=round(r.beam.z_mm))
         return out
 
     def _publish(self, snap: Snapshot) -> None:
@@ -200,6 +218,8 @@ class Appliance:
                 self._disarm()
             if new.target != old.target:
                 self.pipeline.set_target(new.target)
+            if new.mode != old.mode:
+                log.info("mode %s selected by the PLC", new.mode)
             self._applied = new
         fresh = new.odometry_s > 0 and time.monotonic() - new.odometry_s <= ODOMETRY_FRESH_S
         self.pipeline.set_odometry(Odometry(new.speed_mm_s, new.yaw_rate_deg_s) if fresh else None)

@@ -46,13 +46,33 @@ class Snapshot:
     right_pocket_y_mm: float = 0.0
     latency_ms: float = 0.0
     fps: float = 0.0
+    # put-away (issue 20, modes rack and volume): flags, then the beam, the bay and the drop volume, vehicle frame
+    mode: int = 0                     # index into fieldbus.schema.MODES
+    beam_valid: bool = False
+    width_valid: bool = False
+    volume_valid: bool = False
+    volume_free: bool = False
+    volume_occupied: bool = False
+    volume_unknown: bool = False
+    putaway_age: int = 255
+    beam_x_mm: float = 0.0
+    beam_z_mm: float = 0.0
+    beam_yaw_deg: float = 0.0
+    clear_width_mm: float = 0.0
+    drop_x_mm: float = 0.0
+    drop_y_mm: float = 0.0
+    drop_z_mm: float = 0.0
+    volume_points: int = 0
+    seen_fraction: float = 0.0
     reason: str = "starting"
     made_s: float = field(default_factory=time.monotonic, compare=False)
 
     def invalidated(self, reason: str, camera_ok: bool | None = None) -> Snapshot:
         """The same values with every validity flag cleared (stale loop, camera lost, shutdown)."""
         return replace(self, pallet_found=False, pose_valid=False, tracked_valid=False, alpha_valid=False,
-                       beta_valid=False, camera_ok=self.camera_ok if camera_ok is None else camera_ok,
+                       beta_valid=False, beam_valid=False, width_valid=False, volume_valid=False, volume_free=False,
+                       volume_occupied=False, volume_unknown=False,
+                       camera_ok=self.camera_ok if camera_ok is None else camera_ok,
                        reason=reason, made_s=time.monotonic())
 
 

@@ -51,6 +51,8 @@ class Commands:
     record_count: int = 0
     odometry_s: float = 0.0
     updated_s: float = 0.0
+    #: what the loop computes (fieldbus.schema.MODES): pick, rack or volume (issue 20)
+    mode: str = "pick"
 
     @classmethod
     def from_settings(cls, target: TargetSettings, pallet_type: int = 0) -> Commands:

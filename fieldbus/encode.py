@@ -22,6 +22,7 @@ from fieldbus.schema import (
     CAN_TAG_START,
     COMMANDS,
     PUBLISHED,
+    PUTAWAY_BITS,
     STATUS_BITS,
     TYPE_RANGES,
     TYPE_WORDS,
@@ -108,11 +109,26 @@ def status_word(snap: Snapshot, stale: bool) -> int:
     return word
 
 
+def putaway_word(snap: Snapshot, stale: bool) -> int:
+    """The put-away flags of one snapshot; a stale one has none (no new frame: nothing is known to be free)."""
+    if stale:
+        return 0
+    word = 0
+    for bit in PUTAWAY_BITS:
+        word |= int(bool(getattr(snap, bit.name))) << bit.bit
+    return word
+
+
 def published_values(snap: Snapshot, stale: bool = False) -> dict[str, float]:
     """Physical value of every published field of one snapshot (schema names)."""
     values: dict[str, float] = {}
     for p in PUBLISHED:
-        values[p.name] = status_word(snap, stale) if p.name == "status" else getattr(snap, p.attr)
+        if p.name == "status":
+            values[p.name] = status_word(snap, stale)
+        elif p.name == "putaway_flags":
+            values[p.name] = putaway_word(snap, stale)
+        else:
+            values[p.name] = getattr(snap, p.attr)
     return values
 
 

@@ -27,6 +27,7 @@ from fieldbus.schema import (
     DEFAULT_STALE_MS,
     PUBLISHED,
     PUBLISHED_BY_NAME,
+    PUTAWAY_BITS,
     SCHEMA_VERSION,
     STATUS_BITS,
     TYPE_WORDS,
@@ -75,6 +76,10 @@ def _dbc_signal(name: str, start: int, length: int, *, signed: bool = False, sca
                   receivers=[receiver])
 
 
+#: published words that go on CAN bit by bit: schema name -> (signal name prefix, the bits)
+_BIT_WORDS = {"status": ("status_", STATUS_BITS), "putaway_flags": ("putaway_", PUTAWAY_BITS)}
+
+
 def _message_signals(m: CanMessage) -> list[Signal]:
     receiver = NODE_PLC if m.direction == "tx" else NODE_APPLIANCE
     out = [
@@ -87,9 +92,10 @@ def _message_signals(m: CanMessage) -> list[Signal]:
         out.append(_dbc_signal(f"{m.key}_frame_tag", CAN_TAG_START, CAN_TAG_LENGTH, receiver=receiver,
                                comment="sequence mod 16: equal in frames that describe the same camera frame"))
     for name, sig in signals_of(m.key):
-        if name == "status":
-            for bit in STATUS_BITS:
-                out.append(_dbc_signal(f"status_{bit.name}", sig.start + bit.bit, 1, receiver=receiver,
+        if name in _BIT_WORDS:
+            prefix, bits = _BIT_WORDS[name]
+            for bit in bits:
+                out.append(_dbc_signal(f"{prefix}{bit.name}", sig.start + bit.bit, 1, receiver=receiver,
                                        comment=bit.doc))
             continue
         if name in COMMANDS_BY_NAME:
@@ -196,6 +202,19 @@ _STATUS = """
 |---:|---:|---|---|
 """
 
+_PUTAWAY = """
+### Put-away flags (input register 29)
+
+Modes `rack` and `volume` (the `mode` command, issue 20): the beam, the bay and the drop
+volume of this frame. Read them before `beam_x` … `seen_fraction`, which are 0 while their
+flag is clear; in mode `pick` all are clear, and the pick flags of the status word are clear
+in the other modes. A stale result clears the whole word. `volume_free` is never set on a
+volume the camera saw less than `[putaway] min_seen_fraction` of: such a volume is unknown.
+
+| bit | mask | name | meaning |
+|---:|---:|---|---|
+"""
+
 _HOLDING = """
 ### Holding registers (FC3/FC6/FC16): commands
 
@@ -282,6 +301,9 @@ def markdown_text(base_id: int = DEFAULT_CAN_BASE_ID, period_ms: float = DEFAULT
     out.append(_STATUS)
     for bit in STATUS_BITS:
         out.append(_md_row([bit.bit, f"0x{1 << bit.bit:04X}", f"`{bit.name}`", bit.doc]))
+    out.append(_PUTAWAY)
+    for bit in PUTAWAY_BITS:
+        out.append(_md_row([bit.bit, f"0x{1 << bit.bit:04X}", f"`{bit.name}`", bit.doc]))
     out.append(_HOLDING)
     for c in COMMANDS:
         out.append(_md_row([c.register, 40001 + c.register, f"`{c.name}`", c.type, _num(c.scale), c.unit,
@@ -307,9 +329,10 @@ def markdown_text(base_id: int = DEFAULT_CAN_BASE_ID, period_ms: float = DEFAULT
                                 "sequence mod 16"]))
         for name, sig in signals_of(m.key):
             kind = f"{'int' if sig.signed else 'uint'}{sig.length}"
-            if name == "status":
-                for bit in STATUS_BITS:
-                    out.append(_md_row([sig.start + bit.bit, 1, f"`status_{bit.name}`", "bit", 1, "", bit.doc]))
+            if name in _BIT_WORDS:
+                prefix, bits = _BIT_WORDS[name]
+                for bit in bits:
+                    out.append(_md_row([sig.start + bit.bit, 1, f"`{prefix}{bit.name}`", "bit", 1, "", bit.doc]))
                 continue
             if name in COMMANDS_BY_NAME:
                 c = COMMANDS_BY_NAME[name]

@@ -25,8 +25,14 @@ from dataclasses import dataclass
 
 from appliance.settings import TARGET_RULES
 
-#: Bumped whenever a register, signal, scale or range changes meaning.
-SCHEMA_VERSION = 1
+#: Bumped whenever a register, signal, scale or range changes meaning. 2: put-away (issue 20): the ``mode``
+#: command, the put-away results in input registers 28..44 (``sequence``'s second copy moved to 45) and CAN
+#: messages 0x06..0x08.
+SCHEMA_VERSION = 2
+
+#: what the loop computes (the ``mode`` command): pick a pallet (the estimator), find the rack beam, check the
+#: drop volume (appliance/putaway)
+MODES = ("pick", "rack", "volume")
 
 #: Raw ranges of the Modbus register types.
 TYPE_RANGES: dict[str, tuple[int, int]] = {
@@ -140,14 +146,21 @@ CAN_MESSAGES: tuple[CanMessage, ...] = (
                "Centre of the left fork pocket in the vehicle frame."),
     CanMessage("pocket_right", "PALLETD_PocketRight", 0x05, "tx", 0x0A55,
                "Centre of the right fork pocket in the vehicle frame."),
+    CanMessage("putaway", "PALLETD_Putaway", 0x06, "tx", 0x0A56,
+               "Put-away flags and age, the rack beam's distance and top-edge height (vehicle frame)."),
+    CanMessage("putaway_bay", "PALLETD_PutawayBay", 0x07, "tx", 0x0A57,
+               "The beam's yaw, the bay's clear width, the drop volume's seen fraction, the mode in force."),
+    CanMessage("putaway_drop", "PALLETD_PutawayDrop", 0x08, "tx", 0x0A58,
+               "The drop point (where the pallet's reference point goes) in the vehicle frame."),
     CanMessage("command", "PLC_Command", 0x10, "rx", 0x0A60,
-               "Enable, reset, record, pallet type and target selection rule."),
+               "Enable, reset, record, pallet type, target selection rule and mode."),
     CanMessage("target", "PLC_TargetHints", 0x11, "rx", 0x0A61,
                "Hints for the 'expected' target rule: expected distance, lateral offset, tolerance."),
     CanMessage("odometry", "PLC_Odometry", 0x12, "rx", 0x0A62,
                "Vehicle speed and yaw rate, for the tracker's prediction."),
 )
 MESSAGES_BY_KEY: dict[str, CanMessage] = {m.key: m for m in CAN_MESSAGES}
+
 
 
 STATUS_BITS: tuple[StatusBit, ...] = (
@@ -163,6 +176,20 @@ STATUS_BITS: tuple[StatusBit, ...] = (
                           "bits 0..5 are then cleared whatever the last frame said"),
 )
 
+#: The put-away flags word (input register 29, CAN PALLETD_Putaway byte 2). Cleared whole when stale, as the
+#: status word's valid bits are.
+PUTAWAY_BITS: tuple[StatusBit, ...] = (
+    StatusBit("beam_valid", 0, "mode rack or volume: the drop level's front beam was found in this frame; "
+                               "beam_x/z/yaw and the drop point are its, all 0 otherwise"),
+    StatusBit("width_valid", 1, "both uprights beside the bay were found: clear_width is the bay's"),
+    StatusBit("volume_valid", 2, "mode volume: the drop volume was checked in this frame (free/occupied/unknown "
+                                 "below; no beam and no box: not checked)"),
+    StatusBit("volume_free", 3, "the drop volume holds no measured points and at least [putaway] "
+                                "min_seen_fraction of it was seen; never set on a volume mostly unseen"),
+    StatusBit("volume_occupied", 4, "the drop volume holds measured points (after outlier rejection)"),
+    StatusBit("volume_unknown", 5, "checked, neither free nor occupied: too little of the volume seen"),
+)
+
 
 def _sig(message: str, name: str, start: int, length: int, signed: bool, scale: float) -> CanSignal:
     return CanSignal(message, name, start, length, signed, scale)
@@ -170,7 +197,7 @@ def _sig(message: str, name: str, start: int, length: int, signed: bool, scale: 
 
 # Input registers (FC4), 0-based. Register 28 repeats register 0.
 PUBLISHED: tuple[Published, ...] = (
-    Published("sequence", "sequence", "", 1, "uint16", (0, 28),
+    Published("sequence", "sequence", "", 1, "uint16", (0, 45),
               _sig("status", "status_sequence", 32, 16, False, 1),
               "frame result counter, +1 per processed frame (mod 65536); on Modbus at both ends of the block",
               wrap=True),
@@ -218,6 +245,37 @@ PUBLISHED: tuple[Published, ...] = (
               "capture to result, this frame"),
     Published("fps", "fps", "1/s", 0.01, "uint16", (27,), _sig("status", "status_fps", 56, 8, False, 0.5),
               "processed frames per second (recent average)"),
+    # put-away (issue 20): valid only with the putaway flags below
+    Published("putaway_mode", "mode", "", 1, "uint16", (28,),
+              _sig("putaway_bay", "putaway_bay_mode", 56, 8, False, 1),
+              "the mode this result was computed in: " + ", ".join(f"{i} = {m}" for i, m in enumerate(MODES))),
+    Published("putaway_flags", "", "bits", 1, "uint16", (29,),
+              _sig("putaway", "putaway_flags", 16, 8, False, 1), "put-away flags word, bits below"),
+    Published("putaway_age", "putaway_age", "frames", 1, "uint16", (30,),
+              _sig("putaway", "putaway_age", 24, 8, False, 1),
+              "frames since the beam was last found; 0 = in this frame, saturates at 255"),
+    Published("beam_x", "beam_x_mm", "mm", 0.1, "int32", (31,), _sig("putaway", "putaway_beam_x", 32, 16, True, 1),
+              "where the vehicle's forward axis meets the front beam's front face, forward of the fork centre"),
+    Published("beam_z", "beam_z_mm", "mm", 0.1, "int32", (33,), _sig("putaway", "putaway_beam_z", 48, 16, True, 1),
+              "the front beam's top edge above the floor"),
+    Published("beam_yaw", "beam_yaw_deg", "deg", 0.01, "int16", (35,),
+              _sig("putaway_bay", "putaway_bay_beam_yaw", 16, 16, True, 0.01),
+              "heading of the beam's normal into the rack, as a pallet's yaw (0 = beam square to the vehicle)"),
+    Published("clear_width", "clear_width_mm", "mm", 1, "uint16", (36,),
+              _sig("putaway_bay", "putaway_bay_clear_width", 32, 16, False, 1),
+              "between the inner faces of the uprights beside the bay (valid with width_valid)"),
+    Published("drop_x", "drop_x_mm", "mm", 0.1, "int32", (37,),
+              _sig("putaway_drop", "putaway_drop_x", 16, 16, True, 1),
+              "drop point: the placed pallet's reference point ([putaway] overhang_mm ahead of the beam), forward"),
+    Published("drop_y", "drop_y_mm", "mm", 0.1, "int32", (39,),
+              _sig("putaway_drop", "putaway_drop_y", 32, 16, True, 1), "drop point, left"),
+    Published("drop_z", "drop_z_mm", "mm", 0.1, "int32", (41,),
+              _sig("putaway_drop", "putaway_drop_z", 48, 16, True, 1), "drop point, above the floor"),
+    Published("volume_points", "volume_points", "", 1, "uint16", (43,), None,
+              "measured points inside the drop volume (after outlier rejection); Modbus only"),
+    Published("seen_fraction", "seen_fraction", "", 0.001, "uint16", (44,),
+              _sig("putaway_bay", "putaway_bay_seen", 48, 8, False, 0.005),
+              "fraction of the drop volume the camera saw (ray cast: not hidden, not without depth)"),
 )
 PUBLISHED_BY_NAME: dict[str, Published] = {p.name: p for p in PUBLISHED}
 
@@ -253,6 +311,10 @@ COMMANDS: tuple[Command, ...] = (
     Command("record", "", 1, "uint16", 10, 0, 1, _sig("command", "command_record", 18, 1, False, 1),
             "a 0 → 1 change writes an incident recording of the last [diagnostics] incident_seconds of frames "
             "(/var/lib/palletd/incidents); write 0 again before the next one"),
+    Command("mode", "", 1, "uint16", 11, 0, len(MODES) - 1, _sig("command", "command_mode", 48, 8, False, 1),
+            "what the loop computes: pick (find the pallet), rack (the rack beam and the drop point), volume "
+            "(the beam and whether its drop volume is free); the pick flags stay cleared outside pick, the "
+            "put-away flags outside rack/volume", choices=MODES),
 )
 COMMANDS_BY_NAME: dict[str, Command] = {c.name: c for c in COMMANDS}
 #: Commands that make up the odometry input; a write of any of them stamps Commands.odometry_s.

@@ -28,7 +28,8 @@ DBC = Path(__file__).resolve().parents[1] / "fieldbus" / "palletd.dbc"
 DB = cantools.database.load_file(str(DBC))
 BASE = 0x300
 DATA_ID = {BASE + 0: 0x0A50, BASE + 1: 0x0A51, BASE + 2: 0x0A52, BASE + 3: 0x0A53, BASE + 4: 0x0A54,
-           BASE + 5: 0x0A55, BASE + 0x10: 0x0A60, BASE + 0x11: 0x0A61, BASE + 0x12: 0x0A62}
+           BASE + 5: 0x0A55, BASE + 6: 0x0A56, BASE + 7: 0x0A57, BASE + 8: 0x0A58, BASE + 0x10: 0x0A60,
+           BASE + 0x11: 0x0A61, BASE + 0x12: 0x0A62}
 
 
 def j1850(data: bytes) -> int:
@@ -110,7 +111,10 @@ SNAP = Snapshot(sequence=1001, pallet_found=True, pose_valid=True, tracked_valid
                 beta_valid=True, camera_ok=True, result_age=2, x_mm=1523.4, y_mm=-87.6, z_mm=72.0, yaw_deg=-3.21,
                 alpha_deg=-3.28, beta_deg=96.49, distance_mm=1525.96, quality=4.56, pallets_seen=3,
                 left_pocket_x_mm=1530.0, left_pocket_y_mm=110.5, right_pocket_x_mm=1516.9, right_pocket_y_mm=-285.0,
-                latency_ms=37.5, fps=29.8)
+                latency_ms=37.5, fps=29.8, mode=2, beam_valid=True, width_valid=True, volume_valid=True,
+                volume_occupied=True, putaway_age=0, beam_x_mm=1812.6, beam_z_mm=1305.2, beam_yaw_deg=2.25,
+                clear_width_mm=1061.0, drop_x_mm=1762.6, drop_y_mm=-14.4, drop_z_mm=1355.2, volume_points=812,
+                seen_fraction=0.62)
 
 
 def test_frames_decoded_with_the_dbc_equal_the_published_values(rig: Rig) -> None:
@@ -120,7 +124,7 @@ def test_frames_decoded_with_the_dbc_equal_the_published_values(rig: Rig) -> Non
     by_id: dict[int, list[can.Message]] = {}
     for m in frames:
         by_id.setdefault(m.arbitration_id, []).append(m)
-    assert sorted(by_id) == [BASE + i for i in range(6)]
+    assert sorted(by_id) == [BASE + i for i in range(9)]
     for frame_id, msgs in by_id.items():
         assert len(msgs) >= 5
         for m in msgs:
@@ -129,7 +133,7 @@ def test_frames_decoded_with_the_dbc_equal_the_published_values(rig: Rig) -> Non
         counters = [m.data[1] & 0x0F for m in msgs]
         assert all((b - a) % 16 == 1 for a, b in itertools.pairwise(counters)), counters
     last = {fid: DB.decode_message(fid, bytes(msgs[-1].data)) for fid, msgs in by_id.items()}
-    status, pose, angles, measure, left, right = (last[BASE + i] for i in range(6))
+    status, pose, angles, measure, left, right, putaway, bay, drop = (last[BASE + i] for i in range(9))
     assert status["status_sequence"] == 1001 and status["status_frame_tag"] == 1001 % 16
     assert (status["status_pallet_found"], status["status_pose_valid"], status["status_tracked_valid"],
             status["status_alpha_valid"], status["status_beta_valid"], status["status_camera_ok"],
@@ -143,9 +147,17 @@ def test_frames_decoded_with_the_dbc_equal_the_published_values(rig: Rig) -> Non
     assert measure["measure_latency"] == pytest.approx(37.5)
     assert (left["pocket_left_x"], left["pocket_left_y"]) == (1530, 110)  # 110.5 rounds to even
     assert (right["pocket_right_x"], right["pocket_right_y"]) == (1517, -285)
+    assert (putaway["putaway_beam_valid"], putaway["putaway_width_valid"], putaway["putaway_volume_valid"],
+            putaway["putaway_volume_free"], putaway["putaway_volume_occupied"],
+            putaway["putaway_volume_unknown"]) == (1, 1, 1, 0, 1, 0)
+    assert putaway["putaway_age"] == 0 and (putaway["putaway_beam_x"], putaway["putaway_beam_z"]) == (1813, 1305)
+    assert bay["putaway_bay_beam_yaw"] == pytest.approx(2.25) and bay["putaway_bay_clear_width"] == 1061
+    assert bay["putaway_bay_seen"] == pytest.approx(0.62, abs=0.003) and bay["putaway_bay_mode"] == 2
+    assert (drop["putaway_drop_x"], drop["putaway_drop_y"], drop["putaway_drop_z"]) == (1763, -14, 1355)
     # every frame of one cycle carries the same frame tag
-    assert {d[f"{k}_frame_tag"] for d, k in zip(last.values(), ["status", "pose", "angles", "measure",
-                                                                "pocket_left", "pocket_right"], strict=True)} == {9}
+    keys = ["status", "pose", "angles", "measure", "pocket_left", "pocket_right", "putaway", "putaway_bay",
+            "putaway_drop"]
+    assert {d[f"{k}_frame_tag"] for d, k in zip(last.values(), keys, strict=True)} == {9}
 
 
 def test_commands_from_the_plc_take_effect_and_bad_frames_are_ignored(rig: Rig) -> None:

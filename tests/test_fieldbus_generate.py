@@ -41,10 +41,12 @@ def test_markdown_lists_every_register_and_signal() -> None:
     text = markdown_text()
     for p in schema.PUBLISHED:
         assert f"`{p.name}`" in text
-        if p.can and p.name != "status":  # the status byte is listed bit by bit
+        if p.can and p.name not in ("status", "putaway_flags"):  # the flag bytes are listed bit by bit
             assert f"`{p.can.name}`" in text
     for bit in schema.STATUS_BITS:
         assert f"`{bit.name}`" in text and f"`status_{bit.name}`" in text
+    for bit in schema.PUTAWAY_BITS:
+        assert f"`{bit.name}`" in text and f"`putaway_{bit.name}`" in text
     for c in schema.COMMANDS:
         assert f"`{c.name}`" in text and f"`{c.can.name}`" in text
 

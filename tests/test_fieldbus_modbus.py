@@ -19,7 +19,7 @@ from fieldbus.encode import decode_input_registers
 from fieldbus.modbus import ModbusPublisher
 from tests.mbpoll import UNIT, mbpoll, mbpoll_missing
 
-N_INPUT = 29
+N_INPUT = 46
 
 
 class Running:
@@ -61,7 +61,7 @@ def test_mbpoll_reads_the_published_frame(server: Running) -> None:
     rc, out, regs = mbpoll(server.port, "-t", "3", "-r", "0", "-c", str(N_INPUT))
     assert rc == 0, out
     assert len(regs) == N_INPUT
-    assert regs[0] == regs[28] == 4242
+    assert regs[0] == regs[N_INPUT - 1] == 4242
     assert regs[1] == 0b10_1111  # pallet_found, pose_valid, tracked_valid, alpha_valid, camera_ok
     assert regs[2] == 0 and regs[3] == 1
     assert (regs[4] << 16 | regs[5]) == 123_456_789
@@ -112,13 +112,13 @@ def test_mbpoll_out_of_range_write_gets_illegal_data_value_and_keeps_the_value(s
 
 @mbpoll_missing
 def test_mbpoll_unmapped_addresses_get_illegal_data_address(server: Running) -> None:
-    for options in (("-t", "3", "-r", "29"), ("-t", "3", "-r", "27", "-c", "3"), ("-t", "4", "-r", "11"),
+    for options in (("-t", "3", "-r", "46"), ("-t", "3", "-r", "44", "-c", "3"), ("-t", "4", "-r", "12"),
                     ("-t", "0", "-r", "0"), ("-t", "1", "-r", "0")):
         rc, out, _ = mbpoll(server.port, *options)
         assert rc != 0 and "Illegal data address" in out, (options, out)
-    rc, out, _ = mbpoll(server.port, "-t", "4", "-r", "11", write=(1,))
+    rc, out, _ = mbpoll(server.port, "-t", "4", "-r", "12", write=(1,))
     assert rc != 0 and "Illegal data address" in out, out
-    rc, out, _ = mbpoll(server.port, "-t", "4", "-r", "10", write=(1, 1))  # runs past the last command (record)
+    rc, out, _ = mbpoll(server.port, "-t", "4", "-r", "11", write=(1, 1))  # runs past the last command (mode)
     assert rc != 0 and "Illegal data address" in out, out
 
 

@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from appliance.flags import ResultAge
 from appliance.geometry import Mount
 from appliance.pallet_types import PalletType
 from appliance.putaway.boxes import YawBox, drop_box
@@ -22,9 +23,11 @@ from appliance.putaway.points import CloudMaker
 from appliance.putaway.rack import Beam, BeamFinder
 from appliance.putaway.volume import VolumeResult, check_volume
 from appliance.settings import Settings
+from appliance.snapshot import Snapshot
 from appliance.vehicle import VehicleFrame
 from drivers.base import Frame
 
+#: the loop's modes (the PLC's ``mode`` command; fieldbus.schema.MODES is this tuple)
 MODES = ("pick", "rack", "volume")
 
 
@@ -37,13 +40,32 @@ class PutawayResult:
     volume: VolumeResult | None
     box: YawBox | None
     latency_ms: float
+    #: frames since the beam was last found (0 = in this frame, saturating at 255)
+    age: int = 255
+
+    def snapshot(self, sequence: int, fps: float) -> Snapshot:
+        """What the buses serve for this result: the put-away registers, the pick flags cleared."""
+        b, v = self.beam, self.volume
+        kw: dict[str, Any] = {}
+        if b is not None:
+            kw = dict(beam_valid=True, width_valid=b.clear_width_mm is not None, beam_x_mm=b.x_mm, beam_z_mm=b.z_mm,
+                      beam_yaw_deg=b.yaw_deg, clear_width_mm=b.clear_width_mm or 0.0, drop_x_mm=b.drop_x_mm,
+                      drop_y_mm=b.drop_y_mm, drop_z_mm=b.drop_z_mm)
+        if v is not None and self.box is not None:
+            kw.update(volume_valid=True, volume_free=v.state == "free", volume_occupied=v.state == "occupied",
+                      volume_unknown=v.state == "unknown", volume_points=v.points, seen_fraction=v.seen_fraction)
+        reason = ("beam" if b is not None else "no_beam") if v is None else f"volume_{v.state}"
+        return Snapshot(camera_ok=True, sequence=sequence, frame=self.frame_number, timestamp_ms=self.timestamp_ms,
+                        latency_ms=self.latency_ms, fps=fps, mode=MODES.index(self.mode), putaway_age=self.age,
+                        reason=reason, **kw)
 
     def record(self) -> dict[str, Any]:
         """The ``palletd replay --mode rack|volume`` JSON line."""
         return {"frame": self.frame_number, "timestamp_ms": self.timestamp_ms, "mode": self.mode,
                 "beam_found": self.beam is not None, "beam": None if self.beam is None else self.beam.to_dict(),
                 "volume": None if self.volume is None else self.volume.to_dict(),
-                "box": None if self.box is None else self.box.to_dict(), "latency_ms": round(self.latency_ms, 3)}
+                "box": None if self.box is None else self.box.to_dict(), "latency_ms": round(self.latency_ms, 3),
+                "age": self.age}
 
 
 def vehicle_box_to_level(vf: VehicleFrame, centre_mm: tuple[float, float, float],
@@ -67,6 +89,7 @@ class PutawayStage:
         self.clouds = CloudMaker()
         self.finder = BeamFinder(settings.putaway, pallet)
         self.plc_box: YawBox | None = None
+        self.age = ResultAge()
 
     def process(self, frame: Frame, mount: Mount, vf: VehicleFrame, mode: str) -> PutawayResult:
         if mode not in ("rack", "volume"):
@@ -86,4 +109,4 @@ class PutawayStage:
                 volume = VolumeResult("unknown", 0, 0, 0.0, 0.0, 1.0)
         latency = (time.thread_time() - t0) * 1000.0
         ts = frame.timestamp_ms if math.isfinite(frame.timestamp_ms) else 0.0
-        return PutawayResult(mode, frame.frame_number, ts, beam, volume, box, latency)
+        return PutawayResult(mode, frame.frame_number, ts, beam, volume, box, latency, self.age.step(beam is not None))
