@@ -18,6 +18,7 @@ from appliance.putaway.stage import PutawayStage
 from appliance.settings import PUTAWAY_SCENARIOS, MountSettings, Settings
 from appliance.vehicle import VehicleFrame
 from drivers.simulator import SimulatedD415, write_recording
+from tests.mbpoll import mbpoll, mbpoll_missing
 
 
 def _vf(frame) -> VehicleFrame:
@@ -112,3 +113,52 @@ def test_replay_and_evaluate_modes(tmp_path, capsys) -> None:
     assert v["free_on_occupied"] == 0 and v["frames"] == 2
     assert not math.isnan(v["unknown_rate"])
     assert np.isfinite(m["distance_error_mm"]["p95"])
+
+
+@mbpoll_missing
+def test_the_plc_switches_mode_over_modbus_and_reads_the_putaway_registers() -> None:
+    """The appliance on simulated bay frames, its Modbus server real: mbpoll writes ``mode`` = volume, reads the
+    put-away block (flags, beam, drop point, seen fraction) and the cleared pick flags, then switches back."""
+    from dataclasses import replace
+
+    from appliance.appliance import Appliance
+    from appliance.service import ServiceNotifier
+    from fieldbus.encode import decode_input_registers
+    from fieldbus.schema import COMMANDS_BY_NAME, MODES, PUTAWAY_BITS, input_register_count
+
+    src = SimulatedD415("bay-occupied", seed=61, n_frames=4, noise="d415-real")
+    src.open()
+    settings = Settings()
+    settings = replace(settings, modbus=replace(settings.modbus, enabled=True, port=0))
+    app = Appliance(settings, src, notifier=ServiceNotifier(environ={}))
+    app.start_fieldbus()
+    port = app.publishers[0].port
+    try:
+        frames = list(src)
+        app._process(frames[0])                                # pick mode: no put-away flag
+        n = input_register_count()
+        rc, out, regs = mbpoll(port, "-t", "3", "-r", "0", "-c", str(n))
+        assert rc == 0, out
+        assert regs[29] == 0 and regs[28] == MODES.index("pick")
+        rc, out, _ = mbpoll(port, "-t", "4", "-r", str(COMMANDS_BY_NAME["mode"].register),
+                            write=(MODES.index("volume"),))
+        assert rc == 0, out
+        for frame in frames[1:3]:
+            app._process(frame)
+        rc, out, regs = mbpoll(port, "-t", "3", "-r", "0", "-c", str(n))
+        assert rc == 0, out
+        values = decode_input_registers([regs[i] & 0xFFFF for i in range(n)])
+        bits = {b.name: bool(int(values["putaway_flags"]) >> b.bit & 1) for b in PUTAWAY_BITS}
+        assert values["putaway_mode"] == MODES.index("volume") and values["putaway_age"] == 0
+        assert bits["beam_valid"] and bits["volume_valid"] and bits["volume_occupied"] and not bits["volume_free"]
+        truth = frames[2].ground_truth["putaway"]["vehicle"]
+        assert abs(values["beam_x"] - truth["beam_x_mm"]) < 15.0
+        assert values["drop_x"] == pytest.approx(values["beam_x"] - Settings().putaway.overhang_mm, abs=2.0)
+        assert int(values["status"]) & 0b11111 == 0                # the pick flags stay cleared
+        assert values["sequence"] == 3
+        app.commands.apply("can", {"mode": MODES.index("pick")})
+        app._process(frames[3])
+        rc, out, regs = mbpoll(port, "-t", "3", "-r", "29")
+        assert rc == 0 and regs[29] == 0, out
+    finally:
+        app.shutdown()
