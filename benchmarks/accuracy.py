@@ -1,7 +1,7 @@
 """``make accuracy``: the estimator's accuracy targets on simulator scenarios, measured as a closing note reports them.
 
     python -m benchmarks.accuracy [--seeds 4242 777] [--frames 60] [--jobs N] [--json FILE] [--short]
-                                  [--group standard|warehouse] [--scenarios NAME ...]
+                                  [--group standard|warehouse|putaway] [--scenarios NAME ...]
     python -m benchmarks.accuracy --render docs/accuracy.md --from FILE
 
 For every scenario and seed a recording is simulated exactly as ``palletd sim
@@ -53,9 +53,19 @@ WAREHOUSE_TARGETS = {"found_rate": 0.97, "accepted_rate": 0.95, "position_p95_mm
 WAREHOUSE_TARGETS_LINE = ("Warehouse scenarios (issue 16): found ≥ 97 %, accepted ≥ 95 % of frames; position error "
                           "p95 ≤ 10 mm; yaw error p95 ≤ 0.5° up to 2.5 m, ≤ 1.0° beyond; zero false accepts (> 50 mm "
                           "or > 3°, or the wrong pallet as target).")
+#: put-away (issue 20): the bay scenes, replayed in ``volume`` mode (the beam and its drop volume), and two scenes
+#: without a rack (no beam may be reported there)
+PUTAWAY_SCENARIOS = (("bay-empty", None), ("bay-occupied", None), ("bay-debris", None), ("floor", None),
+                     ("loaded", None))
+PUTAWAY_TARGETS = {"found_rate": 0.99, "height_p95_mm": 10.0, "distance_p95_mm": 10.0, "yaw_p95_deg": 0.5,
+                   "free_rate_on_empty": 0.99}
+PUTAWAY_TARGETS_LINE = ("Put-away (issue 20): beam found ≥ 99 % of frames with a bay, top-edge height, distance "
+                        "p95 ≤ 10 mm, yaw p95 ≤ 0.5°, no beam where there is none; volume: no \"free\" on an "
+                        "occupied volume, ≥ 99 % \"free\" on empty volumes seen ≥ 80 %, unknown otherwise.")
 #: the groups of rows, in table order: their scenarios, targets and the line that states them
 GROUPS = {"standard": (SCENARIOS, TARGETS, TARGETS_LINE),
-          "warehouse": (WAREHOUSE_SCENARIOS, WAREHOUSE_TARGETS, WAREHOUSE_TARGETS_LINE)}
+          "warehouse": (WAREHOUSE_SCENARIOS, WAREHOUSE_TARGETS, WAREHOUSE_TARGETS_LINE),
+          "putaway": (PUTAWAY_SCENARIOS, PUTAWAY_TARGETS, PUTAWAY_TARGETS_LINE)}
 
 
 def run_one(scenario: str, pallet_type: str | None, seed: int, frames: int, workdir: str,
@@ -79,6 +89,32 @@ def run_one(scenario: str, pallet_type: str | None, seed: int, frames: int, work
             for item, r in replay_lines(str(out), settings, resolve_pallet_type(settings.pallet))]
     return {"scenario": scenario, "seed": seed, "pallet_type": pallet_type or "epal", "frames": frames,
             "metrics": score(rows)}
+
+
+def run_one_putaway(scenario: str, pallet_type: str | None, seed: int, frames: int, workdir: str,
+                    noise: str = "d415-real") -> dict[str, Any]:
+    """Simulate one recording, replay it in ``volume`` mode, score beam and volume: ``palletd evaluate --mode rack``
+    and ``--mode volume`` in one replay (volume mode finds the beam too), plus put-away's cost per frame."""
+    import numpy as np
+
+    from appliance.config import resolve_pallet_type
+    from appliance.putaway.metrics import score_rack, score_volume
+    from appliance.replay import replay_lines
+    from appliance.settings import Settings
+    from drivers.base import Frame
+    from drivers.simulator import write_recording
+
+    out = Path(workdir) / f"putaway-{scenario}{seed}"
+    write_recording(scenario, frames, seed, out, noise=noise)
+    settings = Settings()
+    pallet = resolve_pallet_type(settings.pallet)
+    rows = [(r, item.ground_truth if isinstance(item, Frame) else None)
+            for item, r in replay_lines(str(out), settings, pallet, mode="volume")]
+    lat = [r["latency_ms"] for r, _ in rows if r.get("error") is None]
+    return {"scenario": scenario, "seed": seed, "pallet_type": "epal", "frames": frames,
+            "metrics": {"rack": score_rack(rows, settings), "volume": score_volume(rows, settings, pallet),
+                        "cpu_ms": {"p50": round(float(np.percentile(lat, 50)), 2) if lat else None,
+                                   "p95": round(float(np.percentile(lat, 95)), 2) if lat else None}}}
 
 
 def _plan(groups: tuple[str, ...], only: list[str] | None) -> list[tuple[str, str | None, str]]:
@@ -107,14 +143,13 @@ def run(seeds: list[int], frames: int, jobs: int, workdir: str | None = None,
     work = Path(workdir)
     work.mkdir(parents=True, exist_ok=True)
     plan = _plan(groups, only)
-    todo = [(s, pt, seed, frames * (STILL_FACTOR if s == "still" else 1), str(work), noise)
-            for seed in seeds for s, pt, _ in plan]
-    group_of = {s: g for s, _, g in plan}
+    todo = [(g, (s, pt, seed, frames * (STILL_FACTOR if s == "still" else 1), str(work), noise))
+            for seed in seeds for s, pt, g in plan]
     results: list[dict[str, Any]] = []
     with ProcessPoolExecutor(max_workers=max(1, jobs)) as pool:
-        futures = [pool.submit(run_one, *t) for t in todo]
+        futures = [pool.submit(run_one_putaway if g == "putaway" else run_one, *t) for g, t in todo]
         for n, fut in enumerate(futures, 1):
-            results.append({**fut.result(), "group": group_of[todo[n - 1][0]]})
+            results.append({**fut.result(), "group": todo[n - 1][0]})
             r = results[-1]
             print(f"accuracy: {n}/{len(todo)} {r['scenario']} seed {r['seed']} done", file=sys.stderr, flush=True)
     results.sort(key=lambda r: list(GROUPS).index(r["group"]))        # group by group, seeds within as run
@@ -122,7 +157,8 @@ def run(seeds: list[int], frames: int, jobs: int, workdir: str | None = None,
                                                      frames * STILL_FACTOR, "workdir": str(work),
                                                      "groups": list(groups), "only": only,
                                                      "noise": noise},
-            "targets": TARGETS, "warehouse_targets": WAREHOUSE_TARGETS, "results": results}
+            "targets": TARGETS, "warehouse_targets": WAREHOUSE_TARGETS, "putaway_targets": PUTAWAY_TARGETS,
+            "results": results}
 
 
 def _misses(m: dict[str, Any], group: str = "standard") -> list[str]:
@@ -166,8 +202,55 @@ def table(result: dict[str, Any]) -> str:
     for group in GROUPS:
         rows = [r for r in result["results"] if r.get("group", "standard") == group]
         if rows:
-            parts.append((_table if group == "standard" else _warehouse_table)(rows))
+            parts.append({"standard": _table, "warehouse": _warehouse_table,
+                          "putaway": _putaway_table}[group](rows))
     return "\n\n".join(parts)
+
+
+def _putaway_misses(m: dict[str, Any]) -> list[str]:
+    """The put-away targets one recording's metrics miss (a recording without a bay: any beam reported)."""
+    rack, vol, t = m["rack"], m["volume"], PUTAWAY_TARGETS
+    if not rack["frames_with_bay"]:
+        return ["beams where none"] if rack["beams_where_none"] else []
+    out = []
+    if rack["found_rate"] is None or rack["found_rate"] < t["found_rate"]:
+        out.append("found")
+    for key, name, limit in (("height_error_mm", "height", t["height_p95_mm"]),
+                             ("distance_error_mm", "distance", t["distance_p95_mm"]),
+                             ("yaw_error_deg", "yaw", t["yaw_p95_deg"])):
+        if rack[key]["p95"] is None or rack[key]["p95"] > limit:
+            out.append(name)
+    if vol["free_on_occupied"]:
+        out.append("free on occupied")
+    if vol["free_rate_on_empty"] is not None and vol["free_rate_on_empty"] < t["free_rate_on_empty"]:
+        out.append("free on empty")
+    return out
+
+
+def _putaway_table(results: list[dict[str, Any]]) -> str:
+    """The put-away group's rows: the beam against the truth, the drop volume's verdicts by its true state."""
+    lines = [PUTAWAY_TARGETS_LINE, "",
+             "| scenario | seed | frames | beam found | height p95 (mm) | distance p95 (mm) | yaw p95 (°) | "
+             "beams where none | free on occupied | free on empty (seen ≥ 80 %) | empty → occupied / unknown | "
+             "unknown | CPU ms p50 / p95 | targets |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in results:
+        m = r["metrics"]
+        rack, vol = m["rack"], m["volume"]
+        missed = _putaway_misses(m)
+        mark = "✓" if not missed else "✗ " + ", ".join(missed)
+        empty = vol["truth_vs_reported"].get("empty", {})
+        fe = "—" if vol["free_rate_on_empty"] is None else \
+            f"{vol['free_rate_on_empty']:.1%} of {vol['empty_seen_frames']}"
+        found = "—" if rack["found_rate"] is None else f"{rack['found_rate']:.1%}"
+        unknown = "—" if vol["unknown_rate"] is None else f"{vol['unknown_rate']:.1%}"
+        lines.append(f"| {r['scenario']} | {r['seed']} | {rack['frames']} | {found} | "
+                     f"{_f(rack['height_error_mm']['p95'], 1)} | {_f(rack['distance_error_mm']['p95'], 1)} | "
+                     f"{_f(rack['yaw_error_deg']['p95'], 2)} | {rack['beams_where_none']} of "
+                     f"{rack['frames_without_bay']} | {vol['free_on_occupied']} | {fe} | "
+                     f"{empty.get('occupied', 0)} / {empty.get('unknown', 0)} | {unknown} | "
+                     f"{_f(m['cpu_ms']['p50'], 1)} / {_f(m['cpu_ms']['p95'], 1)} | {mark} |")
+    return "\n".join(lines)
 
 
 def _warehouse_table(results: list[dict[str, Any]]) -> str:
@@ -233,7 +316,11 @@ def render(result: dict[str, Any]) -> str:
         "> 3°), an accepted pose of another pallet in view (a selection miss, not a false accept), the tracked "
         "output on the driving sequences, and accepts and confirmed tracks on empty scenes. The warehouse "
         "scenarios (issue 16) have targets of their own: yaw p95 up to and beyond 2.5 m (truth z), and the "
-        "wrong pallet accepted as target counted as a false accept.",
+        "wrong pallet accepted as target counted as a false accept. The put-away rows (issue 20) replay the bay "
+        "scenes in `volume` mode (`palletd evaluate DIR --mode rack|volume`): the beam's distance on the forward "
+        "axis, top-edge height and yaw against the truth (vehicle frame), beams reported in scenes without a "
+        "rack, and the drop volume's verdict by its true state (an object ≥ 50 mm in every dimension in it: "
+        "occupied; nothing: empty); CPU ms is put-away's thread time a frame, rack and volume together.",
         "",
         table(result),
         "",

@@ -29,12 +29,17 @@ def test_every_scenario_is_scored(short_run: tuple[str, dict, Path]) -> None:
     text, result, _ = short_run
     assert accuracy.TARGETS_LINE in text
     names = [r["scenario"] for r in result["results"]]
-    assert names == [s for s, _ in accuracy.SCENARIOS + accuracy.WAREHOUSE_SCENARIOS]
+    assert names == [s for s, _ in accuracy.SCENARIOS + accuracy.WAREHOUSE_SCENARIOS + accuracy.PUTAWAY_SCENARIOS]
     assert [r["group"] for r in result["results"]] == ["standard"] * len(accuracy.SCENARIOS) + \
-        ["warehouse"] * len(accuracy.WAREHOUSE_SCENARIOS)
-    assert accuracy.WAREHOUSE_TARGETS_LINE in text
+        ["warehouse"] * len(accuracy.WAREHOUSE_SCENARIOS) + ["putaway"] * len(accuracy.PUTAWAY_SCENARIOS)
+    assert accuracy.WAREHOUSE_TARGETS_LINE in text and accuracy.PUTAWAY_TARGETS_LINE in text
     for r in result["results"]:
         m = r["metrics"]
+        if r["group"] == "putaway":
+            bay = r["scenario"].startswith("bay")
+            assert m["rack"]["frames_with_bay"] == (r["frames"] if bay else 0), r["scenario"]
+            assert m["volume"]["frames"] == (r["frames"] if bay else 0)
+            continue
         want = r["frames"] if r["scenario"] != "empty" else 0
         assert m["frames"] == r["frames"] and m["frames_with_pallet"] == want, r["scenario"]
         assert f"| {r['scenario']}" in text
