@@ -57,7 +57,7 @@ SAME_PLANE_MM = 150.0
 #: a pallet standing on a beam overhangs it by 20-60 mm: in the Hough's 60 mm offset cells its face and the
 #: beam's make one band up to ~150 mm taller than the beam; such bands are measured (_band), not refused
 MERGED_BAND_MM = 420.0
-BANDS_MEASURED = 12
+BANDS_MEASURED = 6
 VOTE_STRIDE = 2
 #: the Hough searches this far either side of the faces' dominant yaw first (dominant_yaw_deg)
 YAW_WINDOW_DEG = 6.0
@@ -144,17 +144,18 @@ def dominant_yaw_deg(cloud: LevelCloud, vert: np.ndarray, limit_deg: float) -> f
     YAW_PAIR_COLUMNS apart in a row, each weighted by its length: the rack's beams, its pallets and their loads
     all face the aisle, so one direction dominates. The pairs are far apart because a D4xx's depth comes in
     disparity steps: neighbouring pixels of a slanted face often share one depth, and would vote for 0°.
-    None when fewer than 100 pairs are there."""
+    None when fewer than 50 pairs are there."""
     k = YAW_PAIR_COLUMNS
-    both = vert[:, :-k] & vert[:, k:]
-    dx = cloud.x[:, k:][both] - cloud.x[:, :-k][both]
-    dz = cloud.z[:, k:][both] - cloud.z[:, :-k][both]
-    if dx.size < 100:
+    v, cx, cz = vert[::2], cloud.x[::2], cloud.z[::2]            # every other row is plenty
+    both = v[:, :-k] & v[:, k:]
+    dx = cx[:, k:][both] - cx[:, :-k][both]
+    dz = cz[:, k:][both] - cz[:, :-k][both]
+    if dx.size < 50:
         return None
     ok = dx > 0
     ang = np.degrees(np.arctan2(-dz[ok], dx[ok]))               # along the face (cos ψ, −sin ψ) in (x, z)
     keep = np.abs(ang) <= limit_deg + YAW_WINDOW_DEG
-    if int(keep.sum()) < 100:
+    if int(keep.sum()) < 50:
         return None
     edges = np.arange(-limit_deg - YAW_WINDOW_DEG, limit_deg + YAW_WINDOW_DEG + 1.0, 1.0)
     hist, _ = np.histogram(ang[keep], bins=edges, weights=dx[ok][keep])
@@ -182,6 +183,7 @@ class BeamFinder:
         # third of the cost), each for the footprint width of that many working columns at its depth
         votes = cols % VOTE_STRIDE == 0
         w = cloud.depth[rows[votes], cols[votes]] * (VOTE_STRIDE * cloud.step / cloud.intrinsics.fx)
+        self._by_height = ByHeight(x, y, z)
         # the Hough's yaws: around the faces' dominant direction (a rack's beams, pallets and loads share it),
         # every yaw when that finds no beam
         best = None
@@ -194,7 +196,7 @@ class BeamFinder:
         if best is None:
             return None
         yaw, rho, top, bottom = best
-        return self._refine(cloud, vf, x, y, z, yaw, rho, top, bottom)
+        return self._refine(cloud, vf, self._by_height, yaw, rho, top, bottom)
 
     def _hough(self, x_all: np.ndarray, y_all: np.ndarray, z_all: np.ndarray, votes: np.ndarray, w: np.ndarray,
                floor_y_mm: float, yaws_deg: np.ndarray) -> tuple[float, float, float, float] | None:
@@ -262,7 +264,7 @@ class BeamFinder:
                 continue
             seen.add(key)
             k, r = int(ks[i]), int(rs[i])
-            band = _band(x_all, y_all, z_all, float(yaws_deg[k]), r0 + r * RHO_BIN_MM,
+            band = _band(self._by_height, float(yaws_deg[k]), r0 + r * RHO_BIN_MM,
                          r0 + (r + 2) * RHO_BIN_MM, y0 + int(jbs[i]) * HEIGHT_BIN_MM,
                          y0 + (int(j1s[i]) + 1) * HEIGHT_BIN_MM)
             # a beam stands clear of the floor (a face on the floor is a pallet's, a box's, a wall's), and a band
@@ -285,11 +287,11 @@ class BeamFinder:
         _, yaw, rho_c, top, bottom = max(level, key=lambda c: c[0])
         return yaw, rho_c, top, bottom
 
-    def _refine(self, cloud: LevelCloud, vf: VehicleFrame, x: np.ndarray, y: np.ndarray, z: np.ndarray,
-                yaw_deg: float, rho: float, top: float, bottom: float) -> Beam | None:
+    def _refine(self, cloud: LevelCloud, vf: VehicleFrame, points: ByHeight, yaw_deg: float, rho: float,
+                top: float, bottom: float) -> Beam | None:
         """Step 4 and 5: the line fit, the top edge, the extent, the uprights, the vehicle frame."""
-        band = (y >= top - HEIGHT_BIN_MM) & (y <= bottom + HEIGHT_BIN_MM)
-        px, pz = x[band].astype(np.float64), z[band].astype(np.float64)
+        bx, _, bz = points.between(top - HEIGHT_BIN_MM, bottom + HEIGHT_BIN_MM)
+        px, pz = bx.astype(np.float64), bz.astype(np.float64)
         psi = math.radians(yaw_deg)
         tol = FACE_BAND_MM
         sel = np.zeros(px.shape, dtype=bool)
@@ -356,15 +358,37 @@ class BeamFinder:
         return -1000.0 + 2000.0 * (0.0 - a[1]) / (b[1] - a[1])
 
 
-def _band(x: np.ndarray, y: np.ndarray, z: np.ndarray, yaw_deg: float, rho_lo: float, rho_hi: float,
+class ByHeight:
+    """A frame's vertical points sorted by height (level y) in HEIGHT_BIN_MM bins, so that each band measured
+    takes its rows as one slice instead of testing every point (a counting sort: a stable sort of small ints)."""
+
+    def __init__(self, x: np.ndarray, y: np.ndarray, z: np.ndarray) -> None:
+        self.y0 = SEARCH_BELOW_CAMERA_MM[0]
+        n = math.ceil((SEARCH_BELOW_CAMERA_MM[1] - self.y0) / HEIGHT_BIN_MM) + 1
+        b = np.clip((y - self.y0) * (1.0 / HEIGHT_BIN_MM), 0, n - 1).astype(np.int16)
+        order = np.argsort(b, kind="stable")
+        self.x, self.y, self.z = x[order], y[order], z[order]
+        self.starts = np.searchsorted(b[order], np.arange(n + 1))
+        self.n = n
+
+    def between(self, lo_y: float, hi_y: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(x, y, z) of the points with lo_y <= y < hi_y."""
+        j0 = int(np.clip((lo_y - self.y0) // HEIGHT_BIN_MM, 0, self.n))
+        j1 = int(np.clip((hi_y - self.y0) // HEIGHT_BIN_MM + 1, 0, self.n))
+        a, b = int(self.starts[j0]), int(self.starts[j1])
+        x, y, z = self.x[a:b], self.y[a:b], self.z[a:b]
+        keep = (y >= lo_y) & (y < hi_y)
+        return x[keep], y[keep], z[keep]
+
+
+def _band(points: ByHeight, yaw_deg: float, rho_lo: float, rho_hi: float,
           top: float, bottom: float) -> tuple[float, float] | None:
     """(top, bottom) level y of the beam rows of a Hough cell: from the lowest row whose face runs along at least
     ROW_COVERAGE of the band's length upwards while the rows do (a pallet's face above a beam is broken by its
     pockets, a load's by the gaps between pallets); None when that run is not a beam's profile."""
     psi = math.radians(yaw_deg)
     lo_y, hi_y = top - 2 * HEIGHT_BIN_MM, bottom + HEIGHT_BIN_MM
-    near = (y >= lo_y) & (y < hi_y + 160.0)
-    x, y, z = x[near], y[near], z[near]
+    x, y, z = points.between(lo_y, hi_y + 160.0)
     rho = x * math.sin(psi) + z * math.cos(psi)
     sel = (rho >= rho_lo) & (rho < rho_hi) & (y >= lo_y) & (y < hi_y)
     if int(sel.sum()) < 30:

@@ -1,0 +1,98 @@
+"""Put-away's cost per frame (issue 20: ≤ 11 ms at 848×480 on one core, in either mode), markdown table on stdout.
+
+    python -m benchmarks.bench_putaway [--short] [--frames N] [--cpu N] [--json FILE]
+
+Frames of the three bay scenes (seeds 4242 and 777, the realistic ``d415-real`` depth model) are rendered first
+and not timed; then :meth:`appliance.putaway.stage.PutawayStage.process` runs on each in ``rack`` and in
+``volume`` mode, timed as thread CPU time (the loop's own thread, not the wall clock of a shared machine), with
+its parts: levelling the frame into points (``cloud``), the beam search (``beam``), the volume check
+(``volume``). The process pins itself to one CPU first (:func:`benchmarks.__main__.pin`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+SCENES = ("bay-empty", "bay-occupied", "bay-debris")
+SEEDS = (4242, 777)
+TARGET_MS = 11.0
+
+
+def _stats(ms: list[float]) -> dict[str, float]:
+    import numpy as np
+    a = np.asarray(ms)
+    return {"mean": round(float(a.mean()), 2), "p50": round(float(np.percentile(a, 50)), 2),
+            "p95": round(float(np.percentile(a, 95)), 2), "min": round(float(a.min()), 2)}
+
+
+def run(frames: int) -> dict[str, Any]:
+    from appliance.pallet_types import epal
+    from appliance.putaway.boxes import drop_box
+    from appliance.putaway.stage import PutawayStage
+    from appliance.putaway.volume import check_volume
+    from appliance.settings import MountSettings, Settings
+    from appliance.vehicle import VehicleFrame
+    from drivers.simulator import SimulatedD415
+
+    shots = [f for sc in SCENES for seed in SEEDS
+             for f in SimulatedD415(sc, seed=seed, n_frames=frames, noise="d415-real")]
+    settings = Settings()
+    stage = PutawayStage(settings, epal())
+    parts: dict[str, list[float]] = {"rack": [], "volume": [], "cloud": [], "beam": [], "volume check": []}
+    for f in shots:
+        m = f.mount
+        vf = VehicleFrame(MountSettings(height_mm=m.height_mm, pitch_deg=m.pitch_deg, roll_deg=m.roll_deg))
+        for mode in ("rack", "volume"):
+            parts[mode].append(stage.process(f, m, vf, mode).latency_ms)
+        t0 = time.thread_time()
+        cloud = stage.clouds(f.depth, f.depth_scale_m, f.intrinsics, m, settings.estimator.max_range_mm)
+        t1 = time.thread_time()
+        beam = stage.finder.find(cloud, vf)
+        t2 = time.thread_time()
+        parts["cloud"].append((t1 - t0) * 1e3)
+        parts["beam"].append((t2 - t1) * 1e3)
+        if beam is not None:
+            box = drop_box(beam.edge_level, beam.yaw_level_deg, settings.putaway, epal())
+            t3 = time.thread_time()
+            check_volume(cloud, box, settings.putaway.min_seen_fraction)
+            parts["volume check"].append((time.thread_time() - t3) * 1e3)
+    w, h = shots[0].intrinsics.width, shots[0].intrinsics.height
+    return {"frames": len(shots), "resolution": f"{w}x{h}", "target_ms": TARGET_MS,
+            "ms": {k: _stats(v) for k, v in parts.items() if v}}
+
+
+def table(result: dict[str, Any]) -> str:
+    lines = [f"put-away, {result['frames']} frames of {', '.join(SCENES)} at {result['resolution']} "
+             f"(d415-real), thread CPU ms a frame; target ≤ {result['target_ms']:g} ms in either mode", "",
+             "| part | mean | p50 | p95 | min | within target |", "|---|---|---|---|---|---|"]
+    for k, s in result["ms"].items():
+        ok = ("✓" if s["p95"] <= result["target_ms"] else "✗") if k in ("rack", "volume") else ""
+        lines.append(f"| {k} | {s['mean']:.2f} | {s['p50']:.2f} | {s['p95']:.2f} | {s['min']:.2f} | {ok} |")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m benchmarks.bench_putaway", description=__doc__.splitlines()[0])
+    ap.add_argument("--short", action="store_true", help="2 frames a scene and seed (smoke run)")
+    ap.add_argument("--frames", type=int, help="frames a scene and seed (default 20)")
+    ap.add_argument("--cpu", type=int, default=0, help="CPU to pin to (default 0; -1: leave the affinity alone)")
+    ap.add_argument("--json", type=Path, help="write the numbers to this file")
+    args = ap.parse_args(argv)
+    from benchmarks.__main__ import pin
+    pinned = pin(args.cpu)
+    print(f"bench_putaway: {pinned}", file=sys.stderr)
+    result = run(args.frames or (2 if args.short else 20))
+    result["affinity"] = pinned
+    if args.json:
+        args.json.write_text(json.dumps(result, indent=1) + "\n")
+    print(table(result))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
