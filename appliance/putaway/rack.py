@@ -57,7 +57,7 @@ SAME_PLANE_MM = 150.0
 #: a pallet standing on a beam overhangs it by 20-60 mm: in the Hough's 60 mm offset cells its face and the
 #: beam's make one band up to ~150 mm taller than the beam; such bands are measured (_band), not refused
 MERGED_BAND_MM = 420.0
-BANDS_MEASURED = 6
+BANDS_MEASURED = 8
 VOTE_STRIDE = 2
 #: the Hough searches this far either side of the faces' dominant yaw first (dominant_yaw_deg)
 YAW_WINDOW_DEG = 6.0
