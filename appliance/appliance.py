@@ -220,9 +220,19 @@ class Appliance:
                 self.pipeline.set_target(new.target)
             if new.mode != old.mode:
                 log.info("mode %s selected by the PLC", new.mode)
+            self._apply_box(new)
             self._applied = new
         fresh = new.odometry_s > 0 and time.monotonic() - new.odometry_s <= ODOMETRY_FRESH_S
         self.pipeline.set_odometry(Odometry(new.speed_mm_s, new.yaw_rate_deg_s) if fresh else None)
+
+    def _apply_box(self, cmds: Commands) -> None:
+        """The PLC's volume box (box_source plc) to put-away, or back to the drop point's default box."""
+        from appliance.putaway.stage import PutawayStage, VehicleBox
+        if self.pipeline.putaway is None:
+            self.pipeline.putaway = PutawayStage(self.pipeline.settings, self.pipeline.pallet)
+        self.pipeline.putaway.plc_box = None if cmds.box_source != "plc" else VehicleBox(
+            cmds.box_x_mm, cmds.box_y_mm, cmds.box_z_mm, cmds.box_length_mm, cmds.box_width_mm, cmds.box_height_mm,
+            cmds.box_yaw_deg)
 
     def _stalled(self, idle_s: float) -> None:
         reason = f"no frame for {idle_s * 1000:.0f} ms"

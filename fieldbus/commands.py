@@ -53,6 +53,15 @@ class Commands:
     updated_s: float = 0.0
     #: what the loop computes (fieldbus.schema.MODES): pick, rack or volume (issue 20)
     mode: str = "pick"
+    #: which box volume mode checks (fieldbus.schema.BOX_SOURCES), and the PLC's box (vehicle frame)
+    box_source: str = "drop"
+    box_x_mm: float = 0.0
+    box_y_mm: float = 0.0
+    box_z_mm: float = 0.0
+    box_length_mm: float = 1.0
+    box_width_mm: float = 1.0
+    box_height_mm: float = 1.0
+    box_yaw_deg: float = 0.0
 
     @classmethod
     def from_settings(cls, target: TargetSettings, pallet_type: int = 0) -> Commands:

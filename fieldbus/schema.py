@@ -33,6 +33,8 @@ SCHEMA_VERSION = 2
 #: what the loop computes (the ``mode`` command): pick a pallet (the estimator), find the rack beam, check the
 #: drop volume (appliance/putaway)
 MODES = ("pick", "rack", "volume")
+#: which box ``volume`` mode checks (the ``box_source`` command): the drop point's default box, or the PLC's
+BOX_SOURCES = ("drop", "plc")
 
 #: Raw ranges of the Modbus register types.
 TYPE_RANGES: dict[str, tuple[int, int]] = {
@@ -158,6 +160,10 @@ CAN_MESSAGES: tuple[CanMessage, ...] = (
                "Hints for the 'expected' target rule: expected distance, lateral offset, tolerance."),
     CanMessage("odometry", "PLC_Odometry", 0x12, "rx", 0x0A62,
                "Vehicle speed and yaw rate, for the tracker's prediction."),
+    CanMessage("box", "PLC_VolumeBox", 0x13, "rx", 0x0A63,
+               "Volume mode, box_source plc: the box's centre x, y and bottom z in the vehicle frame."),
+    CanMessage("box_size", "PLC_VolumeBoxSize", 0x14, "rx", 0x0A64,
+               "Volume mode, box_source plc: the box's length (along its x), width, height and yaw."),
 )
 MESSAGES_BY_KEY: dict[str, CanMessage] = {m.key: m for m in CAN_MESSAGES}
 
@@ -315,6 +321,24 @@ COMMANDS: tuple[Command, ...] = (
             "what the loop computes: pick (find the pallet), rack (the rack beam and the drop point), volume "
             "(the beam and whether its drop volume is free); the pick flags stay cleared outside pick, the "
             "put-away flags outside rack/volume", choices=MODES),
+    Command("box_source", "", 1, "uint16", 12, 0, len(BOX_SOURCES) - 1,
+            _sig("command", "command_box_source", 56, 8, False, 1),
+            "volume mode: check the drop point's default box ([putaway] section) or the box below",
+            choices=BOX_SOURCES),
+    Command("box_x_mm", "mm", 1, "int16", 13, -5000, 10000, _sig("box", "box_x", 16, 16, True, 1),
+            "PLC box: centre, forward of the fork centre"),
+    Command("box_y_mm", "mm", 1, "int16", 14, -5000, 5000, _sig("box", "box_y", 32, 16, True, 1),
+            "PLC box: centre, left of the fork centre"),
+    Command("box_z_mm", "mm", 1, "int16", 15, -1000, 10000, _sig("box", "box_z", 48, 16, True, 1),
+            "PLC box: its bottom, above the floor"),
+    Command("box_length_mm", "mm", 1, "uint16", 16, 1, 4095, _sig("box_size", "box_length", 16, 12, False, 1),
+            "PLC box: length along its own x (forward at yaw 0)"),
+    Command("box_width_mm", "mm", 1, "uint16", 17, 1, 4095, _sig("box_size", "box_width", 28, 12, False, 1),
+            "PLC box: width"),
+    Command("box_height_mm", "mm", 1, "uint16", 18, 1, 4095, _sig("box_size", "box_height", 40, 12, False, 1),
+            "PLC box: height above its bottom"),
+    Command("box_yaw_deg", "deg", 0.01, "int16", 19, -20, 20, _sig("box_size", "box_yaw", 52, 12, True, 0.01),
+            "PLC box: turned counter-clockwise seen from above"),
 )
 COMMANDS_BY_NAME: dict[str, Command] = {c.name: c for c in COMMANDS}
 #: Commands that make up the odometry input; a write of any of them stamps Commands.odometry_s.

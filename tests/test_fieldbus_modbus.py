@@ -112,13 +112,13 @@ def test_mbpoll_out_of_range_write_gets_illegal_data_value_and_keeps_the_value(s
 
 @mbpoll_missing
 def test_mbpoll_unmapped_addresses_get_illegal_data_address(server: Running) -> None:
-    for options in (("-t", "3", "-r", "46"), ("-t", "3", "-r", "44", "-c", "3"), ("-t", "4", "-r", "12"),
+    for options in (("-t", "3", "-r", "46"), ("-t", "3", "-r", "44", "-c", "3"), ("-t", "4", "-r", "20"),
                     ("-t", "0", "-r", "0"), ("-t", "1", "-r", "0")):
         rc, out, _ = mbpoll(server.port, *options)
         assert rc != 0 and "Illegal data address" in out, (options, out)
-    rc, out, _ = mbpoll(server.port, "-t", "4", "-r", "12", write=(1,))
+    rc, out, _ = mbpoll(server.port, "-t", "4", "-r", "20", write=(1,))
     assert rc != 0 and "Illegal data address" in out, out
-    rc, out, _ = mbpoll(server.port, "-t", "4", "-r", "11", write=(1, 1))  # runs past the last command (mode)
+    rc, out, _ = mbpoll(server.port, "-t", "4", "-r", "19", write=(1, 1))  # runs past the last command (box_yaw)
     assert rc != 0 and "Illegal data address" in out, out
 
 

@@ -85,15 +85,22 @@ def test_no_beam_in_a_hall_without_racks() -> None:
 
 
 def test_unseen_volume_is_never_free() -> None:
-    """The same empty bay with the depth wiped out above the carried pallet: nothing inside, nothing seen."""
+    """A PLC box over an empty bay's drop slot is free; the same box with the depth wiped out above the carried
+    pallet holds nothing and is seen by nothing: unknown, never free."""
+    from dataclasses import replace
+
+    from appliance.putaway.stage import VehicleBox
     frame = SimulatedD415("bay-empty", seed=3, n_frames=1).frame(0)
     stage = PutawayStage(Settings(), epal())
+    beam = stage.process(frame, frame.mount, _vf(frame), "rack").beam
+    assert beam is not None
+    # the drop slot in the vehicle frame, kept 100 mm inside the default box (the beam is square within 1 deg)
+    stage.plc_box = VehicleBox(beam.x_mm + 550.0, beam.drop_y_mm, beam.z_mm + 60.0, 1100.0, 700.0, 800.0,
+                               beam.yaw_deg)
     r = stage.process(frame, frame.mount, _vf(frame), "volume")
     assert r.volume.state == "free" and r.volume.seen_fraction >= 0.8
     depth = frame.depth.copy()
     depth[: int(0.8 * depth.shape[0])] = 0
-    from dataclasses import replace
-    stage.plc_box = r.box
     blind = stage.process(replace(frame, depth=depth), frame.mount, _vf(frame), "volume")
     assert blind.volume.state == "unknown" and blind.volume.seen_fraction < 0.2
 
@@ -156,8 +163,16 @@ def test_the_plc_switches_mode_over_modbus_and_reads_the_putaway_registers() -> 
         assert values["drop_x"] == pytest.approx(values["beam_x"] - Settings().putaway.overhang_mm, abs=2.0)
         assert int(values["status"]) & 0b11111 == 0                # the pick flags stay cleared
         assert values["sequence"] == 3
-        app.commands.apply("can", {"mode": MODES.index("pick")})
+        # a PLC box behind the vehicle (FC16 over box_source .. box_yaw): nothing of it seen, so never free
+        box = COMMANDS_BY_NAME["box_source"].register
+        rc, out, _ = mbpoll(port, "-t", "4", "-r", str(box), write=(1, (-2000) & 0xFFFF, 0, 0, 1000, 1000, 1000, 0))
+        assert rc == 0, out
         app._process(frames[3])
+        rc, out, regs = mbpoll(port, "-t", "3", "-r", "29")
+        flags = {b.name: bool(regs[29] >> b.bit & 1) for b in PUTAWAY_BITS}
+        assert rc == 0 and flags["volume_valid"] and flags["volume_unknown"] and not flags["volume_free"], out
+        app.commands.apply("can", {"mode": MODES.index("pick")})
+        app._process(frames[0])
         rc, out, regs = mbpoll(port, "-t", "3", "-r", "29")
         assert rc == 0 and regs[29] == 0, out
     finally:

@@ -68,6 +68,29 @@ class PutawayResult:
                 "age": self.age}
 
 
+@dataclass(frozen=True)
+class VehicleBox:
+    """A box the PLC gives in the vehicle frame: its centre's x, y and its bottom's z; its length along its own x
+    (forward at yaw 0), width and height; its yaw, counter-clockwise seen from above."""
+
+    x_mm: float
+    y_mm: float
+    z_mm: float
+    length_mm: float
+    width_mm: float
+    height_mm: float
+    yaw_deg: float = 0.0
+
+    def __post_init__(self) -> None:
+        if min(self.length_mm, self.width_mm, self.height_mm) <= 0:
+            raise ValueError(f"volume box: length, width and height must be > 0, got {self.length_mm}, "
+                             f"{self.width_mm}, {self.height_mm}")
+
+    def to_level(self, vf: VehicleFrame) -> YawBox:
+        return vehicle_box_to_level(vf, (self.x_mm, self.y_mm, self.z_mm),
+                                    (self.length_mm, self.width_mm, self.height_mm), self.yaw_deg)
+
+
 def vehicle_box_to_level(vf: VehicleFrame, centre_mm: tuple[float, float, float],
                          size_mm: tuple[float, float, float], yaw_deg: float) -> YawBox:
     """A PLC box given in the vehicle frame (centre x, y and bottom z; length along its x, width, height; yaw
@@ -88,7 +111,8 @@ class PutawayStage:
         self.pallet = pallet
         self.clouds = CloudMaker()
         self.finder = BeamFinder(settings.putaway, pallet)
-        self.plc_box: YawBox | None = None
+        #: the PLC's box (volume mode, box_source plc), vehicle frame; None: the drop point's default box
+        self.plc_box: VehicleBox | None = None
         self.age = ResultAge()
 
     def process(self, frame: Frame, mount: Mount, vf: VehicleFrame, mode: str) -> PutawayResult:
@@ -100,7 +124,7 @@ class PutawayStage:
         beam = self.finder.find(cloud, vf)
         volume = box = None
         if mode == "volume":
-            box = self.plc_box
+            box = None if self.plc_box is None else self.plc_box.to_level(vf)
             if box is None and beam is not None:
                 box = drop_box(beam.edge_level, beam.yaw_level_deg, self.settings.putaway, self.pallet)
             if box is not None:
