@@ -20,7 +20,7 @@ from pathlib import Path
 
 import pytest
 
-from fieldbus.schema import COMMANDS_BY_NAME, PUBLISHED_BY_NAME, STATUS_BITS
+from fieldbus.schema import COMMANDS_BY_NAME, PUBLISHED_BY_NAME, STATUS_BITS, input_register_count
 from tests.mbpoll import UNIT, mbpoll, mbpoll_missing
 
 PALLETD = [sys.executable, "-m", "appliance.cli"]
@@ -100,7 +100,7 @@ def appliance(tmp_path: Path) -> Iterator[tuple[subprocess.Popen, int, Notify, P
 
 
 def read_inputs(port: int) -> dict[int, int]:
-    rc, out, values = mbpoll(port, "-t", "3", "-r", "0", "-c", "29")
+    rc, out, values = mbpoll(port, "-t", "3", "-r", "0", "-c", str(input_register_count()))
     assert rc == 0, out
     return values
 
