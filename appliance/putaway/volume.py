@@ -23,6 +23,9 @@ CELL_MM = 50.0
 #: at its depth, and at least MIN_CELL_POINTS
 CELL_FILL = 0.15
 MIN_CELL_POINTS = 3
+#: the counted cells together hold at least this fraction of a 50 mm face's pixels, and MIN_OBJECT_POINTS
+OBJECT_FILL = 0.25
+MIN_OBJECT_POINTS = 8
 SAMPLE_MM = 75.0
 #: a sample is seen when the measured depth reaches to within this of it
 SEEN_TOLERANCE_MM = 30.0
@@ -97,6 +100,12 @@ def check_volume(cloud: LevelCloud, box: YawBox, min_seen_fraction: float) -> Vo
             need = np.maximum(MIN_CELL_POINTS, CELL_FILL * (CELL_MM / pixel_mm) ** 2)
             keep = counts >= need
             cells, points = int(keep.sum()), int(counts[keep].sum())
+            if cells:
+                # and together at least a quarter of what a 50 mm object's face gives at their depth: a few
+                # stray pixels in one cell are noise, an object of issue 20's smallest size is more
+                patch = (CELL_MM / float(pixel_mm[keep].min())) ** 2
+                if points < max(MIN_OBJECT_POINTS, OBJECT_FILL * patch):
+                    cells = points = 0
     seen_f, occ_f, inv_f = seen(cloud, box)
     if cells > 0:
         state = "occupied"
