@@ -54,6 +54,9 @@ BEAM_COVERAGE = 0.8
 BEAM_OPEN_BELOW = 0.35
 #: bands whose face planes lie within this of the nearest one's are on one rack face
 SAME_PLANE_MM = 150.0
+#: the accumulator's coarse open-below test only drops what is plainly not open (a face going on below); the
+#: uprights under a beam (flush with it) add up over several bays, so the fine test is _band's, along the beam
+HOUGH_OPEN_BELOW = 1.0
 #: a pallet standing on a beam overhangs it by 20-60 mm: in the Hough's 60 mm offset cells its face and the
 #: beam's make one band up to ~150 mm taller than the beam; such bands are measured (_band), not refused
 MERGED_BAND_MM = 420.0
@@ -249,7 +252,7 @@ class BeamFinder:
                 ok = inside & (rr >= 0) & (rr < nr)
                 row += np.where(ok, single[ks, np.clip(rr, 0, nr - 1), jt], 0.0)
             below = np.maximum(below, row)
-        keep = below < BEAM_OPEN_BELOW * length
+        keep = below < HOUGH_OPEN_BELOW * length
         if not keep.any():
             return None
         ks, rs, jbs, j1s, length = ks[keep], rs[keep], jbs[keep], j1s[keep], length[keep]
