@@ -177,3 +177,12 @@ def test_the_plc_switches_mode_over_modbus_and_reads_the_putaway_registers() -> 
         assert rc == 0 and regs[29] == 0, out
     finally:
         app.shutdown()
+
+
+def test_the_cost_benchmark_runs_and_prints_its_table(capsys) -> None:
+    """The smoke run of benchmarks/bench_putaway.py (the numbers are the benchmark's, not this test's)."""
+    from benchmarks import bench_putaway
+    assert bench_putaway.main(["--short", "--cpu", "-1"]) == 0
+    out = capsys.readouterr().out
+    for part in ("| rack |", "| volume |", "| cloud |", "| beam |", "| volume check |"):
+        assert part in out
