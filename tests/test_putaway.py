@@ -179,10 +179,12 @@ def test_the_plc_switches_mode_over_modbus_and_reads_the_putaway_registers() -> 
         app.shutdown()
 
 
-def test_the_cost_benchmark_runs_and_prints_its_table(capsys) -> None:
-    """The smoke run of benchmarks/bench_putaway.py (the numbers are the benchmark's, not this test's)."""
+def test_the_cost_benchmark_runs_and_prints_its_table() -> None:
+    """benchmarks/bench_putaway.py on 1 frame a scene and seed (the numbers are the benchmark's, not this test's;
+    its main() also pins the process, which a test should not)."""
     from benchmarks import bench_putaway
-    assert bench_putaway.main(["--short", "--cpu", "-1"]) == 0
-    out = capsys.readouterr().out
+    result = bench_putaway.run(1)
+    out = bench_putaway.table(result)
+    assert result["frames"] == len(bench_putaway.SCENES) * len(bench_putaway.SEEDS)
     for part in ("| rack |", "| volume |", "| cloud |", "| beam |", "| volume check |"):
         assert part in out
