@@ -1,7 +1,8 @@
 """Is a box-shaped volume free? Points inside after outlier rejection, and how much of it was seen.
 
 A volume is **occupied** when enough measured points lie inside it in 50 mm cells that each hold more than a
-stray pixel's worth (flying pixels at depth jumps and isolated noise fall alone into a cell); **free** when it
+stray pixel's worth (flying pixels at depth jumps and isolated noise fall alone into a cell), not counting the
+rim pixels of a nearer surface at a depth jump (where a stereo camera grows the surface outwards); **free** when it
 holds none of those *and* at least ``min_seen_fraction`` of it was seen; **unknown** otherwise. "Seen" is a ray
 cast: the volume is sampled on a grid and each sample projected into the depth image; it is seen when the
 measured depth along its pixel's ray reaches it (the ray passed through it, or ended on a surface there),
@@ -27,6 +28,8 @@ MIN_CELL_POINTS = 3
 OBJECT_FILL = 0.25
 MIN_OBJECT_POINTS = 8
 SAMPLE_MM = 75.0
+#: a depth step this large between neighbouring working pixels makes the nearer one a rim pixel (rim_pixels)
+RIM_JUMP_MM = 100.0
 #: a sample is seen when the measured depth reaches to within this of it
 SEEN_TOLERANCE_MM = 30.0
 
@@ -73,9 +76,23 @@ def seen(cloud: LevelCloud, box: YawBox) -> tuple[float, float, float]:
     return float(is_seen.sum()) / n, float((valid & ~is_seen).sum()) / n, float((~valid).sum()) / n
 
 
+def rim_pixels(depth: np.ndarray) -> np.ndarray:
+    """Working pixels with a valid neighbour (4-connected) more than RIM_JUMP_MM farther: the rim of a nearer
+    surface, where a stereo camera's matching window grows the surface into what lies behind it (a D4xx ~2 px;
+    drivers/simulator/d4xx.py) and flying pixels sit. Their points are not counted into a volume: an object of
+    issue 20's smallest size (50 mm) keeps pixels inside its rim at 3 m."""
+    d = depth
+    far = np.zeros(d.shape, dtype=bool)
+    jump = np.float32(RIM_JUMP_MM)
+    for a, b in ((np.s_[:, :-1], np.s_[:, 1:]), (np.s_[:, 1:], np.s_[:, :-1]),
+                 (np.s_[:-1, :], np.s_[1:, :]), (np.s_[1:, :], np.s_[:-1, :])):
+        far[a] |= (d[b] > 0) & (d[b] - d[a] > jump)
+    return far & (d > 0)
+
+
 def check_volume(cloud: LevelCloud, box: YawBox, min_seen_fraction: float) -> VolumeResult:
     """The state of ``box`` in this frame (module docstring)."""
-    ok = cloud.valid
+    ok = cloud.valid & ~rim_pixels(cloud.depth)
     px, py, pz = cloud.x[ok], cloud.y[ok], cloud.z[ok]
     # a cheap bounding test first: the box's level-frame corners' extent
     c = box.corners()
