@@ -229,6 +229,8 @@ class PutawaySettings:
     min_seen_fraction: float = setting(0.8, 0.05, 1.0, doc="a volume without points is free only when at least "
                                                            "this fraction of it was seen (ray cast), else unknown")
     beam_max_yaw_deg: float = setting(20.0, 1.0, 45.0, doc="beams turned further than this are not searched")
+    beam_max_distance_mm: float = setting(3300.0, 500.0, 10000.0, doc="beams farther than this from the camera "
+                                          "are not searched (a pallet is put away from 1-3 m)")
     edge_growth_px: float = setting(2.0, 0.0, 10.0,
                                     doc="a stereo camera's foreground fattening at the beam's top edge (px at "
                                         "the stream's resolution): a D4xx ~2 (drivers/simulator/d4xx.py), 0 for a "

@@ -267,6 +267,8 @@ class BeamFinder:
                 continue
             seen.add(key)
             k, r = int(ks[i]), int(rs[i])
+            if r0 + r * RHO_BIN_MM > self.settings.beam_max_distance_mm:
+                continue                                   # farther than a pallet is put away from
             band = _band(self._by_height, float(yaws_deg[k]), r0 + r * RHO_BIN_MM,
                          r0 + (r + 2) * RHO_BIN_MM, y0 + int(jbs[i]) * HEIGHT_BIN_MM,
                          y0 + (int(j1s[i]) + 1) * HEIGHT_BIN_MM)
