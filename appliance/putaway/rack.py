@@ -3,21 +3,23 @@
 A beam's front face is a vertical strip 100–160 mm tall running across the image; the camera of a vehicle that
 sets a pallet down looks at it from above. The search, in the level frame:
 
-1. *Vertical pixels*: where the surface runs straight down along the image column (level x and z change by less
-   than half the height over ±2 working rows): faces, not floors, tops or decks.
-2. *Hough over (yaw, plane offset, height)*: every vertical pixel votes, for each yaw within ±``beam_max_yaw_deg``
-   (2° apart), for its plane offset ρ = x·sin ψ + z·cos ψ and its height, weighted by the length of face it
-   stands for (its footprint width at its depth). A beam is a cell whose height profile is a band 60–250 mm tall
-   at least ``BEAM_MIN_LENGTH_MM`` long; loads and uprights are taller, pallet faces are broken by their pockets.
-3. *Which beam*: a band with open space under it (what stands on a beam has the beam under it), whose rows
-   run on along it for at least a metre, 70-250 mm tall, clear of the floor, at least half as long as the
-   longest such band; of those the nearest face plane (the rear beam and walls lie behind it), on that plane
-   the highest level (the one above is above the carriage, the one below at least a level pitch lower), and
+1. *Vertical pixels*: where the surface runs straight down along the image column (between the nearest valid
+   pixels 1–3 rows above and below, level x and z change by less than half of y): faces, not floors or decks.
+2. *Hough over (yaw, plane offset, height)*: every other column's vertical pixels vote, for each yaw within ±6°
+   of the faces' dominant yaw (all yaws within ±``beam_max_yaw_deg`` when that finds nothing; 2° apart), for
+   their plane offset ρ = x·sin ψ + z·cos ψ and height, weighted by the length of face they stand for. Runs of
+   height bins holding at least ``BEAM_MIN_LENGTH_MM`` of face are candidates; what stands on a beam joins its
+   run, so the run's lowest ``MERGED_BAND_MM`` are measured.
+3. *Which beam*: measured from its points (:func:`_band`), a band whose rows run on along it (a pallet's face is
+   broken by its pockets), 70–250 mm tall, covering at least a metre along the beam, with open space under it
+   (what stands on a beam has the beam under it), clear of the floor, within ``beam_max_distance_mm``, at least
+   half as long as the longest such band; of those the nearest face plane (the rear beam and walls lie behind it),
+   on that plane the highest level (the one above is above the carriage, the one below a level pitch lower), and
    there the longest band (loads and debris standing on the beam are shorter).
 4. *Refinement*: a total-least-squares line through the band's face points (trimmed twice) gives yaw and offset;
-   the top edge is the median height of the beam's top surface where it is seen (a horizontal surface: its
-   height does not depend on the depth noise), else the band's upper edge; the extent is the run of face
-   points along the beam around the forward axis.
+   the top edge comes from the face's point density per 250 mm along the beam (holes thin it evenly; the lower
+   quartile over the segments, as a pallet on the beam can join its face), moved down by a D4xx's edge growth
+   (``edge_growth_px``); the extent is the run of face points along the beam around the forward axis.
 5. *Uprights*: points on the face plane (−15…+40 mm) 150–800 mm above the top edge, binned along the beam;
    the nearest narrow column (50–250 mm wide) either side of the drop point is an upright, the clear width
    between their inner edges.
@@ -47,8 +49,6 @@ HEIGHT_BIN_MM = 20.0
 SEARCH_BELOW_CAMERA_MM = (30.0, 2500.0)
 BEAM_PROFILE_MM = (70.0, 250.0)
 BEAM_MIN_LENGTH_MM = 500.0
-#: a beam's face covers at least this fraction of its length (a row of pallet faces has pockets and gaps)
-BEAM_COVERAGE = 0.8
 #: nothing stands under a beam: 40-140 mm below its band, from 30 mm ahead to 150 mm behind its face, less face
 #: than this fraction of its length (the uprights and a pallet's own face under it are narrow or far)
 BEAM_OPEN_BELOW = 0.35
@@ -76,7 +76,6 @@ ROW_COVERAGE = 0.6
 #: a vertical pixel: level x and z change by less than this fraction of the height change over ±2 rows
 VERTICAL_SLOPE = 0.5
 FACE_BAND_MM = 40.0
-TOP_SURFACE_DEPTH_MM = 80.0
 UPRIGHT_PLANE_MM = (-15.0, 40.0)
 UPRIGHT_ABOVE_MM = (150.0, 800.0)
 UPRIGHT_WIDTH_MM = (50.0, 250.0)
@@ -94,7 +93,6 @@ class Beam:
     right_mm: float
     edge_level: np.ndarray        # the top front edge where the forward axis crosses it
     face_points: int
-    top_from_surface: bool
     x_mm: float                   # vehicle frame: forward axis to the front face
     z_mm: float                   # vehicle frame: top edge above the floor
     yaw_deg: float                # vehicle frame
@@ -112,7 +110,7 @@ class Beam:
                 "left_mm": r(self.left_mm), "right_mm": r(self.right_mm), "clear_width_mm": r(self.clear_width_mm),
                 "upright_left_mm": r(self.upright_left_mm), "upright_right_mm": r(self.upright_right_mm),
                 "drop_x_mm": r(self.drop_x_mm), "drop_y_mm": r(self.drop_y_mm), "drop_z_mm": r(self.drop_z_mm),
-                "face_points": self.face_points, "top_from_surface": self.top_from_surface}
+                "face_points": self.face_points}
 
 
 def _nearest_valid(xyz: np.ndarray, ok: np.ndarray, direction: int) -> tuple[np.ndarray, np.ndarray]:
@@ -331,7 +329,6 @@ class BeamFinder:
         face_top = _density_top(s_all[tight], ay[tight])
         if face_top is None:
             return None
-        top_from_surface = False
         # a D4xx grows the beam's face ~2 px into the background above its top edge (foreground fattening)
         top_y = face_top + self.settings.edge_growth_px * rho / cloud.intrinsics.fy
         # the extent: the run of face points along the beam around the forward axis
@@ -347,7 +344,7 @@ class BeamFinder:
                          -axis_s * math.sin(psi) + rho * math.cos(psi)])
         ev = vf.point_from_level(edge)
         drop = vf.point_from_level(drop_point(edge, math.degrees(psi), self.settings, self.pallet))
-        return Beam(math.degrees(psi), rho, top_y, left, right, edge, int(sel.sum()), top_from_surface,
+        return Beam(math.degrees(psi), rho, top_y, left, right, edge, int(sel.sum()),
                     float(ev[0]), float(ev[2]), vf.settings.yaw_deg - math.degrees(psi), up_left, up_right, width,
                     float(drop[0]), float(drop[1]), float(drop[2]))
 
@@ -452,22 +449,6 @@ def _density_top(s: np.ndarray, y: np.ndarray, segment_mm: float = 250.0) -> flo
     if not tops:
         return None
     return float(np.percentile(tops, 75.0))
-
-
-def _binned_top(s: np.ndarray, y: np.ndarray, bin_mm: float = 40.0) -> float | None:
-    """The 75th percentile (lower: level y points down) of the per-bin highest face point, over the bins along
-    the beam holding at least 3 points."""
-    if s.size < 10:
-        return None
-    b = ((s - s.min()) / bin_mm).astype(np.int64)
-    n = int(b.max()) + 1
-    counts = np.bincount(b, minlength=n)
-    tops = np.full(n, np.inf)
-    np.minimum.at(tops, b, y)
-    keep = counts >= 3
-    if not keep.any():
-        return None
-    return float(np.percentile(tops[keep], 75.0))
 
 
 def _run_around(s: np.ndarray, s0: float, gap_mm: float) -> tuple[float, float]:
