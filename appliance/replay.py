@@ -28,7 +28,7 @@ def open_source(recording: str) -> DepthSource:
 
 
 def replay_lines(recording: str, settings: Settings, pallet: PalletType, limit: int | None = None,
-                 odometry: bool = True, independent_frames: bool = False,
+                 odometry: bool = True, independent_frames: bool = False, mode: str = "pick",
                  ) -> Iterator[tuple[Frame | FrameError, dict[str, Any]]]:
     """(frame or FrameError, its replay line) for each frame of ``recording``, through one fresh Pipeline.
 
@@ -40,9 +40,14 @@ def replay_lines(recording: str, settings: Settings, pallet: PalletType, limit: 
     scene, mount and pallets each frame), so the pipeline is reset before each one: a track of one scene must
     not steer the target choice in the next, which no vehicle would ever see 33 ms later.
 
+    ``mode`` "rack" or "volume" runs put-away (:meth:`Pipeline.process_putaway`) instead of the pick chain: its
+    lines are :meth:`appliance.putaway.stage.PutawayResult.record` (a frame error: ``error`` set, nothing found).
+
     Raises ConfigError/KeyError/ValueError for a configuration the estimator refuses and SourceError for a
     recording that cannot be read.
     """
+    if mode not in ("pick", "rack", "volume"):
+        raise ValueError(f"mode {mode!r}: choose pick, rack or volume")
     pipeline = Pipeline(settings, pallet)
     with open_source(recording) as src:
         for n, item in enumerate(src):
@@ -50,7 +55,14 @@ def replay_lines(recording: str, settings: Settings, pallet: PalletType, limit: 
                 break
             if isinstance(item, FrameError):
                 log.warning("frame %d: %s", item.frame_number, item.message)
+                if mode != "pick":
+                    yield item, {"frame": item.frame_number, "timestamp_ms": None, "mode": mode, "beam_found": False,
+                                 "beam": None, "volume": None, "box": None, "latency_ms": 0.0,
+                                 "error": item.message}
+                    continue
                 yield item, pipeline.frame_error(item).record()
+            elif mode != "pick":
+                yield item, {**pipeline.process_putaway(item, mode).record(), "error": None}
             else:
                 if not odometry:
                     item = replace(item, odometry=None)

@@ -30,16 +30,24 @@ def test_every_scenario_is_scored(short_run: tuple[str, dict, Path]) -> None:
     text, result, _ = short_run
     assert accuracy.TARGETS_LINE in text
     names = [r["scenario"] for r in result["results"]]
-    assert names == [s for s, _ in accuracy.SCENARIOS + accuracy.WAREHOUSE_SCENARIOS + accuracy.CATALOGUE_SCENARIOS]
+    assert names == [s for s, _ in accuracy.SCENARIOS + accuracy.WAREHOUSE_SCENARIOS + accuracy.CATALOGUE_SCENARIOS
+                     + accuracy.PUTAWAY_SCENARIOS]
     assert [r["group"] for r in result["results"]] == ["standard"] * len(accuracy.SCENARIOS) + \
-        ["warehouse"] * len(accuracy.WAREHOUSE_SCENARIOS) + ["catalogue"] * len(accuracy.CATALOGUE_SCENARIOS)
+        ["warehouse"] * len(accuracy.WAREHOUSE_SCENARIOS) + ["catalogue"] * len(accuracy.CATALOGUE_SCENARIOS) + \
+        ["putaway"] * len(accuracy.PUTAWAY_SCENARIOS)
     assert accuracy.WAREHOUSE_TARGETS_LINE in text and accuracy.CATALOGUE_TARGETS_LINE in text
+    assert accuracy.PUTAWAY_TARGETS_LINE in text
     # every built-in type is measured alone, with that type configured
     catalogue = [r for r in result["results"] if r["group"] == "catalogue"]
     assert sorted(r["pallet_type"] for r in catalogue) == sorted(BUILTIN)
     assert all(r["scenario"] == f"type-{r['pallet_type']}" for r in catalogue)
     for r in result["results"]:
         m = r["metrics"]
+        if r["group"] == "putaway":
+            bay = r["scenario"].startswith("bay")
+            assert m["rack"]["frames_with_bay"] == (r["frames"] if bay else 0), r["scenario"]
+            assert m["volume"]["frames"] == (r["frames"] if bay else 0)
+            continue
         want = r["frames"] if r["scenario"] != "empty" else 0
         assert m["frames"] == r["frames"] and m["frames_with_pallet"] == want, r["scenario"]
         assert f"| {r['scenario']}" in text

@@ -1,0 +1,494 @@
+"""The front beam of a rack bay and the uprights beside it, from one levelled frame.
+
+A beam's front face is a vertical strip 100–160 mm tall running across the image; the camera of a vehicle that
+sets a pallet down looks at it from above. The search, in the level frame:
+
+1. *Vertical pixels*: where the surface runs straight down along the image column (between the nearest valid
+   pixels 1–3 rows above and below, level x and z change by less than half of y): faces, not floors or decks.
+2. *Hough over (yaw, plane offset, height)*: every other column's vertical pixels vote, for each yaw within ±6°
+   of the faces' dominant yaw (all yaws within ±``beam_max_yaw_deg`` when that finds nothing; 2° apart), for
+   their plane offset ρ = x·sin ψ + z·cos ψ and height, weighted by the length of face they stand for. Runs of
+   height bins holding at least ``BEAM_MIN_LENGTH_MM`` of face are candidates; what stands on a beam joins its
+   run, so the run's lowest ``MERGED_BAND_MM`` are measured.
+3. *Which beam*: measured from its points (:func:`_band`), a band whose rows run on along it (a pallet's face is
+   broken by its pockets), 70–250 mm tall, covering at least a metre along the beam, with open space under it
+   (what stands on a beam has the beam under it), clear of the floor, within ``beam_max_distance_mm``, at least
+   half as long as the longest such band; of those the nearest face plane (the rear beam and walls lie behind it),
+   on that plane the highest level (the one above is above the carriage, the one below a level pitch lower), and
+   there the longest band (loads and debris standing on the beam are shorter).
+4. *Refinement*: a total-least-squares line through the band's face points (trimmed twice) gives yaw and offset;
+   the top edge comes from the face's point density per 250 mm along the beam (holes thin it evenly; the lower
+   quartile over the segments, as a pallet on the beam can join its face), moved down by a D4xx's edge growth
+   (``edge_growth_px``); the extent is the run of face points along the beam around the forward axis.
+5. *Uprights*: points on the face plane (−15…+40 mm) 150–800 mm above the top edge, binned along the beam;
+   the nearest narrow column (50–250 mm wide) either side of the drop point is an upright, the clear width
+   between their inner edges.
+
+Everything is reported in the vehicle frame (:class:`appliance.vehicle.VehicleFrame`): x where the vehicle's
+forward axis meets the front face, z of the top edge, yaw of the beam's normal (as a pallet's yaw), the bay's
+clear width and the drop point of :func:`appliance.putaway.boxes.drop_point`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from appliance.pallet_types import PalletType
+from appliance.putaway.boxes import drop_point
+from appliance.putaway.points import LevelCloud
+from appliance.settings import PutawaySettings
+from appliance.vehicle import VehicleFrame
+
+YAW_STEP_DEG = 2.0
+RHO_BIN_MM = 30.0
+HEIGHT_BIN_MM = 20.0
+#: the beams searched lie this far below the camera (level y): the drop level's beam is under the carriage
+SEARCH_BELOW_CAMERA_MM = (30.0, 2500.0)
+BEAM_PROFILE_MM = (70.0, 250.0)
+BEAM_MIN_LENGTH_MM = 500.0
+#: nothing stands under a beam: 40-140 mm below its band, from 30 mm ahead to 150 mm behind its face, less face
+#: than this fraction of its length (the uprights and a pallet's own face under it are narrow or far)
+BEAM_OPEN_BELOW = 0.35
+#: bands whose face planes lie within this of the nearest one's are on one rack face
+SAME_PLANE_MM = 150.0
+#: the accumulator's coarse open-below test only drops what is plainly not open (a face going on below); the
+#: uprights under a beam (flush with it) add up over several bays, so the fine test is _band's, along the beam
+HOUGH_OPEN_BELOW = 1.0
+#: a pallet standing on a beam overhangs it by 20-60 mm: in the Hough's 60 mm offset cells its face and the
+#: beam's make one band up to ~150 mm taller than the beam; such bands are measured (_band), not refused
+MERGED_BAND_MM = 420.0
+BANDS_MEASURED = 8
+VOTE_STRIDE = 2
+#: the Hough searches this far either side of the faces' dominant yaw first (dominant_yaw_deg)
+YAW_WINDOW_DEG = 6.0
+YAW_PAIR_COLUMNS = 16
+LEVEL_SPAN_MM = 1000.0
+#: a beam's bottom edge is at least this far above the floor
+BEAM_ABOVE_FLOOR_MM = 80.0
+#: a beam's face covers at least this much along it in the image (a pallet's face is 800 mm, the view of a beam
+#: 1 m away 1.28 m)
+BEAM_MIN_EXTENT_MM = 1000.0
+#: a row of a beam's band: at least this fraction of the 50 mm bins along the band holds face points
+ROW_COVERAGE = 0.6
+#: a vertical pixel: level x and z change by less than this fraction of the height change over ±2 rows
+VERTICAL_SLOPE = 0.5
+FACE_BAND_MM = 40.0
+UPRIGHT_PLANE_MM = (-15.0, 40.0)
+UPRIGHT_ABOVE_MM = (150.0, 800.0)
+UPRIGHT_WIDTH_MM = (50.0, 250.0)
+UPRIGHT_BIN_MM = 20.0
+
+
+@dataclass(frozen=True)
+class Beam:
+    """A found front beam, level frame and vehicle frame."""
+
+    yaw_level_deg: float          # PalletPose convention: the rack's depth axis turned by this
+    rho_mm: float                 # face plane: x·sin ψ + z·cos ψ = ρ
+    top_y_mm: float               # level y (down) of the top edge
+    left_mm: float                # extent along the beam (lateral coordinate s = x·cos ψ − z·sin ψ)
+    right_mm: float
+    edge_level: np.ndarray        # the top front edge where the forward axis crosses it
+    face_points: int
+    x_mm: float                   # vehicle frame: forward axis to the front face
+    z_mm: float                   # vehicle frame: top edge above the floor
+    yaw_deg: float                # vehicle frame
+    upright_left_mm: float | None  # s of the left upright's inner edge
+    upright_right_mm: float | None
+    clear_width_mm: float | None
+    drop_x_mm: float
+    drop_y_mm: float
+    drop_z_mm: float
+
+    def to_dict(self) -> dict[str, float | int | bool | None]:
+        def r(v: float | None) -> float | None:
+            return None if v is None else round(float(v), 2)
+        return {"x_mm": r(self.x_mm), "z_mm": r(self.z_mm), "yaw_deg": round(self.yaw_deg, 4),
+                "left_mm": r(self.left_mm), "right_mm": r(self.right_mm), "clear_width_mm": r(self.clear_width_mm),
+                "upright_left_mm": r(self.upright_left_mm), "upright_right_mm": r(self.upright_right_mm),
+                "drop_x_mm": r(self.drop_x_mm), "drop_y_mm": r(self.drop_y_mm), "drop_z_mm": r(self.drop_z_mm),
+                "face_points": self.face_points}
+
+
+def _nearest_valid(xyz: np.ndarray, ok: np.ndarray, direction: int) -> tuple[np.ndarray, np.ndarray]:
+    """Per pixel, the (3, H, W) level coordinates at the nearest valid pixel 2, 3 or 1 rows up (direction −1) or
+    down (+1) its column, and whether there is one: a metal beam's face loses a third of its pixels to holes on a
+    D4xx, and a test that needed both pixels two rows away would lose most of it."""
+    h = ok.shape[0]
+    out = np.zeros_like(xyz)
+    have = np.zeros(ok.shape, dtype=bool)
+    for k in (1, 3, 2):                                   # the preferred distance last: it overwrites
+        src = slice(0, h - k) if direction < 0 else slice(k, h)
+        dst = slice(k, h) if direction < 0 else slice(0, h - k)
+        take = ok[src]
+        np.copyto(out[:, dst], xyz[:, src], where=take[None])
+        have[dst] |= take
+    return out, have
+
+
+def vertical_pixels(cloud: LevelCloud) -> np.ndarray:
+    """Working pixels on a surface that runs straight down (step 1 of the module docstring): between the
+    nearest valid pixels above and below (1-3 rows), level x and z change by less than VERTICAL_SLOPE of y."""
+    ok = cloud.valid
+    xyz = np.stack([cloud.x, cloud.y, cloud.z])
+    up, hu = _nearest_valid(xyz, ok, -1)
+    down, hd = _nearest_valid(xyz, ok, +1)
+    d = down - up
+    return ok & hu & hd & (d[1] > 0) & (np.abs(d[0]) + np.abs(d[2]) < VERTICAL_SLOPE * d[1])
+
+
+def dominant_yaw_deg(cloud: LevelCloud, vert: np.ndarray, limit_deg: float) -> float | None:
+    """The yaw most vertical faces run at (level frame, PalletPose convention), from pairs of vertical pixels
+    YAW_PAIR_COLUMNS apart in a row, each weighted by its length: the rack's beams, its pallets and their loads
+    all face the aisle, so one direction dominates. The pairs are far apart because a D4xx's depth comes in
+    disparity steps: neighbouring pixels of a slanted face often share one depth, and would vote for 0°.
+    None when fewer than 50 pairs are there."""
+    k = YAW_PAIR_COLUMNS
+    v, cx, cz = vert[::2], cloud.x[::2], cloud.z[::2]            # every other row is plenty
+    both = v[:, :-k] & v[:, k:]
+    dx = cx[:, k:][both] - cx[:, :-k][both]
+    dz = cz[:, k:][both] - cz[:, :-k][both]
+    if dx.size < 50:
+        return None
+    ok = dx > 0
+    ang = np.degrees(np.arctan2(-dz[ok], dx[ok]))               # along the face (cos ψ, −sin ψ) in (x, z)
+    keep = np.abs(ang) <= limit_deg + YAW_WINDOW_DEG
+    if int(keep.sum()) < 50:
+        return None
+    edges = np.arange(-limit_deg - YAW_WINDOW_DEG, limit_deg + YAW_WINDOW_DEG + 1.0, 1.0)
+    hist, _ = np.histogram(ang[keep], bins=edges, weights=dx[ok][keep])
+    smooth = np.convolve(hist, np.ones(5), mode="same")
+    return float(np.clip(edges[int(np.argmax(smooth))] + 0.5, -limit_deg, limit_deg))
+
+
+class BeamFinder:
+    """Finds the drop level's front beam in a :class:`LevelCloud` (the module docstring's steps)."""
+
+    def __init__(self, settings: PutawaySettings, pallet: PalletType) -> None:
+        self.settings = settings
+        self.pallet = pallet
+        lim = settings.beam_max_yaw_deg
+        self.yaws_deg = np.arange(-lim, lim + 1e-9, YAW_STEP_DEG)
+
+    def find(self, cloud: LevelCloud, vf: VehicleFrame) -> Beam | None:
+        vert = vertical_pixels(cloud)
+        vert &= (cloud.y > SEARCH_BELOW_CAMERA_MM[0]) & (cloud.y < SEARCH_BELOW_CAMERA_MM[1])
+        rows, cols = np.nonzero(vert)
+        if rows.size < 50:
+            return None
+        x, y, z = cloud.x[rows, cols], cloud.y[rows, cols], cloud.z[rows, cols]
+        # every VOTE_STRIDE-th working column votes (a beam is long: a third of its columns find it as well, at a
+        # third of the cost), each for the footprint width of that many working columns at its depth
+        votes = cols % VOTE_STRIDE == 0
+        w = cloud.depth[rows[votes], cols[votes]] * (VOTE_STRIDE * cloud.step / cloud.intrinsics.fx)
+        self._by_height = ByHeight(x, y, z)
+        # the Hough's yaws: around the faces' dominant direction (a rack's beams, pallets and loads share it),
+        # every yaw when that finds no beam
+        best = None
+        yaw0 = dominant_yaw_deg(cloud, vert, self.settings.beam_max_yaw_deg)
+        if yaw0 is not None:
+            near = self.yaws_deg[np.abs(self.yaws_deg - yaw0) <= YAW_WINDOW_DEG + 1e-9]
+            best = self._hough(x, y, z, votes, w, cloud.floor_y_mm, near)
+        if best is None:
+            best = self._hough(x, y, z, votes, w, cloud.floor_y_mm, self.yaws_deg)
+        if best is None:
+            return None
+        yaw, rho, top, bottom = best
+        return self._refine(cloud, vf, self._by_height, yaw, rho, top, bottom)
+
+    def _hough(self, x_all: np.ndarray, y_all: np.ndarray, z_all: np.ndarray, votes: np.ndarray, w: np.ndarray,
+               floor_y_mm: float, yaws_deg: np.ndarray) -> tuple[float, float, float, float] | None:
+        """(yaw °, ρ, band top y, band bottom y) of the chosen beam band, or None (steps 2 and 3): the vertical
+        pixels ``votes`` marks fill the accumulator, all of them measure its bands."""
+        x, y, z = x_all[votes], y_all[votes], z_all[votes]
+        y0 = SEARCH_BELOW_CAMERA_MM[0]
+        ny = math.ceil((SEARCH_BELOW_CAMERA_MM[1] - y0) / HEIGHT_BIN_MM)
+        yb = ((y - y0) * (1.0 / HEIGHT_BIN_MM)).astype(np.int32)
+        rad = np.radians(yaws_deg)
+        rho = np.sin(rad).astype(np.float32)[:, None] * x[None, :]
+        rho += np.cos(rad).astype(np.float32)[:, None] * z[None, :]
+        r0 = max(float(rho.min()), 0.0)
+        nr = int((float(rho.max()) - r0) / RHO_BIN_MM) + 2
+        nk = len(yaws_deg)
+        idx = ((np.maximum(rho, np.float32(r0)) - np.float32(r0)) * np.float32(1.0 / RHO_BIN_MM)).astype(np.int32)
+        idx += (np.arange(nk, dtype=np.int32) * nr)[:, None]
+        idx *= ny
+        idx += yb[None, :]
+        single = np.bincount(idx.ravel(), weights=np.tile(w, nk), minlength=nk * nr * ny).reshape(nk, nr, ny)
+        acc = single[:, :-1] + single[:, 1:]                 # a face straddling two offset bins
+        # runs of height bins holding at least BEAM_MIN_LENGTH_MM of face, per (yaw, ρ)
+        long_ = acc >= BEAM_MIN_LENGTH_MM
+        live_k, live_r = np.nonzero(long_.any(axis=2))        # only the (yaw, ρ) cells holding a run
+        if live_k.size == 0:
+            return None
+        edges = np.diff(np.pad(long_[live_k, live_r], ((0, 0), (1, 1))).astype(np.int8), axis=1)
+        flat = np.flatnonzero(edges)
+        sign = edges.ravel()[flat]
+        cell, js = np.divmod(flat[sign == 1], ny + 1)
+        j1s = np.divmod(flat[sign == -1], ny + 1)[1] - 1       # same cell order: run ends pair with starts
+        ks, rs = live_k[cell], live_r[cell]
+        # what stands on a beam joins its band (pallets 20-60 mm ahead, uprights flush): the beam is at the run's
+        # bottom, so the run's lowest MERGED_BAND_MM are measured
+        jbs = np.maximum(js, j1s + 1 - int(MERGED_BAND_MM / HEIGHT_BIN_MM))
+        total = np.zeros(ks.size)
+        for t in range(int(MERGED_BAND_MM / HEIGHT_BIN_MM)):
+            jt = jbs + t
+            total += np.where(jt <= j1s, acc[ks, rs, np.minimum(jt, ny - 1)], 0.0)
+        length = total / (j1s + 1 - jbs)
+        # open below: 40-140 mm under the band, from 30 mm ahead to 150 mm behind its face, hardly any face (what
+        # stands on a beam has the beam under it; a pallet's face has it 20-60 mm behind)
+        below = np.zeros(ks.size)
+        for t in range(2, 7):
+            jt = np.minimum(j1s + t, ny - 1)
+            inside = j1s + t < ny
+            row = np.zeros(ks.size)
+            for dr in range(-1, 6):
+                rr = rs + dr
+                ok = inside & (rr >= 0) & (rr < nr)
+                row += np.where(ok, single[ks, np.clip(rr, 0, nr - 1), jt], 0.0)
+            below = np.maximum(below, row)
+        keep = below < HOUGH_OPEN_BELOW * length
+        if not keep.any():
+            return None
+        ks, rs, jbs, j1s, length = ks[keep], rs[keep], jbs[keep], j1s[keep], length[keep]
+        # one per face plane and height (the best yaw of it): far beams are longer in view and their yaws would
+        # otherwise crowd the near beam out of the measured few
+        order = np.argsort(-length, kind="stable")
+        seen: set[tuple[int, int]] = set()
+        bands = []
+        for i in order.tolist():
+            key = (int(rs[i]) // 3, int(jbs[i]) // 3)
+            if key in seen:
+                continue
+            seen.add(key)
+            k, r = int(ks[i]), int(rs[i])
+            if r0 + r * RHO_BIN_MM > self.settings.beam_max_distance_mm:
+                continue                                   # farther than a pallet is put away from
+            band = _band(self._by_height, float(yaws_deg[k]), r0 + r * RHO_BIN_MM,
+                         r0 + (r + 2) * RHO_BIN_MM, y0 + int(jbs[i]) * HEIGHT_BIN_MM,
+                         y0 + (int(j1s[i]) + 1) * HEIGHT_BIN_MM)
+            # a beam stands clear of the floor (a face on the floor is a pallet's, a box's, a wall's), and a band
+            # at the search window's top may go on above it (a load's face)
+            if band is not None and band[1] < floor_y_mm - BEAM_ABOVE_FLOOR_MM and band[0] > y0 + HEIGHT_BIN_MM:
+                bands.append((float(length[i]), float(yaws_deg[k]), r0 + (r + 1.0) * RHO_BIN_MM, *band))
+            if len(seen) >= BANDS_MEASURED:
+                break
+        if not bands:
+            return None
+        longest = max(c[0] for c in bands)
+        good = [c for c in bands if c[0] >= 0.5 * longest]
+        # the nearest face plane holding a beam (the rear beam and walls lie behind it); on that plane the bands of
+        # the highest level (a level's pallets and loads stand less than LEVEL_SPAN_MM above its beam, the next
+        # level's beam is further), and of those the longest: the drop level's beam
+        nearest = min(c[2] for c in good)
+        plane = [c for c in good if c[2] <= nearest + SAME_PLANE_MM]
+        highest = min(c[3] for c in plane)
+        level = [c for c in plane if c[3] <= highest + LEVEL_SPAN_MM]
+        _, yaw, rho_c, top, bottom = max(level, key=lambda c: c[0])
+        return yaw, rho_c, top, bottom
+
+    def _refine(self, cloud: LevelCloud, vf: VehicleFrame, points: ByHeight, yaw_deg: float, rho: float,
+                top: float, bottom: float) -> Beam | None:
+        """Step 4 and 5: the line fit, the top edge, the extent, the uprights, the vehicle frame."""
+        bx, _, bz = points.between(top - HEIGHT_BIN_MM, bottom + HEIGHT_BIN_MM)
+        px, pz = bx.astype(np.float64), bz.astype(np.float64)
+        psi = math.radians(yaw_deg)
+        tol = FACE_BAND_MM
+        sel = np.zeros(px.shape, dtype=bool)
+        for _ in range(3):
+            d = px * math.sin(psi) + pz * math.cos(psi) - rho
+            sel = np.abs(d) < tol
+            if sel.sum() < 30:
+                return None
+            cx, cz = px[sel].mean(), pz[sel].mean()
+            cov = np.cov(np.stack([px[sel] - cx, pz[sel] - cz]))
+            evals, evecs = np.linalg.eigh(cov)
+            nx, nz = evecs[:, 0]                      # normal: the smallest spread
+            if nz < 0:
+                nx, nz = -nx, -nz
+            psi = math.atan2(nx, nz)
+            rho = cx * math.sin(psi) + cz * math.cos(psi)
+            tol = max(12.0, 2.5 * math.sqrt(max(evals[0], 1e-6)))
+        if abs(math.degrees(psi)) > self.settings.beam_max_yaw_deg:
+            return None
+        s_face = px[sel] * math.cos(psi) - pz[sel] * math.sin(psi)
+        # the top edge per 250 mm segment along the beam, from the face's point density (holes thin it evenly, so
+        # its cumulative count still grows linearly from the edge); where a pallet stands on the beam its face
+        # (20-60 mm ahead) may join the beam's and move the segment's edge up, so the edge is a lower quartile
+        # every valid point on the face plane, not only the vertical ones: the vertical test needs a face pixel
+        # 1-3 rows above, so it drops the face's top rows (~10 mm)
+        # (the points from the band's bottom up to the uprights' window above it: one gather for both)
+        ok = cloud.valid & (cloud.y > top - UPRIGHT_ABOVE_MM[1] - 50.0) & (cloud.y < bottom + 50.0)
+        ax, ay, az = cloud.x[ok], cloud.y[ok], cloud.z[ok]
+        dist = ax * math.sin(psi) + az * math.cos(psi) - rho
+        tight = (np.abs(dist) < max(12.0, 0.6 * tol)) & (ay > top - 100.0) & (ay < bottom + 50.0)
+        s_all = ax * math.cos(psi) - az * math.sin(psi)
+        face_top = _density_top(s_all[tight], ay[tight])
+        if face_top is None:
+            return None
+        # a D4xx grows the beam's face ~2 px into the background above its top edge (foreground fattening)
+        top_y = face_top + self.settings.edge_growth_px * rho / cloud.intrinsics.fy
+        # the extent: the run of face points along the beam around the forward axis
+        axis_s = self._axis_s(vf, psi, rho, top_y)
+        left, right = _run_around(s_face, axis_s, gap_mm=250.0)
+        # uprights: on the face plane, above the top edge
+        above = (dist > UPRIGHT_PLANE_MM[0]) & (dist < UPRIGHT_PLANE_MM[1]) & \
+            (ay < top_y - UPRIGHT_ABOVE_MM[0]) & (ay > top_y - UPRIGHT_ABOVE_MM[1])
+        s_up = ax[above] * math.cos(psi) - az[above] * math.sin(psi)
+        up_left, up_right = _uprights(s_up, axis_s, self.pallet.face_width_mm / 2.0)
+        width = None if up_left is None or up_right is None else up_right - up_left
+        edge = np.array([axis_s * math.cos(psi) + rho * math.sin(psi), top_y,
+                         -axis_s * math.sin(psi) + rho * math.cos(psi)])
+        ev = vf.point_from_level(edge)
+        drop = vf.point_from_level(drop_point(edge, math.degrees(psi), self.settings, self.pallet))
+        return Beam(math.degrees(psi), rho, top_y, left, right, edge, int(sel.sum()),
+                    float(ev[0]), float(ev[2]), vf.settings.yaw_deg - math.degrees(psi), up_left, up_right, width,
+                    float(drop[0]), float(drop[1]), float(drop[2]))
+
+    @staticmethod
+    def _axis_s(vf: VehicleFrame, psi: float, rho: float, top_y: float) -> float:
+        """The lateral coordinate s where the vehicle's forward axis (vehicle y = 0) crosses the beam's edge."""
+        def at(s: float) -> np.ndarray:
+            p = np.array([s * math.cos(psi) + rho * math.sin(psi), top_y, -s * math.sin(psi) + rho * math.cos(psi)])
+            return vf.point_from_level(p)
+        a, b = at(-1000.0), at(1000.0)
+        if abs(b[1] - a[1]) < 1e-9:
+            return 0.0
+        return -1000.0 + 2000.0 * (0.0 - a[1]) / (b[1] - a[1])
+
+
+class ByHeight:
+    """A frame's vertical points sorted by height (level y) in HEIGHT_BIN_MM bins, so that each band measured
+    takes its rows as one slice instead of testing every point (a counting sort: a stable sort of small ints)."""
+
+    def __init__(self, x: np.ndarray, y: np.ndarray, z: np.ndarray) -> None:
+        self.y0 = SEARCH_BELOW_CAMERA_MM[0]
+        n = math.ceil((SEARCH_BELOW_CAMERA_MM[1] - self.y0) / HEIGHT_BIN_MM) + 1
+        b = np.clip((y - self.y0) * (1.0 / HEIGHT_BIN_MM), 0, n - 1).astype(np.int16)
+        order = np.argsort(b, kind="stable")
+        self.x, self.y, self.z = x[order], y[order], z[order]
+        self.starts = np.searchsorted(b[order], np.arange(n + 1))
+        self.n = n
+
+    def between(self, lo_y: float, hi_y: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(x, y, z) of the points with lo_y <= y < hi_y."""
+        j0 = int(np.clip((lo_y - self.y0) // HEIGHT_BIN_MM, 0, self.n))
+        j1 = int(np.clip((hi_y - self.y0) // HEIGHT_BIN_MM + 1, 0, self.n))
+        a, b = int(self.starts[j0]), int(self.starts[j1])
+        x, y, z = self.x[a:b], self.y[a:b], self.z[a:b]
+        keep = (y >= lo_y) & (y < hi_y)
+        return x[keep], y[keep], z[keep]
+
+
+def _band(points: ByHeight, yaw_deg: float, rho_lo: float, rho_hi: float,
+          top: float, bottom: float) -> tuple[float, float] | None:
+    """(top, bottom) level y of the beam rows of a Hough cell: from the lowest row whose face runs along at least
+    ROW_COVERAGE of the band's length upwards while the rows do (a pallet's face above a beam is broken by its
+    pockets, a load's by the gaps between pallets); None when that run is not a beam's profile."""
+    psi = math.radians(yaw_deg)
+    lo_y, hi_y = top - 2 * HEIGHT_BIN_MM, bottom + HEIGHT_BIN_MM
+    x, y, z = points.between(lo_y, hi_y + 160.0)
+    rho = x * math.sin(psi) + z * math.cos(psi)
+    sel = (rho >= rho_lo) & (rho < rho_hi) & (y >= lo_y) & (y < hi_y)
+    if int(sel.sum()) < 30:
+        return None
+    s = x[sel] * math.cos(psi) - z[sel] * math.sin(psi)
+    a, b = np.percentile(s, [2.0, 98.0])
+    ns = max(1, int((b - a) / 50.0))
+    inside = (s >= a) & (s < b)
+    sb = ((s[inside] - a) / 50.0).astype(np.int64).clip(0, ns - 1)
+    yb = ((y[sel][inside] - lo_y) / HEIGHT_BIN_MM).astype(np.int64)
+    nyb = math.ceil((hi_y - lo_y) / HEIGHT_BIN_MM)
+    occ = np.zeros((nyb, ns), dtype=bool)
+    occ[yb.clip(0, nyb - 1), sb] = True
+    rows = occ.mean(axis=1) >= ROW_COVERAGE
+    if not rows.any():
+        return None
+    j1 = int(np.flatnonzero(rows)[-1])
+    j = j1
+    while j > 0 and rows[j - 1]:
+        j -= 1
+    t, btm = lo_y + j * HEIGHT_BIN_MM, lo_y + (j1 + 1) * HEIGHT_BIN_MM
+    if not BEAM_PROFILE_MM[0] <= btm - t <= BEAM_PROFILE_MM[1]:
+        return None
+    # a beam runs on: its rows' face covers BEAM_MIN_EXTENT_MM along it (a pallet's face is 800 mm)
+    span = occ[j:j1 + 1].any(axis=0)
+    if float(span.sum()) * 50.0 < BEAM_MIN_EXTENT_MM:
+        return None
+    # and nothing stands under it: 40-140 mm below its bottom, from 30 mm ahead of its face to 150 mm behind,
+    # faces cover less than BEAM_OPEN_BELOW of its length (a load's face has the pallet's under it)
+    under = (rho >= rho_lo - 30.0) & (rho < rho_hi + 150.0) & (y >= btm + 40.0) & (y < btm + 140.0)
+    su = x[under] * math.cos(psi) - z[under] * math.sin(psi)
+    su = su[(su >= a) & (su < b)]
+    covered = np.unique(((su - a) / 50.0).astype(np.int64).clip(0, ns - 1))
+    if covered.size > BEAM_OPEN_BELOW * span.sum():
+        return None
+    return t, btm
+
+
+def _density_top(s: np.ndarray, y: np.ndarray, segment_mm: float = 250.0) -> float | None:
+    """The face's top edge (level y): per segment along the beam, the intercept of the points' height against
+    their rank (from the top) fitted over the 20-70 % ranks; the 75th percentile over segments of >= 30 points."""
+    if s.size < 30:
+        return None
+    seg = ((s - s.min()) / segment_mm).astype(np.int64)
+    tops = []
+    for k in np.unique(seg):
+        ys = np.sort(y[seg == k])
+        n = ys.size
+        if n < 30:
+            continue
+        i = np.arange(int(0.2 * n), int(0.7 * n), dtype=np.float64)
+        v = ys[int(0.2 * n):int(0.7 * n)].astype(np.float64)
+        di = i - i.mean()
+        slope = float(di @ (v - v.mean())) / float(di @ di)
+        tops.append(float(v.mean() - slope * i.mean()))
+    if not tops:
+        return None
+    return float(np.percentile(tops, 75.0))
+
+
+def _run_around(s: np.ndarray, s0: float, gap_mm: float) -> tuple[float, float]:
+    """The extent of the points along s that reach s0 with no gap over ``gap_mm`` (s0 itself when none do)."""
+    if s.size == 0:
+        return s0, s0
+    ss = np.sort(s)
+    breaks = np.flatnonzero(np.diff(ss) >= gap_mm)           # a run ends at ss[b], the next starts at ss[b + 1]
+    i = min(int(np.searchsorted(ss, s0)), ss.size - 1)
+    k = int(np.searchsorted(breaks, i))                       # runs before the one holding i
+    lo = 0 if k == 0 else int(breaks[k - 1]) + 1
+    hi = ss.size - 1 if k == breaks.size else int(breaks[k])
+    if i == lo and i > 0 and k > 0 and s0 - ss[i - 1] < ss[i] - s0:
+        hi, lo = lo - 1, 0 if k == 1 else int(breaks[k - 2]) + 1   # s0 in a gap, nearer the run before it
+    return float(ss[lo]), float(ss[hi])
+
+
+def _uprights(s: np.ndarray, s0: float, half_pallet_mm: float) -> tuple[float | None, float | None]:
+    """Inner edges (s) of the nearest narrow column of face points on each side of s0, at least half a pallet
+    away, or None on a side without one."""
+    if s.size < 10:
+        return None, None
+    lo = float(s.min())
+    n = int((float(s.max()) - lo) / UPRIGHT_BIN_MM) + 1
+    counts = np.bincount(((s - lo) / UPRIGHT_BIN_MM).astype(np.int64), minlength=n)
+    thr = max(3.0, 0.25 * float(counts.max()))
+    on = counts >= thr
+    runs = []
+    j = 0
+    while j < n:
+        if not on[j]:
+            j += 1
+            continue
+        j1 = j
+        while j1 + 1 < n and on[j1 + 1]:
+            j1 += 1
+        a, b = lo + j * UPRIGHT_BIN_MM, lo + (j1 + 1) * UPRIGHT_BIN_MM
+        if UPRIGHT_WIDTH_MM[0] <= b - a <= UPRIGHT_WIDTH_MM[1]:
+            runs.append((a, b))
+        j = j1 + 1
+    left = [b for a, b in runs if b <= s0 - half_pallet_mm]
+    right = [a for a, b in runs if a >= s0 + half_pallet_mm]
+    return (max(left) if left else None), (min(right) if right else None)

@@ -1,0 +1,190 @@
+"""Put-away (issue 20): the bay scenes' truth, the beam and the volume check on simulated frames through the real
+code, and ``palletd replay/evaluate --mode``. The accuracy over many seeds is ``benchmarks/accuracy.py --group
+putaway``; these few frames check that each part does its job."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from appliance.cli import main
+from appliance.pallet_types import epal
+from appliance.putaway.boxes import YawBox, overlap_mm, volume_state
+from appliance.putaway.metrics import truth_edge
+from appliance.putaway.stage import PutawayStage
+from appliance.settings import PUTAWAY_SCENARIOS, MountSettings, Settings
+from appliance.vehicle import VehicleFrame
+from drivers.simulator import SimulatedD415, write_recording
+from tests.mbpoll import mbpoll, mbpoll_missing
+
+
+def _vf(frame) -> VehicleFrame:
+    m = frame.mount
+    return VehicleFrame(MountSettings(height_mm=m.height_mm, pitch_deg=m.pitch_deg, roll_deg=m.roll_deg))
+
+
+def test_overlap_of_turned_boxes() -> None:
+    box = YawBox((0.0, -100.0, 0.0), (1000.0, 0.0, 1000.0), 0.0, (0.0, 0.0, 0.0))
+    inside = YawBox((100.0, -80.0, 100.0), (300.0, -20.0, 200.0), 30.0, (0.0, 0.0, 0.0)).corners()
+    w, h = overlap_mm(inside, box)
+    assert h == pytest.approx(60.0) and 80.0 < w < 200.0
+    sliver = YawBox((990.0, -50.0, 0.0), (1100.0, 0.0, 500.0), 0.0, (0.0, 0.0, 0.0)).corners()
+    assert overlap_mm(sliver, box)[0] == pytest.approx(10.0)
+    assert volume_state([sliver], box) == "marginal" and volume_state([inside], box) == "occupied"
+    away = YawBox((2000.0, -50.0, 0.0), (2100.0, 0.0, 500.0), 0.0, (0.0, 0.0, 0.0)).corners()
+    assert volume_state([away], box) == "empty"
+
+
+@pytest.mark.parametrize("scenario", PUTAWAY_SCENARIOS)
+def test_bay_scenes_carry_the_beam_and_what_the_drop_volume_holds(scenario: str) -> None:
+    for frame in SimulatedD415(scenario, seed=21, n_frames=2):
+        pa = frame.ground_truth["putaway"]
+        m = frame.mount
+        top = m.height_mm - pa["beam"]["y_mm"]
+        assert 300.0 <= top <= 3000.0 and top == pytest.approx(pa["beam_top_mm"], abs=0.1)
+        assert 1000.0 <= pa["vehicle"]["beam_x_mm"] <= 3100.0 and abs(pa["beam"]["yaw_deg"]) <= 8.0
+        assert pa["clear_width_mm"] > 800.0
+        assert (frame.depth > 0).mean() > 0.3
+        expected = {"bay-empty": ("empty", "marginal"), "bay-occupied": ("occupied",),
+                    "bay-debris": ("occupied",)}[scenario]
+        assert pa["drop_volume"]["state"] in expected
+        # the truth's edge on the forward axis is the vehicle-frame beam the truth states
+        edge, _ = truth_edge(frame.ground_truth, _vf(frame))
+        v = _vf(frame).point_from_level(edge)
+        assert v[0] == pytest.approx(pa["vehicle"]["beam_x_mm"], abs=0.5) and v[1] == pytest.approx(0.0, abs=0.5)
+
+
+@pytest.mark.parametrize("noise, height_mm", [("d415", 25.0), ("d415-real", 60.0)])
+def test_beam_and_volume_on_simulated_frames(noise: str, height_mm: float) -> None:
+    """The beam within a few mm, and never "free" on an occupied volume. With d415-real one frame's top edge is up
+    to ~50 mm high: the D4xx fills the narrow see-through gap between the front beam's top and the rear beam
+    behind it with the front beam's depth (drivers/simulator/d4xx.py fattening); docs/tuning.md has the p95."""
+    stage = PutawayStage(Settings(), epal())
+    seen_states = {}
+    for scenario in PUTAWAY_SCENARIOS:
+        for frame in SimulatedD415(scenario, seed=31, n_frames=2, noise=noise):
+            r = stage.process(frame, frame.mount, _vf(frame), "volume")
+            pa = frame.ground_truth["putaway"]
+            assert r.beam is not None, f"{scenario} {frame.frame_number}: no beam"
+            assert abs(r.beam.x_mm - pa["vehicle"]["beam_x_mm"]) < 15.0
+            assert abs(r.beam.z_mm - pa["vehicle"]["beam_z_mm"]) < height_mm
+            assert abs(r.beam.yaw_deg - pa["vehicle"]["beam_yaw_deg"]) < 0.6
+            if pa["drop_volume"]["state"] == "occupied":
+                assert r.volume.state != "free", f"{scenario} {frame.frame_number}: free on occupied"
+            seen_states.setdefault(scenario, set()).add(r.volume.state)
+    assert "occupied" in seen_states["bay-occupied"] and "occupied" in seen_states["bay-debris"]
+
+
+def test_no_beam_in_a_hall_without_racks() -> None:
+    stage = PutawayStage(Settings(), epal())
+    for frame in SimulatedD415("loaded", seed=8, n_frames=3, noise="d415-real"):
+        assert stage.process(frame, frame.mount, _vf(frame), "rack").beam is None
+
+
+def test_unseen_volume_is_never_free() -> None:
+    """A PLC box over an empty bay's drop slot is free; the same box with the depth wiped out above the carried
+    pallet holds nothing and is seen by nothing: unknown, never free."""
+    from dataclasses import replace
+
+    from appliance.putaway.stage import VehicleBox
+    frame = SimulatedD415("bay-empty", seed=3, n_frames=1).frame(0)
+    stage = PutawayStage(Settings(), epal())
+    beam = stage.process(frame, frame.mount, _vf(frame), "rack").beam
+    assert beam is not None
+    # the drop slot in the vehicle frame, kept 100 mm inside the default box (the beam is square within 1 deg)
+    stage.plc_box = VehicleBox(beam.x_mm + 550.0, beam.drop_y_mm, beam.z_mm + 60.0, 1100.0, 700.0, 800.0,
+                               beam.yaw_deg)
+    r = stage.process(frame, frame.mount, _vf(frame), "volume")
+    assert r.volume.state == "free" and r.volume.seen_fraction >= 0.8
+    depth = frame.depth.copy()
+    depth[: int(0.8 * depth.shape[0])] = 0
+    blind = stage.process(replace(frame, depth=depth), frame.mount, _vf(frame), "volume")
+    assert blind.volume.state == "unknown" and blind.volume.seen_fraction < 0.2
+
+
+def test_replay_and_evaluate_modes(tmp_path, capsys) -> None:
+    rec = tmp_path / "bay"
+    write_recording("bay-debris", 2, 41, rec)
+    assert main(["replay", str(rec), "--mode", "volume"]) == 0
+    lines = [json.loads(x) for x in capsys.readouterr().out.splitlines()]
+    assert len(lines) == 2 and all(x["mode"] == "volume" and x["volume"]["state"] in ("free", "occupied", "unknown")
+                                   for x in lines)
+    assert main(["evaluate", str(rec), "--mode", "rack", "--json"]) == 0
+    m = json.loads(capsys.readouterr().out)
+    assert m["frames_with_bay"] == 2 and m["found"] == 2 and m["height_error_mm"]["max"] < 25.0
+    assert main(["evaluate", str(rec), "--mode", "volume", "--json"]) == 0
+    v = json.loads(capsys.readouterr().out)
+    assert v["free_on_occupied"] == 0 and v["frames"] == 2
+    assert not math.isnan(v["unknown_rate"])
+    assert np.isfinite(m["distance_error_mm"]["p95"])
+
+
+@mbpoll_missing
+def test_the_plc_switches_mode_over_modbus_and_reads_the_putaway_registers() -> None:
+    """The appliance on simulated bay frames, its Modbus server real: mbpoll writes ``mode`` = volume, reads the
+    put-away block (flags, beam, drop point, seen fraction) and the cleared pick flags, then switches back."""
+    from dataclasses import replace
+
+    from appliance.appliance import Appliance
+    from appliance.service import ServiceNotifier
+    from fieldbus.encode import decode_input_registers
+    from fieldbus.schema import COMMANDS_BY_NAME, MODES, PUTAWAY_BITS, input_register_count
+
+    src = SimulatedD415("bay-occupied", seed=61, n_frames=4, noise="d415-real")
+    src.open()
+    settings = Settings()
+    settings = replace(settings, modbus=replace(settings.modbus, enabled=True, port=0))
+    app = Appliance(settings, src, notifier=ServiceNotifier(environ={}))
+    app.start_fieldbus()
+    port = app.publishers[0].port
+    try:
+        frames = list(src)
+        app._process(frames[0])                                # pick mode: no put-away flag
+        n = input_register_count()
+        rc, out, regs = mbpoll(port, "-t", "3", "-r", "0", "-c", str(n))
+        assert rc == 0, out
+        assert regs[29] == 0 and regs[28] == MODES.index("pick")
+        rc, out, _ = mbpoll(port, "-t", "4", "-r", str(COMMANDS_BY_NAME["mode"].register),
+                            write=(MODES.index("volume"),))
+        assert rc == 0, out
+        for frame in frames[1:3]:
+            app._process(frame)
+        rc, out, regs = mbpoll(port, "-t", "3", "-r", "0", "-c", str(n))
+        assert rc == 0, out
+        values = decode_input_registers([regs[i] & 0xFFFF for i in range(n)])
+        bits = {b.name: bool(int(values["putaway_flags"]) >> b.bit & 1) for b in PUTAWAY_BITS}
+        assert values["putaway_mode"] == MODES.index("volume") and values["putaway_age"] == 0
+        assert bits["beam_valid"] and bits["volume_valid"] and bits["volume_occupied"] and not bits["volume_free"]
+        truth = frames[2].ground_truth["putaway"]["vehicle"]
+        assert abs(values["beam_x"] - truth["beam_x_mm"]) < 15.0
+        assert values["drop_x"] == pytest.approx(values["beam_x"] - Settings().putaway.overhang_mm, abs=2.0)
+        assert int(values["status"]) & 0b11111 == 0                # the pick flags stay cleared
+        assert values["sequence"] == 3
+        # a PLC box behind the vehicle (FC16 over box_source .. box_yaw): nothing of it seen, so never free
+        box = COMMANDS_BY_NAME["box_source"].register
+        rc, out, _ = mbpoll(port, "-t", "4", "-r", str(box), write=(1, (-2000) & 0xFFFF, 0, 0, 1000, 1000, 1000, 0))
+        assert rc == 0, out
+        app._process(frames[3])
+        rc, out, regs = mbpoll(port, "-t", "3", "-r", "29")
+        flags = {b.name: bool(regs[29] >> b.bit & 1) for b in PUTAWAY_BITS}
+        assert rc == 0 and flags["volume_valid"] and flags["volume_unknown"] and not flags["volume_free"], out
+        app.commands.apply("can", {"mode": MODES.index("pick")})
+        app._process(frames[0])
+        rc, out, regs = mbpoll(port, "-t", "3", "-r", "29")
+        assert rc == 0 and regs[29] == 0, out
+    finally:
+        app.shutdown()
+
+
+def test_the_cost_benchmark_runs_and_prints_its_table() -> None:
+    """benchmarks/bench_putaway.py on 1 frame a scene and seed (the numbers are the benchmark's, not this test's;
+    its main() also pins the process, which a test should not)."""
+    from benchmarks import bench_putaway
+    result = bench_putaway.run(1)
+    out = bench_putaway.table(result)
+    assert result["frames"] == len(bench_putaway.SCENES) * len(bench_putaway.SEEDS)
+    for part in ("| rack |", "| volume |", "| cloud |", "| beam |", "| volume check |"):
+        assert part in out
