@@ -291,9 +291,9 @@ COMMANDS: tuple[Command, ...] = (
             "1 = estimate, 0 = idle (published valid flags stay cleared)"),
     Command("reset", "", 1, "uint16", 1, 0, 1, _sig("command", "command_reset", 17, 1, False, 1),
             "a 0 → 1 change drops the track and the α/β history; write 0 again before the next reset"),
-    Command("pallet_type", "", 1, "uint16", 2, 0, 15, _sig("command", "command_pallet_type", 24, 8, False, 1),
-            "index into the configured pallet types (0 = [pallet] type); "
-            "indices beyond the configured types are refused"),
+    Command("pallet_type", "", 1, "uint16", 2, 0, 255, _sig("command", "command_pallet_type", 24, 8, False, 1),
+            "index into the pallet types: the built-in catalogue in its order (0-15), then the config's "
+            "[pallet.custom] types by name (from 16); indices beyond them are refused"),
     Command("target_rule", "", 1, "uint16", 3, 0, len(TARGET_RULES) - 1,
             _sig("command", "command_target_rule", 32, 8, False, 1),
             "which pallet is the target when several are seen", choices=TARGET_RULES),

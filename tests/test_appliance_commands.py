@@ -49,3 +49,29 @@ def test_the_plc_selects_a_catalogue_type_by_its_index_and_tracks_it() -> None:
         accepted += app.box.latest().pose_valid
     assert app.pipeline.pallet.name == "gma-notched"
     assert accepted >= 4
+
+
+def test_the_plc_reaches_a_custom_type_after_the_catalogue_and_nothing_beyond() -> None:
+    """The config's custom types come after the 16 built-ins (index 16 on): the schema's range reaches them (it
+    stopped at 15 when the catalogue took 0-15), and an index past the last configured type is refused."""
+    import dataclasses
+
+    import pytest
+
+    from appliance.settings import CustomPalletSettings
+    from fieldbus.commands import CommandRefusedError
+
+    base = Settings()
+    custom = CustomPalletSettings(face_width_mm=1000, height_mm=150, length_mm=1200,
+                                  block_x_mm=[[0, 100], [440, 560], [900, 1000]], pocket_height_mm=125)
+    settings = dataclasses.replace(base, pallet=dataclasses.replace(base.pallet, custom={"plastic": custom}))
+    src = SimulatedD415(scenario="floor", seed=8, n_frames=2)
+    src.open()
+    app = Appliance(settings, src, notifier=ServiceNotifier(environ={}))
+    index = app.types.index("plastic")
+    assert index == 16
+    app.commands.apply("modbus", {"pallet_type": index})
+    app._process(next(iter(src)))
+    assert app.pipeline.pallet.name == "plastic"
+    with pytest.raises(CommandRefusedError):
+        app.commands.apply("modbus", {"pallet_type": index + 1})
