@@ -148,3 +148,27 @@ def test_frame_budget_is_a_checked_setting() -> None:
     for bad in ("-1", "5000", '"fast"'):
         with pytest.raises(ConfigError, match="frame_budget_ms"):
             parse_config(f"[estimator]\nframe_budget_ms = {bad}\n", "b.toml")
+
+
+def test_neighbours_past_the_budget_are_left_unregistered_and_the_target_is_finished() -> None:
+    """A frame with several pallets spends most of its time registering the neighbours of its target: past the
+    budget (less than NEIGHBOUR_RESERVE_MS left) the remaining ones are reported at their rough poses, unjudged by
+    ICP (``not_registered``), and the likely target is registered, finished and judged as without a budget."""
+    from appliance.estimator.estimator import NEIGHBOUR_STEP, NOT_REGISTERED
+
+    with SimulatedD415("close", seed=501, n_frames=3) as src:
+        frames = list(src)
+    checked = 0
+    for f in frames:
+        free = Estimator(EstimatorSettings(frame_budget_ms=0.0)).estimate(f, f.mount)
+        if not free.accepted or len(free.candidates) < 2 or free.timings_ms.get("Front view match", 0.0) > 0.0:
+            continue
+        est = Estimator()
+        est.clock = ExpiresAfter(0)                          # spent once the slices are searched
+        m = est.estimate(f, f.mount)
+        assert m.accepted and m.cut_short == (NEIGHBOUR_STEP,) and m.budget_exhausted
+        assert repr(m.target.pose) == repr(free.target.pose) and m.quality == free.quality
+        others = [c for c in m.candidates if c is not m.target]
+        assert others and all(c.reason == NOT_REGISTERED and c.pose == c.rough for c in others)
+        checked += 1
+    assert checked >= 2

@@ -60,6 +60,12 @@ MIN_VALID_FRACTION = 0.01
 MIN_CLOUD_POINTS = 200
 #: the candidate finished as the target is the one within this of the focus (the tracked target), when given
 FOCUS_RADIUS_MM = 300.0
+#: a neighbour is registered only while this much of the frame's budget is left (the target's finishing steps,
+#: ~5-8 ms here, and the target choice); :meth:`Estimator._neighbour`
+NEIGHBOUR_RESERVE_MS = 10.0
+#: its name in ``Deadline.cut`` and the reason of a neighbour left unregistered
+NEIGHBOUR_STEP = "neighbours"
+NOT_REGISTERED = "not_registered"
 #: the tracker's default switch margin (``[tracking] switch_margin_mm``), for an Estimator made without a Pipeline
 SWITCH_MARGIN_MM = TrackingSettings().switch_margin_mm
 
@@ -126,8 +132,7 @@ class Estimator:
             # The likely target in full, judged once finished; the others short, judged now (:meth:`_pick`).
             likely = self._choose([h.rough for h in hypotheses], focus) if len(hypotheses) > 1 else 0
             full = Budget.FULL if seeds is None else Budget.TRACKING
-            cands = [self._register(ctx, h, full) if k == likely
-                     else self._gated(ctx, self._register(ctx, h, Budget.NEIGHBOUR))
+            cands = [self._register(ctx, h, full) if k == likely else self._neighbour(ctx, h)
                      for k, h in enumerate(hypotheses)]                     # §3.4.1 crop, cloud; §3.4.2 ICP
             return self._conclude(ctx, cands, focus, tracking=seeds is not None)   # Q = 10·r/ε, the target
         except Exception:  # a bug must cost one frame, not the appliance
@@ -272,6 +277,20 @@ class Estimator:
         return [Hypothesis(None, p, b) for p, b in zip(seeds, boxes, strict=True) if b is not None]
 
     # registration --------------------------------------------------------------------------------------------
+    def _neighbour(self, ctx: FrameContext, hyp: Hypothesis) -> Candidate:
+        """A candidate that is not the likely target, registered short and judged, within the frame's budget.
+
+        Once the frame has less than ``NEIGHBOUR_RESERVE_MS`` left (what the target's finishing steps and the
+        target choice still cost), the remaining neighbours are not registered: each is reported at its rough
+        pose, reason ``NOT_REGISTERED``, and the measurement says ``budget_exhausted``. The likely target is the
+        rule's choice by the rough poses, so a neighbour left out changes the answer only where the target
+        fails its gate; in a rack bay of five pallets the neighbours are what pushed frames past 33 ms."""
+        if ctx.deadline.expired(NEIGHBOUR_RESERVE_MS):
+            ctx.deadline.cut_short(NEIGHBOUR_STEP)
+            return Candidate(hyp.pair, hyp.rough, hyp.rough, quality.NO_FIT, NOT_REGISTERED, hyp.roi,
+                             budget=Budget.NEIGHBOUR, judged=True)
+        return self._gated(ctx, self._register(ctx, hyp, Budget.NEIGHBOUR))
+
     def _register(self, ctx: FrameContext, hyp: Hypothesis, budget: Budget) -> Candidate:
         """Crop, face-plane fit, kiss-icp, face-plane fit, floor prior — a pose good to a few mm, enough to
         track a neighbour and to choose the target; not yet judged (it counts as accepted until
