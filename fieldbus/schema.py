@@ -26,9 +26,13 @@ from dataclasses import dataclass
 from appliance.settings import TARGET_RULES
 
 #: Bumped whenever a register, signal, scale or range changes meaning. 2: put-away (issue 20): the ``mode``
-#: command, the put-away results in input registers 28..44 (``sequence``'s second copy moved to 45) and CAN
-#: messages 0x06..0x08.
+#: command, the put-away results in input registers 29..45 (``sequence`` a third time at 46, the end of the whole
+#: block; its copy at 28 stays, so schema 1's block 0..28 reads as before) and CAN messages 0x06..0x08.
 SCHEMA_VERSION = 2
+
+#: the last register of schema 1's input block, where ``sequence``'s second copy stays: a PLC programmed for it reads
+#: registers 0..28 and checks both ends exactly as before
+SCHEMA1_LAST_INPUT = 28
 
 #: what the loop computes (the ``mode`` command): pick a pallet (the estimator), find the rack beam, check the
 #: drop volume (appliance/putaway)
@@ -90,8 +94,8 @@ class Published:
     """A value palletd publishes, taken from :class:`appliance.snapshot.Snapshot`.
 
     ``registers`` lists the first input register of each copy; ``sequence``
-    appears twice, at both ends of the block, so a client can prove that one
-    block read came from one frame. ``wrap`` values (counters, time stamps)
+    appears at both ends of the block (and at the end of schema 1's block), so
+    a client can prove that one block read came from one frame. ``wrap`` values (counters, time stamps)
     wrap modulo the type's range; all others saturate at its limits.
     """
 
@@ -203,7 +207,7 @@ def _sig(message: str, name: str, start: int, length: int, signed: bool, scale: 
 
 # Input registers (FC4), 0-based. Register 28 repeats register 0.
 PUBLISHED: tuple[Published, ...] = (
-    Published("sequence", "sequence", "", 1, "uint16", (0, 45),
+    Published("sequence", "sequence", "", 1, "uint16", (0, SCHEMA1_LAST_INPUT, 46),
               _sig("status", "status_sequence", 32, 16, False, 1),
               "frame result counter, +1 per processed frame (mod 65536); on Modbus at both ends of the block",
               wrap=True),
@@ -252,34 +256,34 @@ PUBLISHED: tuple[Published, ...] = (
     Published("fps", "fps", "1/s", 0.01, "uint16", (27,), _sig("status", "status_fps", 56, 8, False, 0.5),
               "processed frames per second (recent average)"),
     # put-away (issue 20): valid only with the putaway flags below
-    Published("putaway_mode", "mode", "", 1, "uint16", (28,),
+    Published("putaway_mode", "mode", "", 1, "uint16", (29,),
               _sig("putaway_bay", "putaway_bay_mode", 56, 8, False, 1),
               "the mode this result was computed in: " + ", ".join(f"{i} = {m}" for i, m in enumerate(MODES))),
-    Published("putaway_flags", "", "bits", 1, "uint16", (29,),
+    Published("putaway_flags", "", "bits", 1, "uint16", (30,),
               _sig("putaway", "putaway_flags", 16, 8, False, 1), "put-away flags word, bits below"),
-    Published("putaway_age", "putaway_age", "frames", 1, "uint16", (30,),
+    Published("putaway_age", "putaway_age", "frames", 1, "uint16", (31,),
               _sig("putaway", "putaway_age", 24, 8, False, 1),
               "frames since the beam was last found; 0 = in this frame, saturates at 255"),
-    Published("beam_x", "beam_x_mm", "mm", 0.1, "int32", (31,), _sig("putaway", "putaway_beam_x", 32, 16, True, 1),
+    Published("beam_x", "beam_x_mm", "mm", 0.1, "int32", (32,), _sig("putaway", "putaway_beam_x", 32, 16, True, 1),
               "where the vehicle's forward axis meets the front beam's front face, forward of the fork centre"),
-    Published("beam_z", "beam_z_mm", "mm", 0.1, "int32", (33,), _sig("putaway", "putaway_beam_z", 48, 16, True, 1),
+    Published("beam_z", "beam_z_mm", "mm", 0.1, "int32", (34,), _sig("putaway", "putaway_beam_z", 48, 16, True, 1),
               "the front beam's top edge above the floor"),
-    Published("beam_yaw", "beam_yaw_deg", "deg", 0.01, "int16", (35,),
+    Published("beam_yaw", "beam_yaw_deg", "deg", 0.01, "int16", (36,),
               _sig("putaway_bay", "putaway_bay_beam_yaw", 16, 16, True, 0.01),
               "heading of the beam's normal into the rack, as a pallet's yaw (0 = beam square to the vehicle)"),
-    Published("clear_width", "clear_width_mm", "mm", 1, "uint16", (36,),
+    Published("clear_width", "clear_width_mm", "mm", 1, "uint16", (37,),
               _sig("putaway_bay", "putaway_bay_clear_width", 32, 16, False, 1),
               "between the inner faces of the uprights beside the bay (valid with width_valid)"),
-    Published("drop_x", "drop_x_mm", "mm", 0.1, "int32", (37,),
+    Published("drop_x", "drop_x_mm", "mm", 0.1, "int32", (38,),
               _sig("putaway_drop", "putaway_drop_x", 16, 16, True, 1),
               "drop point: the placed pallet's reference point ([putaway] overhang_mm ahead of the beam), forward"),
-    Published("drop_y", "drop_y_mm", "mm", 0.1, "int32", (39,),
+    Published("drop_y", "drop_y_mm", "mm", 0.1, "int32", (40,),
               _sig("putaway_drop", "putaway_drop_y", 32, 16, True, 1), "drop point, left"),
-    Published("drop_z", "drop_z_mm", "mm", 0.1, "int32", (41,),
+    Published("drop_z", "drop_z_mm", "mm", 0.1, "int32", (42,),
               _sig("putaway_drop", "putaway_drop_z", 48, 16, True, 1), "drop point, above the floor"),
-    Published("volume_points", "volume_points", "", 1, "uint16", (43,), None,
+    Published("volume_points", "volume_points", "", 1, "uint16", (44,), None,
               "measured points inside the drop volume (after outlier rejection); Modbus only"),
-    Published("seen_fraction", "seen_fraction", "", 0.001, "uint16", (44,),
+    Published("seen_fraction", "seen_fraction", "", 0.001, "uint16", (45,),
               _sig("putaway_bay", "putaway_bay_seen", 48, 8, False, 0.005),
               "fraction of the drop volume the camera saw (ray cast: not hidden, not without depth)"),
 )
@@ -389,8 +393,9 @@ def check_schema() -> None:
                 used[r] = p.name
     if sorted(used) != list(range(input_register_count())):
         raise ValueError("input registers must be contiguous from 0")
-    if PUBLISHED_BY_NAME["sequence"].registers != (0, input_register_count() - 1):
-        raise ValueError("sequence must be the first and the last input register")
+    if PUBLISHED_BY_NAME["sequence"].registers != (0, SCHEMA1_LAST_INPUT, input_register_count() - 1):
+        raise ValueError("sequence must be the first and the last input register, and stay at the end of schema 1's "
+                         f"block ({SCHEMA1_LAST_INPUT})")
     held: dict[int, str] = {}
     for c in COMMANDS:
         if TYPE_WORDS[c.type] != 1:

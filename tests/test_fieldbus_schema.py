@@ -54,8 +54,8 @@ def test_input_image_has_sequence_at_both_ends_and_the_documented_raw_values() -
                     pallets_seen=2, left_pocket_x_mm=1234.0, left_pocket_y_mm=120.0, right_pocket_x_mm=1234.0,
                     right_pocket_y_mm=-120.0, latency_ms=41.26, fps=29.97)
     image = encode_input_registers(snap)
-    assert len(image) == schema.input_register_count() == 46
-    assert image[0] == image[45] == 1  # 65537 mod 65536
+    assert len(image) == schema.input_register_count() == 47
+    assert image[0] == image[28] == image[46] == 1  # 65537 mod 65536; 28: the end of schema 1's block
     assert image[1] == 0b10_0011  # pallet_found, pose_valid, camera_ok
     assert image[2] == 3 and image[3] == 2
     assert (image[4], image[5]) == (0, 12)  # wrapped mod 2^32
@@ -67,7 +67,7 @@ def test_input_image_has_sequence_at_both_ends_and_the_documented_raw_values() -
     decoded = decode_input_registers(image)
     assert decoded["x"] == pytest.approx(1234.6) and decoded["y"] == pytest.approx(-250.0)
     assert decoded["beta"] == pytest.approx(91.25)
-    assert image[28:46] == (0, 0, 255, *([0] * 14), 1)   # pick mode: no put-away flag, age saturated
+    assert image[29:47] == (0, 0, 255, *([0] * 14), 1)   # pick mode: no put-away flag, age saturated
 
 
 def test_putaway_registers_carry_their_flags_and_clear_when_stale() -> None:
@@ -76,14 +76,14 @@ def test_putaway_registers_carry_their_flags_and_clear_when_stale() -> None:
                     clear_width_mm=1080.4, drop_x_mm=1473.4, drop_y_mm=-2.5, drop_z_mm=1260.0, volume_points=0,
                     seen_fraction=0.8731)
     image = encode_input_registers(snap)
-    assert image[28] == 2 and image[29] == 0b1111 and image[30] == 0
-    assert (image[31] << 16 | image[32]) == 15235 and (image[33] << 16 | image[34]) == 12100
-    assert image[35] == (-150) & 0xFFFF and image[36] == 1080 and image[44] == 873
-    assert (image[39] << 16 | image[40]) == (-25) & 0xFFFF_FFFF
+    assert image[29] == 2 and image[30] == 0b1111 and image[31] == 0
+    assert (image[32] << 16 | image[33]) == 15235 and (image[34] << 16 | image[35]) == 12100
+    assert image[36] == (-150) & 0xFFFF and image[37] == 1080 and image[45] == 873
+    assert (image[40] << 16 | image[41]) == (-25) & 0xFFFF_FFFF
     stale = encode_input_registers(snap, stale=True)
-    assert stale[29] == 0 and stale[1] & (1 << 7)        # no put-away flag survives a stale loop
+    assert stale[30] == 0 and stale[1] & (1 << 7)        # no put-away flag survives a stale loop
     gone = encode_input_registers(snap.invalidated("stopping"))
-    assert gone[29] == 0 and gone[31:35] == image[31:35]  # values kept, flags cleared
+    assert gone[30] == 0 and gone[32:36] == image[32:36]  # values kept, flags cleared
 
 
 def test_values_saturate_and_bad_floats_never_raise() -> None:

@@ -146,7 +146,7 @@ def test_the_plc_switches_mode_over_modbus_and_reads_the_putaway_registers() -> 
         n = input_register_count()
         rc, out, regs = mbpoll(port, "-t", "3", "-r", "0", "-c", str(n))
         assert rc == 0, out
-        assert regs[29] == 0 and regs[28] == MODES.index("pick")
+        assert regs[30] == 0 and regs[29] == MODES.index("pick")
         rc, out, _ = mbpoll(port, "-t", "4", "-r", str(COMMANDS_BY_NAME["mode"].register),
                             write=(MODES.index("volume"),))
         assert rc == 0, out
@@ -168,13 +168,13 @@ def test_the_plc_switches_mode_over_modbus_and_reads_the_putaway_registers() -> 
         rc, out, _ = mbpoll(port, "-t", "4", "-r", str(box), write=(1, (-2000) & 0xFFFF, 0, 0, 1000, 1000, 1000, 0))
         assert rc == 0, out
         app._process(frames[3])
-        rc, out, regs = mbpoll(port, "-t", "3", "-r", "29")
-        flags = {b.name: bool(regs[29] >> b.bit & 1) for b in PUTAWAY_BITS}
+        rc, out, regs = mbpoll(port, "-t", "3", "-r", "30")
+        flags = {b.name: bool(regs[30] >> b.bit & 1) for b in PUTAWAY_BITS}
         assert rc == 0 and flags["volume_valid"] and flags["volume_unknown"] and not flags["volume_free"], out
         app.commands.apply("can", {"mode": MODES.index("pick")})
         app._process(frames[0])
-        rc, out, regs = mbpoll(port, "-t", "3", "-r", "29")
-        assert rc == 0 and regs[29] == 0, out
+        rc, out, regs = mbpoll(port, "-t", "3", "-r", "30")
+        assert rc == 0 and regs[30] == 0, out
     finally:
         app.shutdown()
 
