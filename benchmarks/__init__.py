@@ -9,3 +9,8 @@
 
 Nothing here is imported by the appliance; Open3D (the ``bench`` extra) is optional.
 """
+
+from pathlib import Path
+
+#: the real ToF recording beside the repository (``../shared``, as the tests read it); absent on a machine without it
+REAL_TOF = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "real-tof-plastic-pallet"

@@ -6,9 +6,10 @@
 Each frame is a full search (``Estimator.estimate`` with the frame's mount, no tracking seeds: the worst case a
 tracking appliance meets every ``full_search_every``-th frame), timed with process CPU time (``time.process_time``),
 which other processes on a shared machine do not inflate the way they inflate wall time. The real ToF recording
-(``/work/shared/data/real-tof-plastic-pallet``, its custom plastic pallet, the floor estimated) is run as well
-where it is present. Prints one markdown row per (scenario, noise): frames, median, p99 and max CPU ms, frames
-over the budget, the stage that costs most in the slowest frame, and the frames whose front-view search was cut.
+(``../shared/data/real-tof-plastic-pallet`` beside the repository, its custom plastic pallet, the floor
+estimated) is run as well where it is present. Prints one markdown row per (scenario, noise): frames, median,
+p99 and max CPU ms, frames over the budget, the stage that costs most in the slowest frame, and the frames whose
+front-view search was cut.
 ``--before-after`` runs every frame twice, interleaved in one process, without a budget and with it (the rows
 then also count the frames whose answer the cut changed).
 
@@ -29,7 +30,9 @@ from typing import Any
 
 import numpy as np
 
-TOF = Path("/work/shared/data/real-tof-plastic-pallet")
+from benchmarks import REAL_TOF
+
+TOF = REAL_TOF
 
 
 def frames_of(scenario: str, noise: str, seed: int, n: int, cache: Path) -> list[Any]:

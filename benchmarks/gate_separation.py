@@ -22,10 +22,11 @@ from appliance.geometry import PalletPose
 from appliance.metrics import pose_error, target_of
 from appliance.pallet_types import builtin, custom
 from appliance.settings import EstimatorSettings
+from benchmarks import REAL_TOF
 from drivers.folder import FolderSource
 from drivers.simulator import write_recording
 
-TOF = Path(__file__).resolve().parents[2] / "shared" / "data" / "real-tof-plastic-pallet"
+TOF = REAL_TOF
 MOVES = ((50, 0, 0, 0), (-50, 0, 0, 0), (0, 50, 0, 0), (0, -50, 0, 0), (0, 0, 50, 0), (0, 0, -50, 0),
          (0, 0, 0, 3), (0, 0, 0, -3))
 

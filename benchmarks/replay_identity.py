@@ -23,8 +23,10 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
+from benchmarks import REAL_TOF
+
 REPO = Path(__file__).resolve().parents[1]
-TOF = REPO.parent / "shared" / "data" / "real-tof-plastic-pallet"
+TOF = REAL_TOF
 SETS = [(s, seed, 25) for s in ("floor", "loaded", "rack", "pair", "long", "approach", "rack-approach", "still",
                                 "empty") for seed in (150, 151)]
 #: keys of the replay line that are the machine's, not the estimator's
