@@ -341,9 +341,7 @@ class Tracker:
     def _rule_choice(self, poses: list[VehiclePose]) -> int | None:
         """The target rule's choice among one frame's poses, those standing on another excluded (as the
         estimator chooses)."""
-        pts = [(p.x_mm, p.y_mm, p.z_mm) for p in poses]
-        free = [k for k, up in enumerate(target_rule.on_another(pts, self.pallet.face_width_mm,
-                                                                 self.pallet.height_mm)) if not up]
+        free = [k for k, up in enumerate(standing_on_another(poses, self.pallet)) if not up]
         k = select_target([poses[i] for i in free], self.target_settings)
         return None if k is None else free[k]
 
@@ -354,10 +352,14 @@ class Tracker:
         return keys is None or keys[1] - keys[0] >= self.settings.switch_margin_mm
 
 
+def standing_on_another(poses: list[VehiclePose], pallet: PalletType) -> list[bool]:
+    """Whether each vehicle-frame pose (x forward, y left, z up) stands on another of ``poses`` (a stack)."""
+    return target_rule.on_another([(p.x_mm, p.y_mm, p.z_mm) for p in poses], pallet.face_width_mm, pallet.height_mm)
+
+
 def stacked_tracks(tracks: list[Track], pallet: PalletType) -> set[int]:
-    """The ids of the tracks standing on another track (vehicle frame: x forward, y left, z up)."""
-    pts = [(p.x_mm, p.y_mm, p.z_mm) for p in (tr.pose() for tr in tracks)]
-    up = target_rule.on_another(pts, pallet.face_width_mm, pallet.height_mm)
+    """The ids of the tracks standing on another track."""
+    up = standing_on_another([tr.pose() for tr in tracks], pallet)
     return {tr.id for tr, u in zip(tracks, up, strict=True) if u}
 
 
