@@ -15,7 +15,7 @@ from typing import Any
 
 from appliance.pallet_types import PalletType
 from appliance.pipeline import Pipeline
-from appliance.settings import Settings
+from appliance.settings import MODES, Settings
 from drivers.base import DepthSource, Frame, FrameError
 
 log = logging.getLogger("palletd.replay")
@@ -46,8 +46,8 @@ def replay_lines(recording: str, settings: Settings, pallet: PalletType, limit: 
     Raises ConfigError/KeyError/ValueError for a configuration the estimator refuses and SourceError for a
     recording that cannot be read.
     """
-    if mode not in ("pick", "rack", "volume"):
-        raise ValueError(f"mode {mode!r}: choose pick, rack or volume")
+    if mode not in MODES:
+        raise ValueError(f"mode {mode!r}: choose {', '.join(MODES)}")
     pipeline = Pipeline(settings, pallet)
     with open_source(recording) as src:
         for n, item in enumerate(src):

@@ -47,6 +47,9 @@ RS_FILTERS = ("decimation", "spatial", "temporal", "hole_filling", "threshold")
 #: calibrated on real frames (drivers/simulator/d4xx.py)
 NOISE_MODELS = ("ideal", "d415", "d415-real")
 TARGET_RULES = ("forward", "nearest", "leftmost", "rightmost", "expected", "index")
+#: what the loop computes (the PLC's ``mode`` command, ``palletd replay/evaluate --mode``): pick a pallet (the
+#: estimator), find the rack beam, check the drop volume (appliance/putaway, issue 20)
+MODES = ("pick", "rack", "volume")
 
 
 @dataclass

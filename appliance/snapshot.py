@@ -47,7 +47,7 @@ class Snapshot:
     latency_ms: float = 0.0
     fps: float = 0.0
     # put-away (issue 20, modes rack and volume): flags, then the beam, the bay and the drop volume, vehicle frame
-    mode: int = 0                     # index into fieldbus.schema.MODES
+    mode: int = 0                     # index into appliance.settings.MODES
     beam_valid: bool = False
     width_valid: bool = False
     volume_valid: bool = False

@@ -51,7 +51,7 @@ class Commands:
     record_count: int = 0
     odometry_s: float = 0.0
     updated_s: float = 0.0
-    #: what the loop computes (fieldbus.schema.MODES): pick, rack or volume (issue 20)
+    #: what the loop computes (appliance.settings.MODES): pick, rack or volume (issue 20)
     mode: str = "pick"
     #: which box volume mode checks (fieldbus.schema.BOX_SOURCES), and the PLC's box (vehicle frame)
     box_source: str = "drop"

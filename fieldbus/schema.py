@@ -23,7 +23,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from appliance.settings import TARGET_RULES
+from appliance.settings import MODES, TARGET_RULES
 
 #: Bumped whenever a register, signal, scale or range changes meaning. 2: put-away (issue 20): the ``mode``
 #: command, the put-away results in input registers 29..45 (``sequence`` a third time at 46, the end of the whole
@@ -34,9 +34,6 @@ SCHEMA_VERSION = 2
 #: registers 0..28 and checks both ends exactly as before
 SCHEMA1_LAST_INPUT = 28
 
-#: what the loop computes (the ``mode`` command): pick a pallet (the estimator), find the rack beam, check the
-#: drop volume (appliance/putaway)
-MODES = ("pick", "rack", "volume")
 #: which box ``volume`` mode checks (the ``box_source`` command): the drop point's default box, or the PLC's
 BOX_SOURCES = ("drop", "plc")
 

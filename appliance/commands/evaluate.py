@@ -36,6 +36,7 @@ from appliance.metrics import (
     score,
     target_of,
 )
+from appliance.settings import MODES
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -47,7 +48,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     p.add_argument("--reference", help="hand-measured reference pose per still segment (JSON or JSON lines)")
     p.add_argument("--segments", help="still-segment marking (segments.jsonl format) instead of the recording's own")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
-    p.add_argument("--mode", choices=("pick", "rack", "volume"), default="pick",
+    p.add_argument("--mode", choices=MODES, default="pick",
                    help="score the pallet (pick, default), the rack beam (rack) or the drop volume (volume) against "
                         "the simulator's put-away truth (issue 20)")
     return p

@@ -15,6 +15,7 @@ import sys
 from typing import TextIO
 
 from appliance.commands.common import add_common, settings_and_pallet
+from appliance.settings import MODES
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -22,7 +23,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
                               description="Estimate the pallet pose in every frame of a recording.")
     add_common(p)
     p.add_argument("--output", help="write the JSON lines to this file instead of stdout")
-    p.add_argument("--mode", choices=("pick", "rack", "volume"), default="pick",
+    p.add_argument("--mode", choices=MODES, default="pick",
                    help="pick (the pallet, default), rack (the rack beam) or volume (the drop volume); issue 20")
     return p
 

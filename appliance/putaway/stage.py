@@ -22,13 +22,10 @@ from appliance.putaway.boxes import YawBox, drop_box
 from appliance.putaway.points import CloudMaker
 from appliance.putaway.rack import Beam, BeamFinder
 from appliance.putaway.volume import VolumeResult, check_volume
-from appliance.settings import Settings
+from appliance.settings import MODES, Settings
 from appliance.snapshot import Snapshot
 from appliance.vehicle import VehicleFrame
 from drivers.base import Frame
-
-#: the loop's modes (the PLC's ``mode`` command; fieldbus.schema.MODES is this tuple)
-MODES = ("pick", "rack", "volume")
 
 
 @dataclass(frozen=True)
