@@ -192,6 +192,12 @@ class Pipeline:
         self.sequence += 1
         return self.putaway.process(frame, mount, self.vehicle_frame(mount), mode)
 
+    def putaway_frame_error(self, error: FrameError, mode: str) -> PutawayResult:
+        """:meth:`frame_error` for put-away: nothing found, the beam's age where it was (the source gave no time:
+        the replay line says ``timestamp_ms`` None)."""
+        age = 255 if self.putaway is None else self.putaway.age.value
+        return PutawayResult(mode, error.frame_number, 0.0, None, None, None, 0.0, age)
+
     def frame_error(self, error: FrameError) -> FrameResult:
         """The result of a frame the source could not deliver, as the live loop treats one.
 

@@ -55,9 +55,8 @@ def replay_lines(recording: str, settings: Settings, pallet: PalletType, limit: 
                 break
             if isinstance(item, FrameError):
                 log.warning("frame %d: %s", item.frame_number, item.message)
-                if mode != "pick":
-                    yield item, {"frame": item.frame_number, "timestamp_ms": None, "mode": mode, "beam_found": False,
-                                 "beam": None, "volume": None, "box": None, "latency_ms": 0.0,
+                if mode != "pick":    # the same keys as every put-away line (age included)
+                    yield item, {**pipeline.putaway_frame_error(item, mode).record(), "timestamp_ms": None,
                                  "error": item.message}
                     continue
                 yield item, pipeline.frame_error(item).record()

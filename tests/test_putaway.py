@@ -188,3 +188,18 @@ def test_the_cost_benchmark_runs_and_prints_its_table() -> None:
     assert result["frames"] == len(bench_putaway.SCENES) * len(bench_putaway.SEEDS)
     for part in ("| rack |", "| volume |", "| cloud |", "| beam |", "| volume check |"):
         assert part in out
+
+
+def test_a_put_away_frame_error_line_has_the_keys_of_every_put_away_line() -> None:
+    """``palletd replay --mode rack``: a frame the source could not deliver is a line with the same keys as a
+    processed one (a reader never tests for one), nothing found, the beam's age where it was."""
+    from appliance.config import resolve_pallet_type
+    from appliance.pipeline import Pipeline
+    from drivers.base import FrameError
+
+    s = Settings()
+    pipe = Pipeline(s, resolve_pallet_type(s.pallet))
+    with SimulatedD415("bay-empty", seed=3, n_frames=1) as src:
+        line = pipe.process_putaway(next(iter(src)), "rack").record()
+    error = pipe.putaway_frame_error(FrameError(1, "corrupt"), "rack")
+    assert set(error.record()) == set(line) and error.beam is None and error.age == line["age"]
