@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from appliance.estimator.level import FactorCache, sanitize_depth, work_step
-from appliance.geometry import Intrinsics, Mount
+from appliance.geometry import Intrinsics, Mount, project_uv
 
 
 @dataclass(frozen=True)
@@ -36,12 +36,9 @@ class LevelCloud:
     def project(self, points_level: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """N×3 level points → (working column, working row, camera depth mm) per point (floats)."""
         cam = np.asarray(points_level, dtype=np.float64) @ self.level_from_camera     # row form of R_lcᵀ · p
-        intr = self.intrinsics
         z = cam[:, 2]
-        safe = np.where(z > 1e-6, z, 1e-6)
-        u = (cam[:, 0] / safe * intr.fx + intr.cx) / self.step
-        v = (cam[:, 1] / safe * intr.fy + intr.cy) / self.step
-        return u, v, z
+        u, v = project_uv(self.intrinsics, np.column_stack([cam[:, :2], np.where(z > 1e-6, z, 1e-6)]))
+        return u / self.step, v / self.step, z
 
 
 class CloudMaker:
