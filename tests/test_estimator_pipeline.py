@@ -501,6 +501,37 @@ def test_a_stack_is_forked_by_its_bottom_pallet():
     assert both >= 2
 
 
+def test_the_upper_pallet_of_a_stack_is_not_the_target_while_its_bottom_pallet_is_unfound():
+    """Stacked seed 2718 (d415-real), frame 27: the bottom pallet's pockets are in no slice (bitten by the floor's
+    invalid pixels at 3 m), only the upper pallet is found; the pallet face under it (blocks on one plane, pockets
+    open) makes it ``target_unclear`` instead of the upper pallet accepted as the target, which it was without
+    the probe. Frame 0 (the bottom pallet found) is accepted on the ground truth's target."""
+    from appliance.estimator import select
+    from appliance.estimator.level import level_frame, sanitize_depth
+    from appliance.geometry import camera_to_level_pose
+    est = Estimator()
+    src = simulator.SimulatedD415("stacked", seed=2718, noise="d415-real")
+    for i in (0, 27):
+        f = src.frame(i)
+        m = est.estimate(f, f.mount)
+        truth = camera_to_level_pose(CameraPose(**{k: _truth(f.ground_truth)[k] for k in
+                                                    ("x_mm", "y_mm", "z_mm", "yaw_deg")}), f.mount)
+        if i == 0:
+            assert m.accepted and abs(m.target.pose.y_mm - truth.y_mm) < 30
+            view = level_frame(sanitize_depth(f.depth, f.depth_scale_m), f.intrinsics, f.mount, floor_known=True)
+            assert not select.pallet_under(view, m.target.pose, est.pallet)          # the floor under it
+            continue
+        assert (m.found, m.accepted, m.reason) == (True, False, "target_unclear")
+        upper = next(c for c in m.candidates if c.accepted)
+        assert truth.y_mm - upper.pose.y_mm > 100.0                             # one pallet height higher
+        under, select.pallet_under = select.pallet_under, lambda *a, **k: False
+        try:
+            wrong = est.estimate(f, f.mount)
+        finally:
+            select.pallet_under = under
+        assert wrong.accepted and truth.y_mm - wrong.target.pose.y_mm > 100.0
+
+
 def test_a_neighbour_is_not_the_target_while_a_face_nearer_the_axis_is_unconfirmed():
     """Rack seed 501 (d415), frame 1: the pallet on the forward axis is not found (no pocket pair), only its
     neighbour is; the face beside the neighbour, nearer the axis, makes it ``target_unclear`` (found, not

@@ -303,10 +303,11 @@ def _conclude(cands, focus=None, tracking=False):
     est._finish = lambda ctx, c: c
     est._gated = lambda ctx, c: c
     probe, select.face_beside = select.face_beside, lambda *a, **k: None
+    under, select.pallet_under = select.pallet_under, lambda *a, **k: False
     try:
         return est._conclude(FrameContext(None, defaultdict(float), None), list(cands), focus, tracking)
     finally:
-        select.face_beside = probe
+        select.face_beside, select.pallet_under = probe, under
 
 
 def test_target_unclear_when_the_pallet_the_rule_prefers_is_only_partly_found():

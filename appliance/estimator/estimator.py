@@ -408,7 +408,9 @@ class Estimator:
             with ctx.stage("Target choice"):
                 beside = select.face_beside(ctx.view, target.pose, self.pallet, self.target,
                                             [p for c in cands for p in (c.pose, c.rough)], margin)
-            if beside is not None:
+                # the upper pallet of a stack whose bottom pallet no slice found is not the target either
+                under = beside is None and select.pallet_under(ctx.view, target.pose, self.pallet)
+            if beside is not None or under:
                 return ctx.measurement("target_unclear", None, cands, found=True)
         if target is None:
             best = max(cands, key=lambda c: c.quality.q)

@@ -13,6 +13,8 @@ Two rules come before and after the target rule (issue 16):
 - stacks (rule-independent, :func:`stacked`): a pallet standing on another found
   pallet (:func:`appliance.target_rule.on_another`: within a face width, about
   one pallet height higher) is never the target; the stack's bottom pallet is.
+  Where no candidate holds the bottom pallet, a probe of the face pattern under
+  the chosen one (:func:`pallet_under`) says it stands on one: ``target_unclear``.
 - ``target_unclear`` (:func:`unclear`): the chosen accepted pallet is not reported
   as the target while a *partly found* pallet — a candidate the quality gate
   rejected for evidence (``PARTLY_FOUND``: low Q, pockets not seen), not for a pose
@@ -32,6 +34,7 @@ from typing import TypeVar
 import numpy as np
 
 from appliance import target_rule
+from appliance.estimator import face_plane
 from appliance.estimator.level import LevelView
 from appliance.geometry import PalletPose
 from appliance.pallet_types import PalletType
@@ -139,7 +142,6 @@ def face_beside(view: LevelView, pose: PalletPose, pallet: PalletType, rule: Tar
     rot = pose.rotation()
     across, normal = rot[:, 0], rot[:, 2]
     base = _face_points(pallet) @ rot.T
-    intr, to_cam = view.intrinsics, view.level_from_camera
     shifts = np.array([side * (pallet.face_width_mm + gap) for side in (-1.0, 1.0) for gap in PROBE_GAPS_MM])
     centres = pose.translation() + shifts[:, None] * across                    # (probes, 3)
     keys = target_rule.preference([(pose.z_mm, -pose.x_mm), *((c[2], -c[0]) for c in centres)], rule)
@@ -149,18 +151,9 @@ def face_beside(view: LevelView, pose: PalletPose, pallet: PalletType, rule: Tar
             and not any(same_pallet(PalletPose(float(c[0]), float(c[1]), float(c[2]), 0.0), o) for o in known)]
     if not want:
         return None
-    pts = base[None, :, :] + centres[want][:, None, :]                           # (probes, points, 3)
-    cam = pts @ to_cam                                                           # level → camera (row vectors)
-    z = np.maximum(cam[..., 2], 1.0)
-    u, v = cam[..., 0] / z * intr.fx + intr.cx, cam[..., 1] / z * intr.fy + intr.cy
-    inside = np.all((cam[..., 2] > 1.0) & (u >= 0) & (u <= intr.width - 1) & (v >= 0) & (v <= intr.height - 1),
-                    axis=1)                                                      # the whole face in the image
-    ui = np.clip(np.round(u), 0, intr.width - 1).astype(np.int64)
-    vi = np.clip(np.round(v), 0, intr.height - 1).astype(np.int64)
-    d = view.depth[vi, ui].astype(np.float64)
-    seen = np.stack([(ui - intr.cx) / intr.fx * d, (vi - intr.cy) / intr.fy * d, d], axis=-1) @ to_cam.T
-    off = (seen - centres[want][:, None, :]) @ normal                            # along the face normal
-    near = (d > 0) & (np.abs(off) <= PROBE_DEPTH_MM + PROBE_INLIER_MM)
+    off, valid, in_image = _offsets(view, base[None, :, :] + centres[want][:, None, :], centres[want], normal)
+    inside = np.all(in_image, axis=1)                                            # the whole face in the image
+    near = valid & (np.abs(off) <= PROBE_DEPTH_MM + PROBE_INLIER_MM)
     need = PROBE_FACE_FRACTION * base.shape[0]
     for j in np.flatnonzero(inside & (near.sum(axis=1) >= need)):
         plane = float(np.median(off[j][near[j]]))
@@ -168,3 +161,72 @@ def face_beside(view: LevelView, pose: PalletPose, pallet: PalletType, rule: Tar
             t = centres[want[j]] + plane * normal
             return PalletPose(float(t[0]), float(t[1]), float(t[2]), pose.yaw_deg)
     return None
+
+
+def _offsets(view: LevelView, pts: np.ndarray, centres: np.ndarray,
+             normal: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(offset along ``normal`` from each probe's centre, has depth, in the image) of what the camera sees on the
+    rays through level-frame points ``pts`` (probes, points, 3) of probes centred at ``centres`` (probes, 3)."""
+    intr, to_cam = view.intrinsics, view.level_from_camera
+    cam = pts @ to_cam                                                           # level → camera (row vectors)
+    z = np.maximum(cam[..., 2], 1.0)
+    u, v = cam[..., 0] / z * intr.fx + intr.cx, cam[..., 1] / z * intr.fy + intr.cy
+    in_image = (cam[..., 2] > 1.0) & (u >= 0) & (u <= intr.width - 1) & (v >= 0) & (v <= intr.height - 1)
+    ui = np.clip(np.round(u), 0, intr.width - 1).astype(np.int64)
+    vi = np.clip(np.round(v), 0, intr.height - 1).astype(np.int64)
+    d = view.depth[vi, ui].astype(np.float64)
+    seen = np.stack([(ui - intr.cx) / intr.fx * d, (vi - intr.cy) / intr.fy * d, d], axis=-1) @ to_cam.T
+    return (seen - centres[:, None, :]) @ normal, (d > 0) & in_image, in_image
+
+
+#: the probe under a chosen pallet (:func:`pallet_under`): the share of its pocket band's points that must be in
+#: the image, of the block points there that must lie on one plane (within ``PROBE_INLIER_MM``), and of the pocket
+#: points that must be open (no depth, or ``UNDER_OPEN_MM`` behind that plane) for a pallet face to stand there
+UNDER_SEEN_FRACTION = 0.5
+UNDER_BLOCK_FRACTION = 0.5
+UNDER_OPEN_FRACTION = 0.6
+UNDER_OPEN_MM = 60.0
+
+
+def _pocket_band(pallet: PalletType) -> tuple[np.ndarray, np.ndarray]:
+    """Points across a pallet's face in its pockets' band (pallet frame, 25 mm apart, three rows in the upper 60 %
+    of the pockets' height: seen from above, the lower rows meet the bottom board's top a few cm behind the face)
+    and whether each lies on a block (the face's front rectangles) rather than in a pocket."""
+    half = pallet.face_width_mm / 2.0
+    xs = np.arange(-half + 12.5, half, 25.0)
+    top = pallet.y_of_height(pallet.pocket_bottom_mm + pallet.pocket_height_mm)
+    ys = top + pallet.pocket_height_mm * np.array([0.2, 0.4, 0.6])
+    gx, gy = np.meshgrid(xs, ys)
+    rects = face_plane.face_rects(pallet)
+    solid = np.zeros(gx.size, bool)
+    for a, b, c, d in rects:
+        solid |= (gx.ravel() >= a) & (gx.ravel() <= b) & (gy.ravel() >= c) & (gy.ravel() <= d)
+    return np.column_stack([gx.ravel(), gy.ravel(), np.zeros(gx.size)]), solid
+
+
+def pallet_under(view: LevelView, pose: PalletPose, pallet: PalletType) -> bool:
+    """Whether a pallet face stands right under ``pose`` (one pallet height lower, the same face plane within
+    ``PROBE_DEPTH_MM``) that no candidate holds: the pallet a stack's upper one stands on, its pockets not found.
+
+    The stack rule (:func:`stacked`) never chooses the upper pallet, but it knows only the pallets found; a
+    stack's bottom pallet whose pockets no slice held (bitten by the floor's invalid pixels at 3 m) left the upper
+    one to be reported. Its face is told from a rack beam or a load under the pallet by its pattern: in the
+    pocket band, the blocks' points on one plane and the pockets' open behind it (a beam is solid across)."""
+    band, solid = _pocket_band(pallet)
+    if not solid.any() or solid.all():
+        return False
+    rot = pose.rotation()
+    normal = rot[:, 2]
+    centre = pose.translation() + pallet.height_mm * rot[:, 1]                   # one pallet height lower
+    off, valid, in_image = _offsets(view, (band @ rot.T + centre)[None], centre[None], normal)
+    off, valid, in_image = off[0], valid[0], in_image[0]
+    if np.count_nonzero(in_image) < UNDER_SEEN_FRACTION * band.shape[0]:
+        return False
+    blocks = valid & solid & (np.abs(off) <= PROBE_DEPTH_MM + PROBE_INLIER_MM)
+    if np.count_nonzero(blocks) < UNDER_BLOCK_FRACTION * np.count_nonzero(solid & in_image):
+        return False
+    plane = float(np.median(off[blocks]))
+    on = np.count_nonzero(blocks & (np.abs(off - plane) <= PROBE_INLIER_MM))
+    opened = np.count_nonzero(~solid & in_image & (~valid | (off > plane + UNDER_OPEN_MM)))
+    return bool(on >= UNDER_BLOCK_FRACTION * np.count_nonzero(solid & in_image)
+                and opened >= UNDER_OPEN_FRACTION * np.count_nonzero(~solid & in_image))
