@@ -151,6 +151,20 @@ def test_holes_of_the_wrong_size_are_not_pockets():
     assert pockets.best_pairs(holes, mask, view, pt, s, 1800.0) == []
 
 
+@pytest.mark.parametrize(("distance_mm", "paired"), [(372.5, True), (395.0, True), (420.0, False), (440.0, False)])
+def test_two_neighbours_facing_pockets_are_not_a_pair(distance_mm, paired):
+    """Two EPALs 0-50 mm apart put the right pocket of one 427.5-477.5 mm from the left pocket of the other: within
+    the pair gate's 50 mm of a pair's 372.5 when measured a little short (420 mm here), and the pose between the
+    two pallets was accepted. A pair nearer that across distance than its own is none; one 22.5 mm long still is."""
+    s, pt = EstimatorSettings(), PalletModel.build(epal())
+    view = view_of(wall_with_pockets(centre_mm=distance_mm / 2.0))
+    mask = slicing.slice_mask(view.z, 1800.0, s.slice_depth_mm)
+    holes = rectangles.find_rectangles(mask, *pockets.pixel_limits(view, pt, s, 1800.0), holes_only=True)
+    assert len(holes) == 2
+    assert bool(pockets.best_pairs(holes, mask, view, pt, s, 1800.0)) == paired
+    assert pockets.straddles(distance_mm, epal()) != paired
+
+
 def test_rough_pose_of_a_frontal_wall():
     s, pt = EstimatorSettings(), PalletModel.build(epal())
     view = view_of(wall_with_pockets())

@@ -257,6 +257,27 @@ def fits(p: Pocket, model: PalletModel, tol: float, expected_w: float | None = N
     return abs(p.width_mm - w) <= tol and abs(p.height_mm - pallet.pocket_height_mm) <= tol
 
 
+#: the widest gap between two neighbouring pallets for which :func:`straddles` weighs the pair across it (mm): the
+#: simulator's `close` scenario's < 50 mm; wider gaps put the pair across further from the pallet's own distance
+CLOSE_GAP_MM = 50.0
+
+
+def straddles(dist_mm: float, pallet: PalletType) -> bool:
+    """Whether two pockets ``dist_mm`` apart (centre to centre) are likelier the facing pockets of two pallets side
+    by side than one pallet's pair: nearer the across distance (face width − own distance + a gap of 0 to
+    ``CLOSE_GAP_MM``) than the pallet's own.
+
+    Two EPALs 0-50 mm apart put the right pocket of one 427.5-477.5 mm from the left pocket of the other, against
+    a pair's 372.5: within the pair gate's 50 mm tolerance of it, measured a little short (the hiding walls at a
+    yaw), the straddling pair passed, and its pose, between the two pallets, was accepted (`close` 4242 frame 51,
+    421 mm off; 502 / 503 frame 11). Accepted right pairs measured −34 … +28 mm from their own distance over 678
+    frames, straddles +39 … +50 (docs/tuning.md)."""
+    own = pallet.pocket_centre_distance_mm
+    across_lo = pallet.face_width_mm - own
+    across = max(across_lo - dist_mm, 0.0, dist_mm - (across_lo + CLOSE_GAP_MM))
+    return across < abs(dist_mm - own)
+
+
 def best_pairs(holes: list[Rect], mask: np.ndarray, view: LevelView, model: PalletModel,
                settings: EstimatorSettings, z0: float, seen: SidePoints | None = None) -> list[PocketPair]:
     """All disjoint pocket pairs of one slice that pass the gates, best score first (``seen``: the frame's side
@@ -284,7 +305,7 @@ def best_pairs(holes: list[Rect], mask: np.ndarray, view: LevelView, model: Pall
             y_diff = abs(left.top_y_mm - right.top_y_mm)
             dist = math.hypot(right.centre[0] - left.centre[0], right.centre[2] - left.centre[2])
             c_diff = abs(dist - pallet.pocket_centre_distance_mm)
-            if y_diff >= settings.pocket_y_diff_max_mm or c_diff > tol:
+            if y_diff >= settings.pocket_y_diff_max_mm or c_diff > tol or straddles(dist, pallet):
                 continue
             wl, wr = (expected[i], expected[j]) if left is a else (expected[j], expected[i])
             score = (y_diff + abs(left.width_mm - wl) + abs(right.width_mm - wr)
