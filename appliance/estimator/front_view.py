@@ -313,8 +313,7 @@ def find_pallets(view: LevelView, mask: np.ndarray, z0: float, model: PalletMode
     """
     seen = [] if seen is None else seen
     pallet = model.pallet
-    tmpl, tx_lo, ty_lo = model.front_template
-    th, tw = tmpl.shape
+    th, tw = model.front_template[0].shape
     out: list[PocketPair] = []
     for box in boxes:
         x0, y0, w, h = box
@@ -360,24 +359,36 @@ def find_pallets(view: LevelView, mask: np.ndarray, z0: float, model: PalletMode
             if deadline is not None and deadline.expired(RESERVE_MS):
                 deadline.cut_short(STEP)
                 return out
-            img = rectified(view, yaw, off, a0, b0, nx, ny)
-            score = cv2.matchTemplate(img, tmpl, cv2.TM_CCORR)
-            for _ in range(MAX_PEAKS):
-                _, best, _, (j, k) = cv2.minMaxLoc(score)
-                if best < MIN_MATCH:
-                    break
-                # sub-cell peak by parabola fits along both axes
-                dj = _parabola(score, k, j, 0)
-                dk = _parabola(score, k, j, 1)
-                ref_a = a0 + (j + dj) * GRID_MM - tx_lo
-                ref_b = b0 + (k + dk) * GRID_MM - ty_lo
-                left, right = (_pocket(view, yaw, off, ref_a + cx, ref_b, model,
-                                       measure_opening(img, ref_a + cx - a0, ref_b - b0, model))
-                               for cx in sorted(pallet.pocket_centres_x_mm))
-                out.append(PocketPair(left, right, 100.0 * (1.0 - best), z0))
-                rj = math.ceil(pallet.face_width_mm * 0.6 / GRID_MM)
-                rk = math.ceil(pallet.height_mm / GRID_MM)
-                score[max(k - rk, 0):k + rk + 1, max(j - rj, 0):j + rj + 1] = -1.0
+            out += match_plane(view, yaw, off, a0, b0, nx, ny, model, z0)
+    return out
+
+
+def match_plane(view: LevelView, yaw: float, off: float, a0: float, b0: float, nx: int, ny: int,
+                model: PalletModel, z0: float) -> list[PocketPair]:
+    """Pocket pairs of the faces matched in the front view of one vertical plane (yaw rad, ``off`` mm along its
+    normal), over ``nx`` × ``ny`` cells of ``GRID_MM`` from (a0, b0) along the plane and down: up to
+    ``MAX_PEAKS`` template peaks of at least ``MIN_MATCH``, each peak's surroundings then masked."""
+    pallet = model.pallet
+    tmpl, tx_lo, ty_lo = model.front_template
+    out: list[PocketPair] = []
+    img = rectified(view, yaw, off, a0, b0, nx, ny)
+    score = cv2.matchTemplate(img, tmpl, cv2.TM_CCORR)
+    for _ in range(MAX_PEAKS):
+        _, best, _, (j, k) = cv2.minMaxLoc(score)
+        if best < MIN_MATCH:
+            break
+        # sub-cell peak by parabola fits along both axes
+        dj = _parabola(score, k, j, 0)
+        dk = _parabola(score, k, j, 1)
+        ref_a = a0 + (j + dj) * GRID_MM - tx_lo
+        ref_b = b0 + (k + dk) * GRID_MM - ty_lo
+        left, right = (_pocket(view, yaw, off, ref_a + cx, ref_b, model,
+                               measure_opening(img, ref_a + cx - a0, ref_b - b0, model))
+                       for cx in sorted(pallet.pocket_centres_x_mm))
+        out.append(PocketPair(left, right, 100.0 * (1.0 - best), z0))
+        rj = math.ceil(pallet.face_width_mm * 0.6 / GRID_MM)
+        rk = math.ceil(pallet.height_mm / GRID_MM)
+        score[max(k - rk, 0):k + rk + 1, max(j - rj, 0):j + rj + 1] = -1.0
     return out
 
 
