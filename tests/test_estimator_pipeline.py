@@ -509,7 +509,8 @@ def test_the_upper_pallet_of_a_stack_is_not_the_target_while_its_bottom_pallet_i
     from appliance.estimator import select
     from appliance.estimator.level import level_frame, sanitize_depth
     from appliance.geometry import camera_to_level_pose
-    est = Estimator()
+    from appliance.settings import EstimatorSettings
+    est = Estimator(EstimatorSettings(frame_budget_ms=0.0))
     src = simulator.SimulatedD415("stacked", seed=2718, noise="d415-real")
     for i in (0, 27):
         f = src.frame(i)
@@ -533,28 +534,37 @@ def test_the_upper_pallet_of_a_stack_is_not_the_target_while_its_bottom_pallet_i
 
 
 def test_a_neighbour_is_not_the_target_while_a_face_nearer_the_axis_is_unconfirmed():
-    """Rack seed 501 (d415), frame 1: the pallet on the forward axis is not found (no pocket pair), only its
-    neighbour is; the face beside the neighbour, nearer the axis, makes it ``target_unclear`` (found, not
-    accepted, the neighbour still seen) instead of the neighbour accepted as the target. Frames 0 and 2 (the
-    target found) are accepted on the ground truth's target, and without the probe frame 1 accepts the
-    neighbour."""
+    """Rack seed 501 (d415), frame 1: the pallet on the forward axis has no pocket pair, only its neighbour has;
+    the face beside the neighbour, nearer the axis, is probed and the pallet there found by its face alone
+    (``Estimator._face_at``: the front view of that plane): accepted on the ground truth's target. Where that
+    search finds nothing the frame is ``target_unclear`` (found, not accepted, the neighbour still seen); without
+    the probe it accepted the neighbour. Frames 0 and 2 (the target's pockets found) are accepted on the target.
+    No frame budget: what is searched must not depend on the machine's speed here."""
     from appliance.estimator import select
     from appliance.geometry import camera_to_level_pose
-    est = Estimator()
+    from appliance.settings import EstimatorSettings
+    est = Estimator(EstimatorSettings(frame_budget_ms=0.0))
     src = simulator.SimulatedD415("rack", seed=501)
     for i in (0, 1, 2):
         f = src.frame(i)
         m = est.estimate(f, f.mount)
         truth = camera_to_level_pose(CameraPose(**{k: _truth(f.ground_truth)[k] for k in
                                                     ("x_mm", "y_mm", "z_mm", "yaw_deg")}), f.mount)
+        assert m.accepted and math.hypot(m.target.pose.x_mm - truth.x_mm, m.target.pose.z_mm - truth.z_mm) < 30
         if i != 1:
-            assert m.accepted and math.hypot(m.target.pose.x_mm - truth.x_mm, m.target.pose.z_mm - truth.z_mm) < 30
             continue
-        assert (m.found, m.accepted, m.reason) == (True, False, "target_unclear") and m.pallets_seen == 1
-        neighbour = next(c for c in m.candidates if c.accepted)
-        assert abs(neighbour.pose.x_mm - truth.x_mm) > 500.0
+        assert m.pallets_seen == 2
+        est._face_at = lambda *a, **k: None
+        try:
+            m = est.estimate(f, f.mount)
+            assert (m.found, m.accepted, m.reason) == (True, False, "target_unclear") and m.pallets_seen == 1
+            neighbour = next(c for c in m.candidates if c.accepted)
+            assert abs(neighbour.pose.x_mm - truth.x_mm) > 500.0
+        finally:
+            del est._face_at
         probe, select.face_beside = select.face_beside, lambda *a, **k: None
         try:
-            assert est.estimate(f, f.mount).accepted
+            wrong = est.estimate(f, f.mount)
+            assert wrong.accepted and abs(wrong.target.pose.x_mm - truth.x_mm) > 500.0
         finally:
             select.face_beside = probe

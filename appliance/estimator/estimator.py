@@ -66,6 +66,18 @@ NEIGHBOUR_RESERVE_MS = 10.0
 #: its name in ``Deadline.cut`` and the reason of a neighbour left unregistered
 NEIGHBOUR_STEP = "neighbours"
 NOT_REGISTERED = "not_registered"
+#: a face probed beside the chosen pallet is searched for (:meth:`Estimator._face_at`) only while this much of the
+#: frame's budget is left (its match ~1 ms, its registration and finishing ~8 ms); and how far along its plane
+#: from the probe the search reaches (mm: the probe steps by 50 mm from the first gap that shows a face)
+PROBED_RESERVE_MS = 12.0
+PROBED_REACH_MM = 250.0
+#: ... and the template match that finds it there: below the whole-frame search's ``front_view.MIN_MATCH`` (0.78),
+#: as the probe has seen a face on that plane already; the rack's bitten faces match 0.56-0.76
+PROBED_MIN_MATCH = 0.55
+PROBED_STEP = "probed face"
+#: faces found so, one beside the other, before the target is called unclear (a rack bay of three beside the
+#: neighbour found: rack 777 frame 21 found the middle one, the target stood beside it)
+PROBED_FACES = 2
 #: the tracker's default switch margin (``[tracking] switch_margin_mm``), for an Estimator made without a Pipeline
 SWITCH_MARGIN_MM = TrackingSettings().switch_margin_mm
 
@@ -405,13 +417,24 @@ class Estimator:
                 [c.pose for c in accepted if c is not target], margin):
             return ctx.measurement("target_unclear", max(partly, key=lambda c: c.quality.q), cands, found=True)
         if target is not None:
-            with ctx.stage("Target choice"):
-                beside = select.face_beside(ctx.view, target.pose, self.pallet, self.target,
-                                            [p for c in cands for p in (c.pose, c.rough)], margin)
-                # the upper pallet of a stack whose bottom pallet no slice found is not the target either
-                under = beside is None and select.pallet_under(ctx.view, target.pose, self.pallet)
-            if beside is not None or under:
+            # A face beside the target that the rule prefers and no candidate holds: the pallet there, when its face
+            # alone finds it (then again from it, up to PROBED_FACES times), else the target is unclear.
+            for _ in range(PROBED_FACES + 1):
+                with ctx.stage("Target choice"):
+                    beside = select.face_beside(ctx.view, target.pose, self.pallet, self.target,
+                                                [p for c in cands for p in (c.pose, c.rough)], margin)
+                if beside is None:
+                    break
+                probed = self._face_at(ctx, beside, cands)
+                if probed is None:
+                    return ctx.measurement("target_unclear", None, cands, found=True)
+                target, cands, margin = probed, [probed, *cands], select.MERGE_MM
+            else:
                 return ctx.measurement("target_unclear", None, cands, found=True)
+            # the upper pallet of a stack whose bottom pallet no slice found is not the target either
+            with ctx.stage("Target choice"):
+                if select.pallet_under(ctx.view, target.pose, self.pallet):
+                    return ctx.measurement("target_unclear", None, cands, found=True)
         if target is None:
             best = max(cands, key=lambda c: c.quality.q)
             if accepted and partly and not only_focus:
@@ -423,6 +446,36 @@ class Estimator:
             return ctx.measurement(reason or "no_target", best, cands,
                                    found=not tracking or bool(accepted))
         return ctx.measurement("ok", target, cands, found=True, accepted=True)
+
+    def _face_at(self, ctx: FrameContext, probe: PalletPose, cands: list[Candidate]) -> Candidate | None:
+        """The pallet at a face probed beside the chosen one (:func:`~appliance.estimator.select.face_beside`),
+        registered and finished as the target, or None (nothing found there, not accepted, or no time left).
+
+        The probe says a face stands there, one the rule prefers, whose pockets no slice held (on a rack beam the
+        D4xx bites them into holes no rectangle fits); the slices' whole-face search did not run, as the
+        neighbour's pockets were found. The front view of the probed plane alone (``PROBED_REACH_MM`` either
+        side of the probe along it) costs ~1 ms where the whole search costs up to 50."""
+        if ctx.deadline.expired(PROBED_RESERVE_MS):
+            ctx.deadline.cut_short(PROBED_STEP)
+            return None
+        pallet, s = self.pallet, self.settings
+        yaw = math.radians(probe.yaw_deg)
+        c, sn = math.cos(yaw), math.sin(yaw)
+        along, off = c * probe.x_mm - sn * probe.z_mm, sn * probe.x_mm + c * probe.z_mm
+        a0 = along - pallet.face_width_mm / 2.0 - PROBED_REACH_MM
+        b0 = probe.y_mm - 1.5 * pallet.height_mm
+        nx = math.ceil((pallet.face_width_mm + 2.0 * PROBED_REACH_MM) / front_view.GRID_MM)
+        ny = math.ceil(3.0 * pallet.height_mm / front_view.GRID_MM)
+        with ctx.stage("Front view match"):
+            pairs = front_view.match_plane(ctx.view, yaw, off, a0, b0, nx, ny, self.model,
+                                           off - s.slice_depth_mm / 2.0, PROBED_MIN_MATCH)
+        if not pairs:
+            return None
+        hyp = self._rough_poses(ctx, pairs[:1])[0]
+        if any(select.same_pallet(hyp.rough, c.pose) for c in cands):
+            return None
+        cand = self._finish(ctx, self._gated(ctx, self._register(ctx, hyp, Budget.FULL)))
+        return cand if cand.accepted else None
 
     def _pick(self, ctx: FrameContext, cands: list[Candidate], focus: PalletPose | None,
               only_focus: bool) -> int | None:

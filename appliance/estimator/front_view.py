@@ -364,10 +364,10 @@ def find_pallets(view: LevelView, mask: np.ndarray, z0: float, model: PalletMode
 
 
 def match_plane(view: LevelView, yaw: float, off: float, a0: float, b0: float, nx: int, ny: int,
-                model: PalletModel, z0: float) -> list[PocketPair]:
+                model: PalletModel, z0: float, min_match: float = MIN_MATCH) -> list[PocketPair]:
     """Pocket pairs of the faces matched in the front view of one vertical plane (yaw rad, ``off`` mm along its
     normal), over ``nx`` × ``ny`` cells of ``GRID_MM`` from (a0, b0) along the plane and down: up to
-    ``MAX_PEAKS`` template peaks of at least ``MIN_MATCH``, each peak's surroundings then masked."""
+    ``MAX_PEAKS`` template peaks of at least ``min_match``, each peak's surroundings then masked."""
     pallet = model.pallet
     tmpl, tx_lo, ty_lo = model.front_template
     out: list[PocketPair] = []
@@ -375,7 +375,7 @@ def match_plane(view: LevelView, yaw: float, off: float, a0: float, b0: float, n
     score = cv2.matchTemplate(img, tmpl, cv2.TM_CCORR)
     for _ in range(MAX_PEAKS):
         _, best, _, (j, k) = cv2.minMaxLoc(score)
-        if best < MIN_MATCH:
+        if best < min_match:
             break
         # sub-cell peak by parabola fits along both axes
         dj = _parabola(score, k, j, 0)
