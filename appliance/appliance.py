@@ -15,10 +15,10 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
-from appliance.config import resolve_pallet_type
+from appliance.config import configured_type_names, resolve_pallet_type
+from appliance.config import pallet_type_names as config_type_names
 from appliance.incidents import IncidentRecorder
 from appliance.loop import PerceptionLoop
-from appliance.pallet_types import BUILTIN
 from appliance.pipeline import Pipeline
 from appliance.service import ServiceNotifier, format_status
 from appliance.settings import Settings
@@ -26,6 +26,7 @@ from appliance.snapshot import Snapshot, SnapshotBox
 from appliance.tracking import Odometry
 from drivers.base import DepthSource, Frame, StopReason
 from fieldbus.commands import CommandBox, Commands
+from fieldbus.schema import PALLET_TYPE_ALL
 
 log = logging.getLogger("palletd.appliance")
 
@@ -45,8 +46,9 @@ EXIT_DIAGNOSTICS = 5     # [diagnostics] listen cannot be bound: retried by syst
 
 
 def pallet_type_names(settings: Settings) -> list[str]:
-    """The pallet types a PLC can select by index: built-ins first, then the config's custom ones."""
-    return [*BUILTIN, *sorted(settings.pallet.custom)]
+    """The pallet types a PLC can select by index: built-ins first, then the config's custom ones
+    (:func:`appliance.config.pallet_type_names`)."""
+    return config_type_names(settings.pallet)
 
 
 class Appliance:
@@ -64,7 +66,9 @@ class Appliance:
         self.types = pallet_type_names(settings)
         self.pipeline = Pipeline(settings, resolve_pallet_type(settings.pallet))
         self.box = SnapshotBox()
-        type_index = self.types.index(settings.pallet.type)
+        # Several types configured: the PLC's pallet_type reads "every configured type" until it names one.
+        configured = configured_type_names(settings.pallet)
+        type_index = self.types.index(configured[0]) if len(configured) == 1 else PALLET_TYPE_ALL
         self.commands = CommandBox(Commands.from_settings(settings.target, type_index), pallet_types=len(self.types))
         self._applied = self.commands.latest()
         self.publishers: list[Any] = []
@@ -208,13 +212,7 @@ class Appliance:
                 else:
                     self.incidents.trigger("record", "requested by the PLC")
             if new.pallet_type != old.pallet_type:
-                name = self.types[new.pallet_type]
-                log.info("pallet type %s selected by the PLC", name)
-                pallet = replace(self.settings.pallet, type=name)
-                sequence, keep_slices = self.pipeline.sequence, self.pipeline.keep_slices
-                self.pipeline = Pipeline(replace(self.settings, pallet=pallet), resolve_pallet_type(pallet))
-                self.pipeline.sequence = sequence   # the PLC's sequence never goes back
-                self.pipeline.keep_slices = keep_slices
+                self._select_type(new.pallet_type)
                 self._disarm()
             if new.target != old.target:
                 self.pipeline.set_target(new.target)
@@ -224,6 +222,27 @@ class Appliance:
             self._applied = new
         fresh = new.odometry_s > 0 and time.monotonic() - new.odometry_s <= ODOMETRY_FRESH_S
         self.pipeline.set_odometry(Odometry(new.speed_mm_s, new.yaw_rate_deg_s) if fresh else None)
+
+    def _select_type(self, index: int) -> None:
+        """The PLC's ``pallet_type``: this type only. A type the config lists (``[pallet] types``) restricts the
+        pipeline's search to it, no rebuild (the models are built); another type gets a pipeline of its own, as
+        every type did before several could be configured; ``PALLET_TYPE_ALL``: every configured type again."""
+        configured = configured_type_names(self.settings.pallet)
+        name = None if index == PALLET_TYPE_ALL else self.types[index]
+        log.info("pallet type %s selected by the PLC", name or "(every configured type)")
+        if name is None or name in configured:
+            if list(self.pipeline.estimator.types.names) != configured:
+                self._rebuild(self.settings)
+            self.pipeline.restrict_type(name)
+        else:
+            self._rebuild(replace(self.settings, pallet=replace(self.settings.pallet, type=name, types=[])))
+
+    def _rebuild(self, settings: Settings) -> None:
+        """A new pipeline for ``settings``' pallet types, the PLC's sequence going on (it never goes back)."""
+        sequence, keep_slices = self.pipeline.sequence, self.pipeline.keep_slices
+        self.pipeline = Pipeline(settings, resolve_pallet_type(settings.pallet))
+        self.pipeline.sequence = sequence
+        self.pipeline.keep_slices = keep_slices
 
     def _apply_box(self, cmds: Commands) -> None:
         """The PLC's volume box (box_source plc) to put-away, or back to the drop point's default box."""

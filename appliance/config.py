@@ -36,13 +36,16 @@ Key = tuple[str, ...]
 __all__ = [
     "ConfigError",
     "Problem",
+    "configured_type_names",
     "default_settings",
     "dump_toml",
     "key_lines",
     "load_config",
+    "pallet_type_names",
     "parse_config",
     "parse_listen",
     "resolve_pallet_type",
+    "resolve_pallet_types",
     "settings_to_dict",
 ]
 
@@ -142,16 +145,38 @@ def parse_listen(text: str) -> tuple[str, int] | None:
     return host, int(port_text)
 
 
+def pallet_type_names(pallet: PalletSettings) -> list[str]:
+    """The pallet types a PLC names by index (the ``pallet_type`` command and register): the built-ins in their
+    catalogue order, then the config's custom ones by name."""
+    return [*pallet_types.BUILTIN, *sorted(pallet.custom)]
+
+
+def configured_type_names(pallet: PalletSettings) -> list[str]:
+    """The pallet types ``[pallet]`` configures, the default target type first: ``types``, or ``type`` alone."""
+    return list(pallet.types) if pallet.types else [pallet.type]
+
+
 def resolve_pallet_type(pallet: PalletSettings) -> PalletType:
-    """The :class:`PalletType` that ``[pallet]`` selects: a built-in or a ``[pallet.custom.NAME]`` table.
+    """The :class:`PalletType` that ``[pallet]`` selects (with ``types``: the first, the default target type):
+    a built-in or a ``[pallet.custom.NAME]`` table.
 
     Custom tables are kept as :class:`CustomPalletSettings` in the settings (so
     they print back as TOML); this is where the rest of the program turns them
     into geometry.
     """
-    if pallet.type in pallet.custom:
-        return pallet_types.custom(pallet.type, **dataclasses.asdict(pallet.custom[pallet.type]))
-    return pallet_types.builtin(pallet.type)
+    return resolve_named_type(pallet, configured_type_names(pallet)[0])
+
+
+def resolve_pallet_types(pallet: PalletSettings) -> list[PalletType]:
+    """Every type ``[pallet]`` configures (``types``, or ``type`` alone), the default target type first."""
+    return [resolve_named_type(pallet, name) for name in configured_type_names(pallet)]
+
+
+def resolve_named_type(pallet: PalletSettings, name: str) -> PalletType:
+    """One type by name: a ``[pallet.custom.NAME]`` table of ``pallet`` or a built-in (KeyError for neither)."""
+    if name in pallet.custom:
+        return pallet_types.custom(name, **dataclasses.asdict(pallet.custom[name]))
+    return pallet_types.builtin(name)
 
 
 def settings_to_dict(settings: Settings) -> dict[str, Any]:
@@ -606,7 +631,7 @@ class _Checker:
         deepened to fit by the estimator.
         """
         depth, step, yaw = (("estimator", k) for k in ("slice_depth_mm", "slice_step_mm", "max_yaw_deg"))
-        if self.any_bad(depth, step, yaw, ("pallet", "type"), ("pallet", "custom")):
+        if self.any_bad(depth, step, yaw, ("pallet", "type"), ("pallet", "types"), ("pallet", "custom")):
             return
         e = s.estimator
         overlap = e.slice_depth_mm - e.slice_step_mm
@@ -616,7 +641,8 @@ class _Checker:
                               f"estimator.slice_step_mm = {_show(e.slice_step_mm)} (slices must overlap)", *where)
             return
         try:
-            pallet = resolve_pallet_type(s.pallet)
+            # Several types: one set of slices serves them all, so the widest face must fit.
+            pallet = max(resolve_pallet_types(s.pallet), key=lambda p: p.face_width_mm)
         except (KeyError, ValueError, TypeError):
             return                                   # reported by check_pallet_type
         spread = slicing.min_overlap_mm(pallet.face_width_mm, e.max_yaw_deg)
@@ -636,14 +662,34 @@ class _Checker:
             self.error(path, f"source.path: required when source.kind = {_show(s.source.kind)}", kind)
 
     def check_pallet_type(self, s: Settings) -> None:
-        key = ("pallet", "type")
-        if self.any_bad(key, ("pallet", "custom")):
+        """``type`` and each of ``types`` name a known type; ``types`` lists each once, and where both are written
+        ``type`` is the first of ``types`` (the default target type). ``types`` alone sets ``type`` to its
+        first, so that everything that reads one type reads the default one."""
+        key, many = ("pallet", "type"), ("pallet", "types")
+        if self.any_bad(key, many, ("pallet", "custom")):
             return                                   # a bad [pallet.custom.NAME] is reported where it is
         known = sorted(pallet_types.BUILTIN) + sorted(self.table_names.get(("pallet", "custom"), set()))
+        choices = f"must be a built-in type ({', '.join(sorted(pallet_types.BUILTIN))}) or a [pallet.custom.NAME] table"
         if s.pallet.type not in known:
-            self.error(key, f"pallet.type = {_show(s.pallet.type)}: must be a built-in type "
-                            f"({', '.join(sorted(pallet_types.BUILTIN))}) or a [pallet.custom.NAME] table"
-                            + _suggest(s.pallet.type, known))
+            self.error(key, f"pallet.type = {_show(s.pallet.type)}: {choices}" + _suggest(s.pallet.type, known))
+        if many not in self.lines:
+            return
+        names = s.pallet.types
+        if not names:
+            return                                   # [] (what dump_toml writes for one type): type alone
+        for i, name in enumerate(names):
+            if not isinstance(name, str):
+                self.error(many, f"pallet.types[{i}]: expected a string, got {_describe(name)}")
+            elif name not in known:
+                self.error(many, f"pallet.types[{i}] = {_show(name)}: {choices}" + _suggest(name, known))
+            elif name in names[:i]:
+                self.error(many, f"pallet.types[{i}] = {_show(name)}: listed twice")
+        if key in self.lines and s.pallet.type != names[0]:
+            self.error(key, f"pallet.type = {_show(s.pallet.type)} and pallet.types = {_show(names)} disagree: "
+                            f"the first of pallet.types is the default target type; write pallet.type = "
+                            f"{_show(names[0])} or leave it out", many)
+        elif isinstance(names[0], str):
+            s.pallet.type = names[0]
 
     def check_target_index(self, s: Settings) -> None:
         """``rule = "index"`` picks among the candidates the estimator keeps, so it must be one of them."""

@@ -9,11 +9,13 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
+from appliance.config import configured_type_names, pallet_type_names, resolve_pallet_types
 from appliance.estimator import Estimator, Measurement
 from appliance.flags import OutlierCheck, ResultAge
 from appliance.floor_mount import FloorMount
@@ -46,6 +48,8 @@ class FrameResult:
     #: whether the mount was given rather than found in the image
     slices: tuple = ()
     floor_known: bool = True
+    #: the tracked target's pallet type (what the PLC is served with ``tracked_valid``), None without one
+    tracked_type: str | None = None
 
     def record(self) -> dict[str, Any]:
         """The ``palletd replay`` JSON object: issue 3's fields plus tracked/vehicle/flags.
@@ -60,6 +64,7 @@ class FrameResult:
         obj["error"] = None if self.error is None else self.error.message
         s = self.snapshot
         obj["tracked"] = self.tracked_camera
+        obj["tracked_type"] = self.tracked_type
         obj["vehicle"] = self.vehicle
         obj["flags"] = {"pallet_found": s.pallet_found, "pose_valid": s.pose_valid,
                         "tracked_valid": s.tracked_valid, "alpha_valid": s.alpha_valid,
@@ -70,15 +75,23 @@ class FrameResult:
 class Pipeline:
     """Per-appliance state: the estimator's caches, the tracker, the flag history."""
 
-    def __init__(self, settings: Settings, pallet: PalletType, mount_from_frames: bool | None = None) -> None:
+    def __init__(self, settings: Settings, pallet: PalletType, mount_from_frames: bool | None = None,
+                 pallets: Sequence[PalletType] | None = None) -> None:
+        """``pallet``: the default type; ``pallets``: every type the estimator searches for (issue 19), by default
+        the config's ``[pallet] types`` when ``pallet`` is their first, else ``pallet`` alone."""
         self.settings = settings
-        self.pallet = pallet
+        if pallets is None:
+            pallets = (resolve_pallet_types(settings.pallet)
+                       if configured_type_names(settings.pallet)[0] == pallet.name else [pallet])
+        #: the PLC's index of each type name (the ``pallet_type`` register)
+        self.type_index = {name: k for k, name in enumerate(pallet_type_names(settings.pallet))}
         m = settings.mount
         self.configured_mount = Mount(m.height_mm, m.pitch_deg, m.roll_deg)
         self.mount_from_frames = m.from_recording if mount_from_frames is None else mount_from_frames
         self.estimate_floor = m.estimate_floor
         self.floor = FloorMount(m.floor_frames)
-        self.estimator = Estimator(settings.estimator, pallet, settings.target, settings.tracking.switch_margin_mm)
+        self.estimator = Estimator(settings.estimator, pallet, settings.target, settings.tracking.switch_margin_mm,
+                                   pallets=pallets)
         self.tracker = Tracker(settings.tracking, settings.target, pallet=pallet)
         self.alpha_check = OutlierCheck(settings.tracking.alpha_outlier_deg)   # seed 003 ch. 7
         self.beta_check = OutlierCheck(settings.tracking.beta_outlier_deg)
@@ -94,6 +107,11 @@ class Pipeline:
         #: put-away's own state, made on the first rack/volume frame (:meth:`process_putaway`)
         self.putaway: PutawayStage | None = None
 
+    @property
+    def pallet(self) -> PalletType:
+        """The default pallet type: the first configured, or the one the search is restricted to."""
+        return self.estimator.pallet
+
     # commands from the PLC / CLI -------------------------------------------------
     def set_target(self, target: TargetSettings) -> None:
         self.estimator.target = target
@@ -101,6 +119,12 @@ class Pipeline:
 
     def set_odometry(self, odometry: Odometry | None) -> None:
         self.odometry = odometry
+
+    def restrict_type(self, name: str | None) -> None:
+        """Search for the configured type ``name`` only (the PLC's ``pallet_type``: "this type only"; None: every
+        configured type), tracks dropped as a type change always did; ValueError for a type not configured."""
+        self.estimator.restrict(name)
+        self.reset()
 
     def reset(self) -> None:
         self.tracker.reset()
@@ -128,10 +152,10 @@ class Pipeline:
         mount = self.mount_for(frame)
         # The vehicle's odometry: what the frame was recorded with, else what the PLC last wrote (fresh only).
         odometry = frame.odometry or self.odometry
-        focus, seeds = self._predicted(mount, frame.timestamp_ms, odometry)
+        focus, seeds, seed_types = self._predicted(mount, frame.timestamp_ms, odometry)
         floor_known = mount is not None
         slices: list | None = [] if self.keep_slices else None
-        meas = self.estimator.estimate(frame, mount, focus=focus, seeds=seeds, record=slices)
+        meas = self.estimator.estimate(frame, mount, focus=focus, seeds=seeds, record=slices, seed_types=seed_types)
         if seeds is not None and not meas.accepted:
             slices = [] if self.keep_slices else None
             meas = self.estimator.estimate(frame, mount, focus=focus, record=slices)   # lost where tracked: search all
@@ -139,7 +163,8 @@ class Pipeline:
         mount = meas.mount or mount or self.configured_mount      # the estimator's floor estimate, if it made one
         vf = self.vehicle_frame(mount)
         accepted = [c for c in meas.candidates if c.accepted]
-        obs = [Observation(vf.pose_from_level(c.pose), c.quality.q) for c in accepted]
+        obs = [Observation(vf.pose_from_level(c.pose), c.quality.q, c.pallet_type,
+                           c is meas.target and meas.type_unclear) for c in accepted]
         # The tracker starts a target only where the estimator chose one, and lets it go where the estimator says
         # the target is unclear: every accepted pallet is tracked, but a neighbour never becomes the target behind
         # the estimator's back (a rack approach that sees the neighbour before the pallet in front).
@@ -165,8 +190,9 @@ class Pipeline:
             tracked_camera = _rounded(level_to_camera_pose(level, mount).to_dict())
             vehicle = _rounded({**vpose.to_dict(), "alpha_deg": mis.alpha_deg, "beta_deg": mis.beta_deg,
                                 "distance_mm": mis.distance_mm})
-            left, right = self._pockets(level, vf)
-            snap_kw = dict(tracked_valid=True, alpha_valid=alpha_ok, beta_valid=beta_ok, x_mm=vpose.x_mm,
+            left, right = self._pockets(level, vf, self.estimator.types.named(target.pallet_type).pallet)
+            snap_kw = dict(tracked_valid=True, pallet_type=self.type_index.get(target.pallet_type or "", 0),
+                           type_unclear=target.type_unclear, alpha_valid=alpha_ok, beta_valid=beta_ok, x_mm=vpose.x_mm,
                            y_mm=vpose.y_mm, z_mm=vpose.z_mm, yaw_deg=vpose.yaw_deg, alpha_deg=mis.alpha_deg,
                            beta_deg=mis.beta_deg, distance_mm=mis.distance_mm,
                            left_pocket_x_mm=left[0], left_pocket_y_mm=left[1],
@@ -180,7 +206,8 @@ class Pipeline:
                         timestamp_ms=meas.timestamp_ms, quality=q, pallets_seen=meas.pallets_seen,
                         latency_ms=(time.perf_counter() - t0) * 1000.0, fps=self.fps, reason=meas.reason,
                         **snap_kw)
-        return FrameResult(meas, snap, tracked_camera, vehicle, slices=tuple(slices or ()), floor_known=floor_known)
+        return FrameResult(meas, snap, tracked_camera, vehicle, slices=tuple(slices or ()), floor_known=floor_known,
+                           tracked_type=None if target is None else target.pallet_type)
 
     def process_putaway(self, frame: Frame, mode: str) -> PutawayResult:
         """Put-away (``mode`` rack or volume, issue 20) instead of the pick chain: the frame's mount and vehicle
@@ -214,11 +241,12 @@ class Pipeline:
                         frame=error.frame_number, fps=self.fps, reason="frame_error")
         return FrameResult(meas, snap, None, None, error)
 
-    def _predicted(self, mount: Mount | None, t_ms: float,
-                   odometry: Odometry | None) -> tuple[PalletPose | None, list[PalletPose] | None]:
-        """(focus, seeds) for this frame, level frame: where the tracker predicts its target (the estimator
-        finishes the candidate there, so the target keeps the full refinement even where the rule alone would pick
-        a neighbour) and, in a tracking frame, every tracked pallet (registered from there, no pocket search).
+    def _predicted(self, mount: Mount | None, t_ms: float, odometry: Odometry | None,
+                   ) -> tuple[PalletPose | None, list[PalletPose] | None, list[str | None] | None]:
+        """(focus, seeds, the seeds' pallet types) for this frame, level frame: where the tracker predicts its
+        target (the estimator finishes the candidate there, so the target keeps the full refinement even where the
+        rule alone would pick a neighbour) and, in a tracking frame, every tracked pallet (registered from there,
+        as its track's type, no pocket search).
 
         A frame is a tracking frame when the last frame updated the target's track (the scene goes on), except
         every ``full_search_every``-th (new pallets) and without a mount to place the tracks; one that accepts
@@ -226,21 +254,22 @@ class Pipeline:
         measurement."""
         target = self.tracker.target()
         if mount is None or target is None:
-            return None, None
+            return None, None, None
         vf = self.vehicle_frame(mount)
         if not math.isfinite(t_ms):
-            return vf.pose_to_level(target.pose()), None
+            return vf.pose_to_level(target.pose()), None, None
         predicted = self.tracker.predicted(t_ms, odometry)
         focus = next(vf.pose_to_level(p) for tr, p in predicted if tr is target)
         every = self.settings.tracking.full_search_every
         if every <= 0 or not self.continuous or self.frames % every == 0:
-            return focus, None
-        return focus, [vf.pose_to_level(p) for _, p in predicted]
+            return focus, None, None
+        return focus, [vf.pose_to_level(p) for _, p in predicted], [tr.pallet_type for tr, _ in predicted]
 
-    def _pockets(self, level: PalletPose, vf: VehicleFrame) -> tuple[np.ndarray, np.ndarray]:
-        """Left and right pocket centres (as seen from the vehicle) in the vehicle frame, x and y."""
+    def _pockets(self, level: PalletPose, vf: VehicleFrame, pallet: PalletType) -> tuple[np.ndarray, np.ndarray]:
+        """Left and right pocket centres (as seen from the vehicle) of a pallet of this type in the vehicle frame,
+        x and y."""
         t = level.matrix()
-        pts = [vf.point_from_level((t @ np.array([cx, 0.0, 0.0, 1.0]))[:3]) for cx in self.pallet.pocket_centres_x_mm]
+        pts = [vf.point_from_level((t @ np.array([cx, 0.0, 0.0, 1.0]))[:3]) for cx in pallet.pocket_centres_x_mm]
         left, right = sorted(pts, key=lambda p: -p[1])
         return left[:2], right[:2]
 

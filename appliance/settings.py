@@ -109,6 +109,8 @@ class CustomPalletSettings:
 class PalletSettings:
     type: str = setting("epal", doc="built-in type (epal, epal-long, eur6, cp1, gma, ...: "
                                          "appliance.pallet_types.BUILTIN) or the name of a [pallet.custom] entry")
+    types: list[str] = setting([], doc="several types at once, each a built-in or [pallet.custom] name; the first "
+                                       "is the default target type (and type's value); [] = type alone")
     custom: dict[str, CustomPalletSettings] = setting({}, doc="custom types by name: face geometry tables")
 
 
@@ -169,6 +171,9 @@ class TrackingSettings:
                                       "when the target rule prefers it by this much (forward: 200 mm nearer the "
                                       "axis) ...")
     switch_after_frames: int = setting(5, 1, 1000, doc="... in this many consecutive frames")
+    type_switch_frames: int = setting(5, 1, 1000, doc="several pallet types: a confirmed track changes its type only "
+                                                      "after another type fitted it clearly best this many "
+                                                      "consecutive frames")
     full_search_every: int = setting(10, 0, 1000, doc="while tracking, register the tracked pallets from their "
                                      "predicted poses without a pocket search, and every n-th frame search all "
                                      "depth slices (new pallets); 0 = always search")

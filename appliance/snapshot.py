@@ -46,6 +46,10 @@ class Snapshot:
     right_pocket_y_mm: float = 0.0
     latency_ms: float = 0.0
     fps: float = 0.0
+    # the tracked target's pallet type (issue 19): its PLC index (appliance.config.pallet_type_names), and whether
+    # the two best types fit it alike; valid with tracked_valid
+    pallet_type: int = 0
+    type_unclear: bool = False
     # put-away (issue 20, modes rack and volume): flags, then the beam, the bay and the drop volume, vehicle frame
     mode: int = 0                     # index into appliance.settings.MODES
     beam_valid: bool = False
@@ -70,7 +74,8 @@ class Snapshot:
     def invalidated(self, reason: str, camera_ok: bool | None = None) -> Snapshot:
         """The same values with every validity flag cleared (stale loop, camera lost, shutdown)."""
         return replace(self, pallet_found=False, pose_valid=False, tracked_valid=False, alpha_valid=False,
-                       beta_valid=False, beam_valid=False, width_valid=False, volume_valid=False, volume_free=False,
+                       beta_valid=False, type_unclear=False, beam_valid=False, width_valid=False, volume_valid=False,
+                       volume_free=False,
                        volume_occupied=False, volume_unknown=False,
                        camera_ok=self.camera_ok if camera_ok is None else camera_ok,
                        reason=reason, made_s=time.monotonic())

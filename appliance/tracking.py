@@ -18,6 +18,15 @@ prefers that one by ``switch_margin_mm`` for ``switch_after_frames`` frames
 A track standing on another track (the upper pallet of a stack,
 :func:`appliance.target_rule.on_another`) is never the target, hysteresis or
 not: where one was (its bottom pallet not yet seen), the target moves at once.
+
+Several pallet types configured (issue 19): each observation says which type fit
+it best and whether the two best fitted alike (``type_unclear``: an EPAL's
+800 mm side and an EUR 6's are nearly one face). A track takes the type of its
+observations until it is confirmed; a confirmed track keeps its type until
+another type fitted it clearly (not unclear) for ``type_switch_frames``
+consecutive updates (:meth:`Track.observe_type`), so a type never flip-flops
+frame by frame; the track says ``type_unclear`` while its last observation was
+unclear or of another type than the one it keeps.
 """
 
 from __future__ import annotations
@@ -66,6 +75,9 @@ class Observation:
 
     pose: VehiclePose
     quality: float = 1.0
+    #: the pallet type that fit it best (None: not said), and whether the two best types fit it alike
+    pallet_type: str | None = None
+    type_unclear: bool = False
 
     def vector(self) -> np.ndarray:
         return np.array([self.pose.x_mm, self.pose.y_mm, self.pose.z_mm, self.pose.yaw_deg])
@@ -122,6 +134,32 @@ class Track:
         self.created_ms = t_ms
         self.last_update_ms = t_ms
         self.confirmed = False
+        #: the type it keeps (:meth:`observe_type`), whether that is in doubt, and another type that fitted it
+        #: clearly in this many consecutive updates
+        self.pallet_type = m.pallet_type
+        self.type_unclear = m.type_unclear
+        self._type_rival: str | None = None
+        self._type_rival_updates = 0
+
+    def observe_type(self, m: Observation, switch_after: int) -> None:
+        """The type hysteresis: an unconfirmed track takes each observation's type; a confirmed one keeps its
+        type until another fitted it clearly best in ``switch_after`` consecutive updates (an unclear
+        observation, or one of the kept type, starts the count again)."""
+        if m.pallet_type is None:
+            return
+        if not self.confirmed or self.pallet_type is None or m.pallet_type == self.pallet_type:
+            self.pallet_type, self.type_unclear = m.pallet_type, m.type_unclear
+            self._type_rival, self._type_rival_updates = None, 0
+            return
+        self.type_unclear = True
+        if m.type_unclear:
+            self._type_rival, self._type_rival_updates = None, 0
+            return
+        same = self._type_rival == m.pallet_type
+        self._type_rival, self._type_rival_updates = m.pallet_type, self._type_rival_updates + 1 if same else 1
+        if self._type_rival_updates >= switch_after:
+            self.pallet_type, self.type_unclear = m.pallet_type, False
+            self._type_rival, self._type_rival_updates = None, 0
 
     def predict(self, dt_s: float, odometry: Odometry | None, spread: Odometry | None = None) -> None:
         """Move the filter ``dt_s`` on: by the odometry's motion (``spread``: its interval uncertainty,
@@ -187,8 +225,10 @@ class Track:
         innov = m.vector() - self.kf.H @ self.kf.x
         return float(innov @ np.linalg.solve(s, innov))
 
-    def update(self, m: Observation, t_ms: float, confirm_after: int) -> None:
+    def update(self, m: Observation, t_ms: float, confirm_after: int, type_switch: int = 1) -> None:
+        """One associated measurement: the filter, the hits, the type (``type_switch``: :meth:`observe_type`)."""
         self.kf.update(m.vector(), R=measurement_noise(m))
+        self.observe_type(m, type_switch)
         self.hits += 1
         self.last_update_ms = t_ms
         if self.hits >= confirm_after:
@@ -299,7 +339,8 @@ class Tracker:
             if d2 > gate2 or ti in used_t or mi in track_of:
                 continue
             used_t.add(ti)
-            self.tracks[ti].update(measurements[mi], t_ms, self.settings.confirm_after)
+            self.tracks[ti].update(measurements[mi], t_ms, self.settings.confirm_after,
+                                   self.settings.type_switch_frames)
             track_of[mi] = self.tracks[ti].id
         for mi, m in enumerate(measurements):
             if mi not in track_of and len(self.tracks) < self.max_tracks:

@@ -18,7 +18,7 @@ from dataclasses import dataclass, field, replace
 from typing import Any
 
 from appliance.settings import TargetSettings
-from fieldbus.schema import COMMANDS_BY_NAME, EDGE_COMMANDS, ODOMETRY_COMMANDS, TYPE_RANGES
+from fieldbus.schema import COMMANDS_BY_NAME, EDGE_COMMANDS, ODOMETRY_COMMANDS, PALLET_TYPE_ALL, TYPE_RANGES
 
 
 @dataclass(frozen=True)
@@ -148,6 +148,8 @@ class CommandBox:
             if name not in self._limits:
                 raise CommandRefusedError(f"unknown command {name!r}")
             lo, hi = self._limits[name]
+            if name == "pallet_type" and value == PALLET_TYPE_ALL:
+                continue                                  # every configured type (issue 19)
             if not (isinstance(value, int) and lo <= value <= hi):
                 cmd = COMMANDS_BY_NAME[name]
                 raise CommandRefusedError(f"{name}={value * cmd.scale:g}{cmd.unit} outside "

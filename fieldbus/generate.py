@@ -29,6 +29,7 @@ from fieldbus.schema import (
     PUBLISHED_BY_NAME,
     PUTAWAY_BITS,
     SCHEMA1_LAST_INPUT,
+    SCHEMA2_LAST_INPUT,
     SCHEMA_VERSION,
     STATUS_BITS,
     TYPE_WORDS,
@@ -186,7 +187,9 @@ exception 0x0B (gateway target failed to respond).
   frame, so a repeated value means "no new frame since the last poll".
   It is also at register {schema1_last}, the end of schema 1's block: a PLC
   programmed for schema 1 reads 0..{schema1_last} (count {schema1_n}) and checks
-  registers 0 and {schema1_last} as before; what schema 2 added lies after it.
+  registers 0 and {schema1_last} as before; what schema 2 added lies after it. Likewise at
+  register {schema2_last}, the end of schema 2's block (count {schema2_n}); schema 3's pallet type
+  lies after it.
 - An unknown function code answers ILLEGAL FUNCTION (exception 1), a read of
   more than 125 registers ILLEGAL DATA VALUE (exception 3).
 - A connection that sends bytes that cannot be Modbus TCP (protocol id not 0,
@@ -296,7 +299,8 @@ def markdown_text(base_id: int = DEFAULT_CAN_BASE_ID, period_ms: float = DEFAULT
     n_input, n_holding = input_register_count(), holding_register_count()
     out = [_INTRO.format(version=SCHEMA_VERSION, stale_ms=DEFAULT_STALE_MS)]
     out.append("\n" + _MODBUS.format(last_input=n_input - 1, last_holding=n_holding - 1, n_input=n_input,
-                                      schema1_last=SCHEMA1_LAST_INPUT, schema1_n=SCHEMA1_LAST_INPUT + 1))
+                                      schema1_last=SCHEMA1_LAST_INPUT, schema1_n=SCHEMA1_LAST_INPUT + 1,
+                                      schema2_last=SCHEMA2_LAST_INPUT, schema2_n=SCHEMA2_LAST_INPUT + 1))
     rows = sorted(((reg, p) for p in PUBLISHED for reg in p.registers), key=lambda row: row[0])
     for reg, p in rows:
         words = TYPE_WORDS[p.type]

@@ -27,12 +27,21 @@ from appliance.settings import MODES, TARGET_RULES
 
 #: Bumped whenever a register, signal, scale or range changes meaning. 2: put-away (issue 20): the ``mode``
 #: command, the put-away results in input registers 29..45 (``sequence`` a third time at 46, the end of the whole
-#: block; its copy at 28 stays, so schema 1's block 0..28 reads as before) and CAN messages 0x06..0x08.
-SCHEMA_VERSION = 2
+#: block; its copy at 28 stays, so schema 1's block 0..28 reads as before) and CAN messages 0x06..0x08. 3: several
+#: pallet types at once (issue 19): the tracked target's ``pallet_type`` and ``type_unclear`` in input registers
+#: 47..48 (``sequence`` a fourth time at 49; its copies at 28 and 46 stay), CAN message 0x09, and the
+#: ``pallet_type`` command's value ``PALLET_TYPE_ALL``.
+SCHEMA_VERSION = 3
 
 #: the last register of schema 1's input block, where ``sequence``'s second copy stays: a PLC programmed for it reads
 #: registers 0..28 and checks both ends exactly as before
 SCHEMA1_LAST_INPUT = 28
+#: the last register of schema 2's input block, where ``sequence``'s third copy stays, for the same reason
+SCHEMA2_LAST_INPUT = 46
+
+#: the ``pallet_type`` command's value for "every type the config lists" (``[pallet] types``, issue 19): what it
+#: reads at start where several are configured; any other value is one type's index, "this type only"
+PALLET_TYPE_ALL = 255
 
 #: which box ``volume`` mode checks (the ``box_source`` command): the drop point's default box, or the PLC's
 BOX_SOURCES = ("drop", "plc")
@@ -155,6 +164,8 @@ CAN_MESSAGES: tuple[CanMessage, ...] = (
                "The beam's yaw, the bay's clear width, the drop volume's seen fraction, the mode in force."),
     CanMessage("putaway_drop", "PALLETD_PutawayDrop", 0x08, "tx", 0x0A58,
                "The drop point (where the pallet's reference point goes) in the vehicle frame."),
+    CanMessage("pallet_type", "PALLETD_PalletType", 0x09, "tx", 0x0A59,
+               "The tracked target's pallet type and whether the two best types fit it alike."),
     CanMessage("command", "PLC_Command", 0x10, "rx", 0x0A60,
                "Enable, reset, record, pallet type, target selection rule and mode."),
     CanMessage("target", "PLC_TargetHints", 0x11, "rx", 0x0A61,
@@ -204,7 +215,7 @@ def _sig(message: str, name: str, start: int, length: int, signed: bool, scale: 
 
 # Input registers (FC4), 0-based. Register 28 repeats register 0.
 PUBLISHED: tuple[Published, ...] = (
-    Published("sequence", "sequence", "", 1, "uint16", (0, SCHEMA1_LAST_INPUT, 46),
+    Published("sequence", "sequence", "", 1, "uint16", (0, SCHEMA1_LAST_INPUT, SCHEMA2_LAST_INPUT, 49),
               _sig("status", "status_sequence", 32, 16, False, 1),
               "frame result counter, +1 per processed frame (mod 65536); on Modbus at both ends of the block",
               wrap=True),
@@ -283,6 +294,15 @@ PUBLISHED: tuple[Published, ...] = (
     Published("seen_fraction", "seen_fraction", "", 0.001, "uint16", (45,),
               _sig("putaway_bay", "putaway_bay_seen", 48, 8, False, 0.005),
               "fraction of the drop volume the camera saw (ray cast: not hidden, not without depth)"),
+    # several pallet types (issue 19): valid with tracked_valid, as the pose is
+    Published("pallet_type", "pallet_type", "", 1, "uint16", (47,),
+              _sig("pallet_type", "pallet_type_index", 16, 8, False, 1),
+              "the tracked target's pallet type, as the pallet_type command indexes them; it changes only after "
+              "another type fitted best in [tracking] type_switch_frames consecutive frames"),
+    Published("type_unclear", "type_unclear", "", 1, "uint16", (48,),
+              _sig("pallet_type", "pallet_type_unclear", 24, 1, False, 1),
+              "1 = the two best types fit the target alike (within 5 % of Q: an EPAL's and an EUR 6's 800 mm "
+              "sides), or its last frame fitted another type best; the type is then the one kept"),
 )
 PUBLISHED_BY_NAME: dict[str, Published] = {p.name: p for p in PUBLISHED}
 
@@ -293,8 +313,9 @@ COMMANDS: tuple[Command, ...] = (
     Command("reset", "", 1, "uint16", 1, 0, 1, _sig("command", "command_reset", 17, 1, False, 1),
             "a 0 → 1 change drops the track and the α/β history; write 0 again before the next reset"),
     Command("pallet_type", "", 1, "uint16", 2, 0, 255, _sig("command", "command_pallet_type", 24, 8, False, 1),
-            "index into the pallet types: the built-in catalogue in its order (0-15), then the config's "
-            "[pallet.custom] types by name (from 16); indices beyond them are refused"),
+            "this type only: index into the pallet types, the built-in catalogue in its order (0-15), then the "
+            "config's [pallet.custom] types by name (from 16); indices beyond them are refused; "
+            f"{PALLET_TYPE_ALL} = every type of [pallet] types (the start value where it lists several)"),
     Command("target_rule", "", 1, "uint16", 3, 0, len(TARGET_RULES) - 1,
             _sig("command", "command_target_rule", 32, 8, False, 1),
             "which pallet is the target when several are seen", choices=TARGET_RULES),
@@ -390,9 +411,10 @@ def check_schema() -> None:
                 used[r] = p.name
     if sorted(used) != list(range(input_register_count())):
         raise ValueError("input registers must be contiguous from 0")
-    if PUBLISHED_BY_NAME["sequence"].registers != (0, SCHEMA1_LAST_INPUT, input_register_count() - 1):
-        raise ValueError("sequence must be the first and the last input register, and stay at the end of schema 1's "
-                         f"block ({SCHEMA1_LAST_INPUT})")
+    ends = (0, SCHEMA1_LAST_INPUT, SCHEMA2_LAST_INPUT, input_register_count() - 1)
+    if PUBLISHED_BY_NAME["sequence"].registers != ends:
+        raise ValueError("sequence must be the first and the last input register, and stay at the ends of schema 1's "
+                         f"and schema 2's blocks ({SCHEMA1_LAST_INPUT}, {SCHEMA2_LAST_INPUT})")
     held: dict[int, str] = {}
     for c in COMMANDS:
         if TYPE_WORDS[c.type] != 1:

@@ -28,7 +28,8 @@ DBC = Path(__file__).resolve().parents[1] / "fieldbus" / "palletd.dbc"
 DB = cantools.database.load_file(str(DBC))
 BASE = 0x300
 DATA_ID = {BASE + 0: 0x0A50, BASE + 1: 0x0A51, BASE + 2: 0x0A52, BASE + 3: 0x0A53, BASE + 4: 0x0A54,
-           BASE + 5: 0x0A55, BASE + 6: 0x0A56, BASE + 7: 0x0A57, BASE + 8: 0x0A58, BASE + 0x10: 0x0A60,
+           BASE + 5: 0x0A55, BASE + 6: 0x0A56, BASE + 7: 0x0A57, BASE + 8: 0x0A58, BASE + 9: 0x0A59,
+           BASE + 0x10: 0x0A60,
            BASE + 0x11: 0x0A61, BASE + 0x12: 0x0A62}
 
 
@@ -114,7 +115,7 @@ SNAP = Snapshot(sequence=1001, pallet_found=True, pose_valid=True, tracked_valid
                 latency_ms=37.5, fps=29.8, mode=2, beam_valid=True, width_valid=True, volume_valid=True,
                 volume_occupied=True, putaway_age=0, beam_x_mm=1812.6, beam_z_mm=1305.2, beam_yaw_deg=2.25,
                 clear_width_mm=1061.0, drop_x_mm=1762.6, drop_y_mm=-14.4, drop_z_mm=1355.2, volume_points=812,
-                seen_fraction=0.62)
+                seen_fraction=0.62, pallet_type=9, type_unclear=True)
 
 
 def test_frames_decoded_with_the_dbc_equal_the_published_values(rig: Rig) -> None:
@@ -124,7 +125,7 @@ def test_frames_decoded_with_the_dbc_equal_the_published_values(rig: Rig) -> Non
     by_id: dict[int, list[can.Message]] = {}
     for m in frames:
         by_id.setdefault(m.arbitration_id, []).append(m)
-    assert sorted(by_id) == [BASE + i for i in range(9)]
+    assert sorted(by_id) == [BASE + i for i in range(10)]
     for frame_id, msgs in by_id.items():
         assert len(msgs) >= 5
         for m in msgs:
@@ -133,7 +134,7 @@ def test_frames_decoded_with_the_dbc_equal_the_published_values(rig: Rig) -> Non
         counters = [m.data[1] & 0x0F for m in msgs]
         assert all((b - a) % 16 == 1 for a, b in itertools.pairwise(counters)), counters
     last = {fid: DB.decode_message(fid, bytes(msgs[-1].data)) for fid, msgs in by_id.items()}
-    status, pose, angles, measure, left, right, putaway, bay, drop = (last[BASE + i] for i in range(9))
+    status, pose, angles, measure, left, right, putaway, bay, drop, ptype = (last[BASE + i] for i in range(10))
     assert status["status_sequence"] == 1001 and status["status_frame_tag"] == 1001 % 16
     assert (status["status_pallet_found"], status["status_pose_valid"], status["status_tracked_valid"],
             status["status_alpha_valid"], status["status_beta_valid"], status["status_camera_ok"],
@@ -154,9 +155,10 @@ def test_frames_decoded_with_the_dbc_equal_the_published_values(rig: Rig) -> Non
     assert bay["putaway_bay_beam_yaw"] == pytest.approx(2.25) and bay["putaway_bay_clear_width"] == 1061
     assert bay["putaway_bay_seen"] == pytest.approx(0.62, abs=0.003) and bay["putaway_bay_mode"] == 2
     assert (drop["putaway_drop_x"], drop["putaway_drop_y"], drop["putaway_drop_z"]) == (1763, -14, 1355)
+    assert (ptype["pallet_type_index"], ptype["pallet_type_unclear"]) == (9, 1)    # schema 3 (issue 19)
     # every frame of one cycle carries the same frame tag
     keys = ["status", "pose", "angles", "measure", "pocket_left", "pocket_right", "putaway", "putaway_bay",
-            "putaway_drop"]
+            "putaway_drop", "pallet_type"]
     assert {d[f"{k}_frame_tag"] for d, k in zip(last.values(), keys, strict=True)} == {9}
 
 

@@ -19,7 +19,7 @@ from fieldbus.encode import decode_input_registers
 from fieldbus.modbus import ModbusPublisher
 from tests.mbpoll import UNIT, mbpoll, mbpoll_missing
 
-N_INPUT = 47
+N_INPUT = 50
 
 
 class Running:
@@ -112,7 +112,7 @@ def test_mbpoll_out_of_range_write_gets_illegal_data_value_and_keeps_the_value(s
 
 @mbpoll_missing
 def test_mbpoll_unmapped_addresses_get_illegal_data_address(server: Running) -> None:
-    for options in (("-t", "3", "-r", "47"), ("-t", "3", "-r", "45", "-c", "3"), ("-t", "4", "-r", "20"),
+    for options in (("-t", "3", "-r", "50"), ("-t", "3", "-r", "48", "-c", "3"), ("-t", "4", "-r", "20"),
                     ("-t", "0", "-r", "0"), ("-t", "1", "-r", "0")):
         rc, out, _ = mbpoll(server.port, *options)
         assert rc != 0 and "Illegal data address" in out, (options, out)

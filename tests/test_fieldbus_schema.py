@@ -52,10 +52,11 @@ def test_input_image_has_sequence_at_both_ends_and_the_documented_raw_values() -
                     timestamp_ms=4_294_967_296.0 + 12.0, x_mm=1234.56, y_mm=-250.04, z_mm=72.0,
                     yaw_deg=-1.234, alpha_deg=2.5, beta_deg=91.25, distance_mm=1260.5, quality=3.217,
                     pallets_seen=2, left_pocket_x_mm=1234.0, left_pocket_y_mm=120.0, right_pocket_x_mm=1234.0,
-                    right_pocket_y_mm=-120.0, latency_ms=41.26, fps=29.97)
+                    right_pocket_y_mm=-120.0, latency_ms=41.26, fps=29.97, pallet_type=5, type_unclear=True)
     image = encode_input_registers(snap)
-    assert len(image) == schema.input_register_count() == 47
-    assert image[0] == image[28] == image[46] == 1  # 65537 mod 65536; 28: the end of schema 1's block
+    assert len(image) == schema.input_register_count() == 50
+    # 65537 mod 65536; 28, 46: the ends of schema 1's and schema 2's blocks (a PLC programmed for either reads on)
+    assert image[0] == image[28] == image[46] == image[49] == 1
     assert image[1] == 0b10_0011  # pallet_found, pose_valid, camera_ok
     assert image[2] == 3 and image[3] == 2
     assert (image[4], image[5]) == (0, 12)  # wrapped mod 2^32
@@ -68,6 +69,7 @@ def test_input_image_has_sequence_at_both_ends_and_the_documented_raw_values() -
     assert decoded["x"] == pytest.approx(1234.6) and decoded["y"] == pytest.approx(-250.0)
     assert decoded["beta"] == pytest.approx(91.25)
     assert image[29:47] == (0, 0, 255, *([0] * 14), 1)   # pick mode: no put-away flag, age saturated
+    assert image[47:49] == (5, 1)                          # schema 3: the pallet type and type_unclear
 
 
 def test_putaway_registers_carry_their_flags_and_clear_when_stale() -> None:

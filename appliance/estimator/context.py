@@ -20,6 +20,7 @@ from appliance.estimator.level import LevelView
 from appliance.estimator.measurement import Candidate, Measurement
 from appliance.estimator.pockets import SidePoints
 from appliance.estimator.rectangles import Borders, Rect
+from appliance.estimator.types import TypeFit
 from appliance.geometry import Mount
 
 #: (slice near edge z0, all hole rectangles found in it), per searched slice: what ``palletd inspect`` draws
@@ -62,7 +63,7 @@ class FrameContext:
         return Stage(self.timings, self.totals, name)
 
     def measurement(self, reason: str, target: Candidate | None = None, cands: list[Candidate] | None = None,
-                    found: bool = False, accepted: bool = False) -> Measurement:
+                    found: bool = False, accepted: bool = False, type_fits: tuple[TypeFit, ...] = ()) -> Measurement:
         """The frame's result: accepted candidates first, the frame's numbers read defensively (a bad frame may
         not be a :class:`~drivers.base.Frame` at all)."""
         ordered = tuple(sorted(cands or [], key=lambda c: not c.accepted))
@@ -71,7 +72,8 @@ class FrameContext:
             frame_number=int(number) if _is_int(number) else -1,
             timestamp_ms=_float_or(getattr(self.frame, "timestamp_ms", 0.0), 0.0), found=found, accepted=accepted,
             reason=reason, latency_ms=(time.perf_counter() - self.t0) * 1000.0, mount=self.mount, target=target,
-            candidates=ordered, timings_ms=dict(self.timings), cut_short=tuple(self.deadline.cut))
+            candidates=ordered, timings_ms=dict(self.timings), cut_short=tuple(self.deadline.cut),
+            type_fits=type_fits)
 
 
 class Stage:

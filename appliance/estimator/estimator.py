@@ -31,6 +31,7 @@ from appliance.estimator import (
     select,
     side_face,
     slicing,
+    types,
 )
 from appliance.estimator.context import FrameContext, Slice, SliceRecord
 from appliance.estimator.deadline import CLOCK, Deadline
@@ -45,6 +46,7 @@ from appliance.estimator.level import (
 )
 from appliance.estimator.measurement import Candidate, Measurement
 from appliance.estimator.model import PalletModel
+from appliance.estimator.types import TypeFit, TypeSet
 from appliance.geometry import Mount, PalletPose
 from appliance.pallet_types import PalletType, epal
 from appliance.settings import EstimatorSettings, TargetSettings, TrackingSettings
@@ -71,26 +73,31 @@ SWITCH_MARGIN_MM = TrackingSettings().switch_margin_mm
 
 
 class Estimator:
-    """Pallet pose estimation for one pallet type and one set of settings (state: its pallet model, the level
-    factors and kiss-icp registrations it keeps, and its timings; nothing of a frame)."""
+    """Pallet pose estimation for one or several pallet types and one set of settings (state: their pallet
+    models, the level factors and kiss-icp registrations it keeps, and its timings; nothing of a frame).
+
+    ``pallets`` (several types at once, :mod:`~appliance.estimator.types`; the first the default type) replaces
+    ``pallet`` (one type); neither: an EPAL."""
 
     def __init__(self, settings: EstimatorSettings | None = None, pallet: PalletType | None = None,
-                 target: TargetSettings | None = None, focus_margin_mm: float = SWITCH_MARGIN_MM) -> None:
+                 target: TargetSettings | None = None, focus_margin_mm: float = SWITCH_MARGIN_MM,
+                 pallets: Sequence[PalletType] | None = None) -> None:
         self.settings = settings or EstimatorSettings()
         #: how much more the rule may prefer another pallet before the tracked target (the focus) is unclear:
         #: the tracker's ``switch_margin_mm`` (the Pipeline passes its setting)
         self.focus_margin_mm = focus_margin_mm
-        self.pallet = pallet or epal()
-        depth = slicing.fitted_depth_mm(self.settings, self.pallet)
+        configured = tuple(pallets) if pallets else (pallet or epal(),)
+        depth = slicing.fitted_depth_mm(self.settings, *configured)
         if depth != self.settings.slice_depth_mm:
+            widest = max(configured, key=lambda p: p.face_width_mm)
             log.info("estimator: slice depth %.0f -> %.0f mm, so that slices %.0f mm apart overlap by more than "
                      "the %.0f mm face of %r spans at %.0f deg yaw", self.settings.slice_depth_mm, depth,
-                     self.settings.slice_step_mm, self.pallet.face_width_mm, self.pallet.name,
-                     self.settings.max_yaw_deg)
+                     self.settings.slice_step_mm, widest.face_width_mm, widest.name, self.settings.max_yaw_deg)
             self.settings = dataclasses.replace(self.settings, slice_depth_mm=depth)
         self.target = target or TargetSettings()
-        #: everything the pallet type derives (templates, face pattern, wall geometry), built once
-        self.model = PalletModel.build(self.pallet)
+        #: everything each pallet type derives (templates, face pattern, wall geometry), built once, and the one
+        #: type the search is restricted to, if any (:meth:`restrict`)
+        self.types = TypeSet.build(configured)
         #: the level frame's per-mount factor images and kiss-icp's registrations, kept across frames
         self.factors = FactorCache()
         self.registrations = refine.Registrations()
@@ -100,15 +107,35 @@ class Estimator:
         #: stage timings summed over every frame (the benchmarks' table)
         self.timings: dict[str, float] = defaultdict(float)
 
+    @property
+    def model(self) -> PalletModel:
+        """The default type's model (the first configured, or the one the search is restricted to)."""
+        return self.types.default
+
+    @property
+    def pallet(self) -> PalletType:
+        return self.types.default.pallet
+
+    def restrict(self, name: str | None) -> None:
+        """Search for the configured type ``name`` only (the PLC's ``pallet_type``), None: for every configured
+        type again; ValueError for a type not configured."""
+        self.types = self.types.restricted(name)
+
+    def model_of(self, cand: Candidate) -> PalletModel:
+        """The model a candidate was registered with."""
+        return cand.model or self.model
+
     def estimate(self, frame: Frame, mount: Mount | None, focus: PalletPose | None = None,
                  seeds: Sequence[PalletPose] | None = None,
-                 record: list[SliceRecord] | None = None) -> Measurement:
+                 record: list[SliceRecord] | None = None, seed_types: Sequence[str | None] | None = None,
+                 ) -> Measurement:
         """Figure 3.1 for one frame; never raises for bad input (the result says ``found: false`` and why).
 
         ``mount`` None: not known (the floor seen in the image levels the frame). ``focus`` (level frame): where
         the caller's target is expected (the accepted candidate within ``FOCUS_RADIUS_MM`` is finished as the
         target, else the target rule chooses). ``seeds`` (level frame: the tracked pallets' predicted poses)
-        replace the pocket search: a tracking frame. ``record`` collects the slices' holes (``palletd inspect``).
+        replace the pocket search: a tracking frame; ``seed_types``: each seed's pallet type (None: the default).
+        ``record`` collects the slices' holes (``palletd inspect``).
         """
         ctx = FrameContext(frame, self.timings, record, deadline=Deadline(self.settings.frame_budget_ms, self.clock))
         try:
@@ -120,20 +147,22 @@ class Estimator:
             if seeds is None:
                 self._slice(ctx)                                  # §3.3.1 segmentation, floor closing (§3.3.4)
                 pairs = [p for sl in ctx.slices for p in self._pockets(ctx, sl)]  # §3.3.2-3.3.4
-                if all(p.weak for p in pairs):        # none found from whole holes: look for whole faces too
+                if all(p.weak for _, p in pairs):     # none found from whole holes: look for whole faces too
                     pairs += self._front_view(ctx)
                 if not pairs:
                     return ctx.measurement("no_pockets")
                 hypotheses = self._rough_poses(ctx, pairs)        # §3.3.5, one per pallet
             else:
-                hypotheses = self._seeded(ctx, seeds)
+                hypotheses = self._seeded(ctx, seeds, seed_types)
                 if not hypotheses:
                     return ctx.measurement("not_in_view")
             # The likely target in full, judged once finished; the others short, judged now (:meth:`_pick`).
             likely = self._choose([h.rough for h in hypotheses], focus) if len(hypotheses) > 1 else 0
             full = Budget.FULL if seeds is None else Budget.TRACKING
-            cands = [self._register(ctx, h, full) if k == likely else self._neighbour(ctx, h)
-                     for k, h in enumerate(hypotheses)]                     # §3.4.1 crop, cloud; §3.4.2 ICP
+            # The likely target in full as every type whose pockets it showed (one type: only itself), so that
+            # the types' fits are compared at one effort.
+            cands = [self._register(ctx, h, full) if k == likely or _other_type_at(h, hypotheses[likely])
+                     else self._neighbour(ctx, h) for k, h in enumerate(hypotheses)]   # §3.4.1 crop; §3.4.2 ICP
             return self._conclude(ctx, cands, focus, tracking=seeds is not None)   # Q = 10·r/ε, the target
         except Exception:  # a bug must cost one frame, not the appliance
             log.exception("estimator: frame %s failed", getattr(frame, "frame_number", "?"))
@@ -167,7 +196,8 @@ class Estimator:
         view, s = ctx.view, self.settings
         occupied = slicing.occupied_slices(view.z, self.starts, s.slice_depth_mm, self._min_pixels(view))
         with ctx.stage("Rectangle detection"):
-            lims = [pockets.pixel_limits(view, self.model, s, z0) for z0 in occupied]
+            lims = [types.union_limits([pockets.pixel_limits(view, m, s, z0) for m in self.types.active])
+                    for z0 in occupied]
             masks, boxes = self._slice_masks(view, occupied, lims)
             for z0, lim, mask, box in zip(occupied, lims, masks, boxes, strict=True):
                 box = slicing.grown_box(box, mask.shape)
@@ -201,16 +231,23 @@ class Estimator:
                 boxes[k] = (x, y, x + w, y + h)
         return closed, boxes
 
-    def _pockets(self, ctx: FrameContext, sl: Slice) -> list[pockets.PocketPair]:
-        """Pocket pairs of one slice (§3.3.2-3.3.3: its hole rectangles, best fit by eq. 3.1/3.2); where no pair
-        is found, the face closing of §3.3.4 (the face's solid rectangle, a line under it, the holes again)."""
-        s, pt, view, mask = self.settings, self.pallet, ctx.view, sl.mask
+    def _pockets(self, ctx: FrameContext, sl: Slice) -> list[tuple[PalletModel, pockets.PocketPair]]:
+        """Pocket pairs of one slice, each with the type whose pocket geometry it passes: the hole rectangles
+        found once, paired per type (:meth:`_type_pockets`)."""
         with ctx.stage("Rectangle detection"):
-            holes = rectangles.find_rectangles(mask, *sl.limits, holes_only=True, borders=sl.borders)
+            holes = rectangles.find_rectangles(sl.mask, *sl.limits, holes_only=True, borders=sl.borders)
         if ctx.record is not None:
             ctx.record.append((sl.z0, holes))
+        return [(m, p) for m in self.types.active for p in self._type_pockets(ctx, sl, holes, m)]
+
+    def _type_pockets(self, ctx: FrameContext, sl: Slice, holes: list[rectangles.Rect],
+                      model: PalletModel) -> list[pockets.PocketPair]:
+        """Pocket pairs of one slice for one type (§3.3.2-3.3.3: its hole rectangles, best fit by eq. 3.1/3.2);
+        where no pair is found, the face closing of §3.3.4 (the face's solid rectangle, a line under it, the
+        holes again)."""
+        s, pt, view, mask = self.settings, model.pallet, ctx.view, sl.mask
         with ctx.stage("Pocket / face best fit"):
-            pairs = pockets.best_pairs(holes, mask, view, self.model, s, sl.z0, ctx.side_points)
+            pairs = pockets.best_pairs(holes, mask, view, model, s, sl.z0, ctx.side_points)
             if pairs:
                 return pairs
             f = view.intrinsics.fx / view.step
@@ -219,20 +256,20 @@ class Estimator:
                 mask, pt.face_width_mm * 0.7 * f / far, pt.height_mm * 0.7 * f / far,
                 pt.face_width_mm * 1.3 * f / near, pt.height_mm * 1.3 * f / near, solid_fill=0.45,
                 borders=sl.borders, solids_only=True)
-            found = face.find_face(solids, mask, view, self.model)
+            found = face.find_face(solids, mask, view, model)
             if found is None:
                 return []
             closed = face.close_face_bottom(mask, found, max(1, round(s.floor_closing_px / view.step)))
             holes = rectangles.find_rectangles(closed, *sl.limits, holes_only=True)
-            return pockets.best_pairs(holes, closed, view, self.model, s, sl.z0, ctx.side_points)
+            return pockets.best_pairs(holes, closed, view, model, s, sl.z0, ctx.side_points)
 
-    def _front_view(self, ctx: FrameContext) -> list[pockets.PocketPair]:
+    def _front_view(self, ctx: FrameContext) -> list[tuple[PalletModel, pockets.PocketPair]]:
         """Whole faces in rectified front views (:mod:`~appliance.estimator.front_view`), for frames where no
         slice held rectangular pockets (yawed faces, floor-cut or blob-bitten holes).
 
         Every second slice first: consecutive slices overlap by d − s, so two apart still share d − 2s (200 mm
         by default, a yawed face's depth spread), and each slice costs ~1 ms here; the others only when those
-        found nothing.
+        found nothing. Several types: each slice is matched with every type's face template in turn.
 
         This is the one step of a frame whose cost the image does not bound (every face-sized solid of every
         slice: ~40 ms in an empty aisle), so it runs within the frame's time budget: before each slice (and
@@ -243,38 +280,49 @@ class Estimator:
         first three slices searched, a median 2.3 ms into the search (docs/tuning.md, "Frame time budget"),
         while a complete search costs up to ~50 ms. A reordering would also change which of two overlapping
         slices searches a face first (the ``seen`` list), and so frames that finish within the budget."""
-        pairs: list[pockets.PocketPair] = []
+        pairs: list[tuple[PalletModel, pockets.PocketPair]] = []
         deadline = ctx.deadline
         with ctx.stage("Front view match"):
-            seen: list = []
+            seen: dict[str, list] = {m.pallet.name: [] for m in self.types.active}
             for half in (ctx.slices[::2], ctx.slices[1::2]):
                 for sl in half:
                     if deadline.expired(front_view.RESERVE_MS):
                         deadline.cut_short(front_view.STEP)
                         break
-                    boxes = front_view.face_boxes(sl.borders, ctx.view, sl.z0, self.model, self.settings)
-                    pairs += front_view.find_pallets(ctx.view, sl.mask, sl.z0, self.model, self.settings, boxes,
-                                                     seen, deadline)
+                    for m in self.types.active:
+                        boxes = front_view.face_boxes(sl.borders, ctx.view, sl.z0, m, self.settings)
+                        pairs += [(m, p) for p in front_view.find_pallets(ctx.view, sl.mask, sl.z0, m, self.settings,
+                                                                          boxes, seen[m.pallet.name], deadline)]
                 if pairs or deadline.cut:
                     break
         return pairs
 
-    def _rough_poses(self, ctx: FrameContext, pairs: list[pockets.PocketPair]) -> list[Hypothesis]:
-        """A rough pose from each pair's points A-E (§3.3.5), pairs of one pallet merged (the best scored kept,
-        at most ``max_candidates``), and the box each one's cloud is cropped from."""
+    def _rough_poses(self, ctx: FrameContext, pairs: list[tuple[PalletModel, pockets.PocketPair]],
+                     ) -> list[Hypothesis]:
+        """A rough pose from each pair's points A-E (§3.3.5), pairs of one pallet and type merged (the best
+        scored kept, at most ``max_candidates`` a type; several types: best scored first), and the box each
+        one's cloud is cropped from."""
         with ctx.stage("Rough pose estimation"):
-            found = [(p, rough_pose.rough_pose(p)) for p in pairs]
-            found = select.merge(found, lambda f: f[1], lambda f: f[0].score)[: self.settings.max_candidates]
+            found = [(m, p, rough_pose.rough_pose(p)) for m, p in pairs]
+            kept = []
+            for model in self.types.active:
+                mine = [(p, rough) for m, p, rough in found if m is model]
+                merged = select.merge(mine, lambda f: f[1], lambda f: f[0].score)[: self.settings.max_candidates]
+                kept += [(model, p, rough) for p, rough in merged]
+            if len(self.types.active) > 1:
+                kept.sort(key=lambda f: f[1].score)
         with ctx.stage("Cropping"):
-            return [Hypothesis(p, rough, crop.roi(p, ctx.view, self.settings)) for p, rough in found]
+            return [Hypothesis(p, rough, crop.roi(p, ctx.view, self.settings), m) for m, p, rough in kept]
 
-    def _seeded(self, ctx: FrameContext, seeds: Sequence[PalletPose]) -> list[Hypothesis]:
+    def _seeded(self, ctx: FrameContext, seeds: Sequence[PalletPose],
+                seed_types: Sequence[str | None] | None = None) -> list[Hypothesis]:
         """A tracking frame's hypotheses: each tracked pallet where the tracker predicts it, if it is in view.
         Where the prediction is good to a few mm (p95 ~2 mm on approaches), the slices, rectangles and pockets
         would only say again where the pallet is; the quality gate still judges every pose from the frame's
-        own depth."""
-        boxes = [crop.seed_roi(ctx.view, p, self.model, self.settings) for p in seeds]
-        return [Hypothesis(None, p, b) for p, b in zip(seeds, boxes, strict=True) if b is not None]
+        own depth. Each is registered as its track's type (``seed_types``)."""
+        models = [self.types.named(t) for t in (seed_types if seed_types is not None else [None] * len(seeds))]
+        boxes = [crop.seed_roi(ctx.view, p, m, self.settings) for p, m in zip(seeds, models, strict=True)]
+        return [Hypothesis(None, p, b, m) for p, b, m in zip(seeds, boxes, models, strict=True) if b is not None]
 
     # registration --------------------------------------------------------------------------------------------
     def _neighbour(self, ctx: FrameContext, hyp: Hypothesis) -> Candidate:
@@ -288,19 +336,19 @@ class Estimator:
         if ctx.deadline.expired(NEIGHBOUR_RESERVE_MS):
             ctx.deadline.cut_short(NEIGHBOUR_STEP)
             return Candidate(hyp.pair, hyp.rough, hyp.rough, quality.NO_FIT, NOT_REGISTERED, hyp.roi,
-                             budget=Budget.NEIGHBOUR, judged=True)
+                             budget=Budget.NEIGHBOUR, judged=True, model=hyp.model or self.model)
         return self._gated(ctx, self._register(ctx, hyp, Budget.NEIGHBOUR))
 
     def _register(self, ctx: FrameContext, hyp: Hypothesis, budget: Budget) -> Candidate:
         """Crop, face-plane fit, kiss-icp, face-plane fit, floor prior — a pose good to a few mm, enough to
         track a neighbour and to choose the target; not yet judged (it counts as accepted until
         :meth:`_gated`)."""
-        s, view, rough = self.settings, ctx.view, hyp.rough
+        s, view, rough, model = self.settings, ctx.view, hyp.rough, hyp.model or self.model
         with ctx.stage("PCD conversion"):
-            cloud = crop.crop_cloud(view, hyp.roi, rough, self.model)
+            cloud = crop.crop_cloud(view, hyp.roi, rough, model)
         if len(cloud) < MIN_CLOUD_POINTS:
             return Candidate(hyp.pair, rough, rough, quality.NO_FIT, "sparse_cloud", hyp.roi,
-                             budget=budget, judged=True)
+                             budget=budget, judged=True, model=model)
         pixel_mm = rough.z_mm / view.intrinsics.fx
         start = rough
         if hyp.from_pockets:
@@ -308,35 +356,36 @@ class Estimator:
             # voxel (a predicted pose is a few mm off already).
             with ctx.stage("Face plane fit"):
                 start, _, _ = face_plane.fit_face_plane(
-                    self.model, rough, face_plane.face_cloud(view, rough, self.model, budget.face_points), pixel_mm)
+                    model, rough, face_plane.face_cloud(view, rough, model, budget.face_points), pixel_mm)
         with ctx.stage("ICP"):
-            fine, coarse = self.model.icp_template, self.model.icp_coarse
+            fine, coarse = model.icp_template, model.icp_coarse
             pose = refine.refine_coarse_to_fine(fine.points[quality.facing_mask(fine, start)],
                                                 coarse.points[quality.facing_mask(coarse, start)], cloud, start,
                                                 s.icp_voxel_mm, budget.icp_iterations(s.icp_max_iterations),
                                                 self.registrations)
         with ctx.stage("Face plane fit"):
             pose, n_face, sigma = face_plane.fit_face_plane(
-                self.model, pose, face_plane.face_cloud(view, pose, self.model, budget.face_points), pixel_mm)
+                model, pose, face_plane.face_cloud(view, pose, model, budget.face_points), pixel_mm)
         with ctx.stage("Face alignment"):
-            snapped = face_align.floor_prior(view, pose, self.model, s.floor_snap_mm)
+            snapped = face_align.floor_prior(view, pose, model, s.floor_snap_mm)
         return Candidate(hyp.pair, rough, snapped, quality.NO_FIT, None, hyp.roi, n_face,
-                         sigma, pose, budget)
+                         sigma, pose, budget, model=model)
 
     def _gated(self, ctx: FrameContext, cand: Candidate) -> Candidate:
         """The quality gate (the sensor-aware r, ε, Q = 10·r/ε and the pose gates); a candidate registered from a
         tracked pose must also show its pockets, which nothing else has seen."""
+        model = self.model_of(cand)
         with ctx.stage("Quality"):
-            points, normals = quality.visible_surface(self.model.template, cand.pose)
+            points, normals = quality.visible_surface(model.template, cand.pose)
             q = quality.measure_quality(points, ctx.view, self.settings.inlier_distance_mm, normals)
-            reason = quality.gate(cand.pose, cand.rough, q, ctx.view, self.model, self.settings)
+            reason = quality.gate(cand.pose, cand.rough, q, ctx.view, model, self.settings)
             # A pose no pocket search produced must show its pockets; so must every pose of a type whose face
             # pattern a wall or the face shifted by a pocket pitch matches (front_view.blind: what was found of it
             # is no evidence of where its pockets are).
-            if reason is None and (cand.pair is None or self.model.pockets_must_show):
+            if reason is None and (cand.pair is None or model.pockets_must_show):
                 # A pocket-search candidate of such a type is judged on the face samples that have depth: its
                 # thin boards drop out on a D4xx, and no data is no evidence of a missing part.
-                reason = pocket_check.check(ctx.view, cand.pose, self.model, cand.face_sigma_mm,
+                reason = pocket_check.check(ctx.view, cand.pose, model, cand.face_sigma_mm,
                                             measured_only=cand.pair is not None)
                 if reason == "pockets_missing" and cand.pair is not None:
                     # Found by its face alone, a face that proves nothing, and no pockets where it says: no pallet
@@ -349,27 +398,27 @@ class Estimator:
         """The target only: face alignment (height, lateral position from the face's edges) and the side-face
         yaw, then the quality gate again, and a face plane resting on one side of the face rejected. They cost
         ~3 ms a candidate and matter only where the forks go."""
-        s, pose = self.settings, cand.face_pose or cand.pose
+        s, pose, model = self.settings, cand.face_pose or cand.pose, self.model_of(cand)
         with ctx.stage("Face alignment"):
             if s.face_alignment:
                 # A stereo matcher's correlation window both smooths the depth noise and fattens the face into
                 # the pockets: where the face's noise is smooth, the height comes from the off-face pixels alone.
                 view = ctx.view
                 smooth = side_face.smoothness(face_plane.smooth_noise_share(
-                    self.model, pose, face_plane.face_cloud(view, pose, self.model), pose.z_mm / view.intrinsics.fx,
+                    model, pose, face_plane.face_cloud(view, pose, model), pose.z_mm / view.intrinsics.fx,
                     cand.face_sigma_mm, view.intrinsics.width))
-                pose, _ = face_align.align(view, pose, self.model, cand.face_sigma_mm,
+                pose, _ = face_align.align(view, pose, model, cand.face_sigma_mm,
                                            smooth >= face_align.FATTENED_FROM)
-            pose = face_align.floor_prior(ctx.view, pose, self.model, s.floor_snap_mm)
+            pose = face_align.floor_prior(ctx.view, pose, model, s.floor_snap_mm)
         with ctx.stage("Side face yaw"):
             if s.side_face_yaw:
-                pose = side_face.combine(ctx.view, pose, self.model, cand.face_points, cand.face_sigma_mm)
+                pose = side_face.combine(ctx.view, pose, model, cand.face_points, cand.face_sigma_mm)
         judged = self._gated(ctx, dataclasses.replace(cand, pose=pose))
         if judged.accepted:
             # A face plane on one side of the face only (face_plane.one_sided) is no pose to put the forks by.
             with ctx.stage("Face plane fit"):
                 view = ctx.view
-                if face_plane.one_sided(view, self.model, pose, face_plane.face_cloud(view, pose, self.model),
+                if face_plane.one_sided(view, model, pose, face_plane.face_cloud(view, pose, model),
                                         pose.z_mm / view.intrinsics.fx, cand.face_sigma_mm):
                     judged = dataclasses.replace(judged, reason="one_sided_face")
         return judged
@@ -386,6 +435,7 @@ class Estimator:
         candidate still reported."""
         # The unjudged likely target is judged before a merge weighs it against a duplicate.
         cands = [self._gated(ctx, c) if not c.judged and _has_duplicate(c, cands) else c for c in cands]
+        judged = cands          # before the merge: every type's fit of each place (several types configured)
         cands = select.merge(cands, lambda c: c.pose, lambda c: (not c.accepted, -c.quality.q))
         only_focus = tracking and focus is not None
         target = None
@@ -406,7 +456,7 @@ class Estimator:
             return ctx.measurement("target_unclear", max(partly, key=lambda c: c.quality.q), cands, found=True)
         if target is not None:
             with ctx.stage("Target choice"):
-                beside = select.face_beside(ctx.view, target.pose, self.pallet, self.target,
+                beside = select.face_beside(ctx.view, target.pose, self.model_of(target).pallet, self.target,
                                             [p for c in cands for p in (c.pose, c.rough)], margin)
             if beside is not None:
                 return ctx.measurement("target_unclear", None, cands, found=True)
@@ -420,7 +470,8 @@ class Estimator:
             reason = best.reason if not accepted else lost
             return ctx.measurement(reason or "no_target", best, cands,
                                    found=not tracking or bool(accepted))
-        return ctx.measurement("ok", target, cands, found=True, accepted=True)
+        return ctx.measurement("ok", target, cands, found=True, accepted=True,
+                               type_fits=_type_fits(target, judged))
 
     def _pick(self, ctx: FrameContext, cands: list[Candidate], focus: PalletPose | None,
               only_focus: bool) -> int | None:
@@ -440,7 +491,8 @@ class Estimator:
                 cands[:] = [c if c.judged else self._gated(ctx, c) for c in cands]
             elif cands[k].budget is Budget.NEIGHBOUR:
                 c = cands[k]
-                cands[k] = self._gated(ctx, self._register(ctx, Hypothesis(c.pair, c.rough, c.roi), Budget.FULL))
+                cands[k] = self._gated(ctx, self._register(ctx, Hypothesis(c.pair, c.rough, c.roi, c.model),
+                                                           Budget.FULL))
                 if cands[k].accepted:
                     return k
             else:
@@ -465,7 +517,9 @@ class Estimator:
 
     def _min_pixels(self, view: LevelView) -> float:
         f = view.intrinsics.fx / view.step
-        return MIN_FACE_FRACTION * (self.pallet.face_width_mm * f / 1000.0) * (self.pallet.height_mm * f / 1000.0)
+        # Several types: the smallest face (a slice too sparse for it is too sparse for every one).
+        return min(MIN_FACE_FRACTION * (m.pallet.face_width_mm * f / 1000.0) * (m.pallet.height_mm * f / 1000.0)
+                   for m in self.types.active)
 
 
 def _near_focus(pose: PalletPose, focus: PalletPose | None) -> bool:
@@ -473,6 +527,22 @@ def _near_focus(pose: PalletPose, focus: PalletPose | None) -> bool:
     ``select.MERGE_HEIGHT_MM`` in height (not the pallet above or below it in a stack)."""
     return (focus is not None and math.hypot(pose.x_mm - focus.x_mm, pose.z_mm - focus.z_mm) <= FOCUS_RADIUS_MM
             and abs(pose.y_mm - focus.y_mm) < select.MERGE_HEIGHT_MM)
+
+
+def _other_type_at(hyp: Hypothesis, likely: Hypothesis) -> bool:
+    """Whether a hypothesis is the likely target's pallet as another type (registered in full beside it)."""
+    return hyp.model is not likely.model and select.same_pallet(hyp.rough, likely.rough)
+
+
+def _type_fits(target: Candidate, judged: Sequence[Candidate]) -> tuple[TypeFit, ...]:
+    """How each type fits the target's place, best first: the accepted candidates judged there before the merge
+    (one a type, as registered: comparable efforts), the target's own type at its final Q where it was not
+    judged before (no other type there)."""
+    fits = [TypeFit(c.pallet_type or "", c.quality.q) for c in judged
+            if c.judged and c.accepted and select.same_pallet(c.pose, target.pose)]
+    if not any(f.name == target.pallet_type for f in fits):
+        fits.append(TypeFit(target.pallet_type or "", target.quality.q))
+    return types.type_fits(fits)
 
 
 def _has_duplicate(cand: Candidate, cands: list[Candidate]) -> bool:

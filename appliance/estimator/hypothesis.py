@@ -11,10 +11,14 @@ from __future__ import annotations
 
 import enum
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 from appliance.estimator.face_plane import MAX_FACE_POINTS
 from appliance.estimator.pockets import PocketPair
 from appliance.geometry import PalletPose
+
+if TYPE_CHECKING:
+    from appliance.estimator.model import PalletModel
 
 #: an image box: u0, v0, u1, v1 (pixels, ends exclusive)
 Box = tuple[int, int, int, int]
@@ -36,6 +40,8 @@ class Hypothesis:
     pair: PocketPair | None
     rough: PalletPose
     roi: Box
+    #: the pallet type it is registered as (None: the estimator's default type)
+    model: PalletModel | None = None
 
     @property
     def from_pockets(self) -> bool:

@@ -8,12 +8,16 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from appliance.estimator.hypothesis import Budget
 from appliance.estimator.pockets import PocketPair
 from appliance.estimator.quality import Quality
+from appliance.estimator.types import TypeFit, close_fit
 from appliance.geometry import CameraPose, Mount, PalletPose, level_to_camera_pose
+
+if TYPE_CHECKING:
+    from appliance.estimator.model import PalletModel
 
 
 @dataclass(frozen=True)
@@ -37,10 +41,16 @@ class Candidate:
     budget: Budget = Budget.FULL
     #: the quality gate has run (``reason`` and ``quality`` are its verdict); until then it counts as accepted
     judged: bool = False
+    #: the pallet type it was registered and judged as (None: the estimator's default type)
+    model: PalletModel | None = None
 
     @property
     def accepted(self) -> bool:
         return self.reason is None
+
+    @property
+    def pallet_type(self) -> str | None:
+        return None if self.model is None else self.model.pallet.name
 
 
 @dataclass(frozen=True)
@@ -69,6 +79,19 @@ class Measurement:
     #: the optional steps the frame time budget cut short (``[estimator] frame_budget_ms``; e.g. "front view"),
     #: so a ``no_pockets`` after a cut search is told from one after a complete search
     cut_short: tuple[str, ...] = ()
+    #: the target's place as each configured type fits it (accepted candidates only), best first: the first is
+    #: the type reported (:mod:`~appliance.estimator.types`)
+    type_fits: tuple[TypeFit, ...] = ()
+
+    @property
+    def pallet_type(self) -> str | None:
+        """The target's pallet type (the type that fits it best), None without a target."""
+        return None if self.target is None else self.target.pallet_type
+
+    @property
+    def type_unclear(self) -> bool:
+        """Whether the two best types fit the target within ``types.TYPE_MARGIN`` of each other."""
+        return close_fit(self.type_fits)
 
     @property
     def pallet(self) -> CameraPose | None:
@@ -103,6 +126,8 @@ class Measurement:
             "candidates": [{k: round(v, 2) for k, v in level_to_camera_pose(c.pose, self.mount).to_dict().items()}
                            for c in acc] if self.mount is not None else [],
             "reason": self.reason,
+            "pallet_type": self.pallet_type,
+            "type_unclear": self.type_unclear,
             "budget_exhausted": self.budget_exhausted,
             "latency_ms": round(self.latency_ms, 3),
         }

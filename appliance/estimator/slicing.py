@@ -14,6 +14,7 @@ most of the time is saved.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import cv2
 import numpy as np
@@ -43,18 +44,26 @@ def min_overlap_mm(face_width_mm: float, max_yaw_deg: float) -> float:
     return face_width_mm * math.sin(math.radians(max_yaw_deg))
 
 
-def fitted_depth_mm(settings: EstimatorSettings, pallet: PalletType) -> float:
-    """The slice depth to use for this pallet type: the configured one, raised (to whole 10 mm) where its overlap
-    would not hold the face at the maximum yaw.
+def fitted_depth_mm(settings: EstimatorSettings, *pallets: PalletType) -> float:
+    """The slice depth to use for these pallet types: the configured one, raised (to whole 10 mm) where its
+    overlap would not hold the widest of their faces at the maximum yaw (several types configured: one set of
+    slices serves them all, so it is sized for the largest face).
 
     Table A.1's 400 mm with 100 mm steps fits an EPAL's 800 mm face (207 mm spread at 15°), not the 1200 mm
     face of ``epal-long`` (311 mm): a vehicle that switches pallet type at run time, or a config that names
     ``epal-long`` and leaves the slices at their defaults, gets 420 mm. A slice depth written in a config file
     is checked there instead (:mod:`appliance.config` refuses one that is too small).
     """
-    spread = min_overlap_mm(pallet.face_width_mm, settings.max_yaw_deg)
+    spread = min_overlap_mm(widest_face_mm(pallets), settings.max_yaw_deg)
     needed = math.floor((spread + settings.slice_step_mm) / 10.0 + 1.0) * 10.0
     return max(float(settings.slice_depth_mm), needed)
+
+
+def widest_face_mm(pallets: Sequence[PalletType]) -> float:
+    """The widest face of the pallet types one set of slices must hold (mm; ValueError for none)."""
+    if not pallets:
+        raise ValueError("no pallet type")
+    return max(p.face_width_mm for p in pallets)
 
 
 def slice_starts(settings: EstimatorSettings) -> list[float]:
