@@ -101,7 +101,44 @@ def score(rows: list[tuple[dict[str, Any], dict[str, Any] | None]]) -> dict[str,
         "latency_ms": {"p50": pct(lat, 50), "p95": pct(lat, 95), "p99": pct(lat, 99), "max": pct(lat, 100)},
         "reasons": dict(sorted(reasons.items())),
         **tracked,
+        **type_metrics(with_target),
     }
+
+
+def type_metrics(with_target: list[tuple[dict[str, Any], dict[str, Any]]]) -> dict[str, Any]:
+    """Whether the pallet type is reported right (issue 19): ``type_right_rate`` over the accepted frames whose
+    pose is a true pallet's (the target's, or another's: a selection miss still names a type), the share naming
+    that pallet's type; ``tracked_type_right_rate`` the same for the tracked target's type (frames with a tracked
+    pose on the true target); ``tracked_type_changes`` counts frames whose tracked type differs from the frame
+    before's while the target stayed tracked (a flip-flop of a confirmed track). None where the truth or the
+    replay names no type (older recordings and replays)."""
+    right = judged = t_right = t_judged = changes = 0
+    last: str | None = None
+    for r, t in with_target:
+        if r["accepted"] and r.get("pallet") is not None and "pallet_type" in r:
+            true = _matching_pallet(r["pallet"], [t, *t.get("others", [])])
+            if true is not None and true.get("type"):
+                judged += 1
+                right += r["pallet_type"] == true["type"]
+        kept = r.get("tracked_type")
+        if kept is not None and r.get("tracked") and t.get("type"):
+            e, dy = pose_error(r["tracked"], t)
+            if e <= FALSE_ACCEPT_MM and dy <= FALSE_ACCEPT_DEG:
+                t_judged += 1
+                t_right += kept == t["type"]
+        if kept is not None and last is not None and kept != last:
+            changes += 1
+        last = kept
+    return {"type_right_rate": round(right / judged, 4) if judged else None, "type_judged_frames": judged,
+            "tracked_type_right_rate": round(t_right / t_judged, 4) if t_judged else None,
+            "tracked_type_changes": changes}
+
+
+def _matching_pallet(pose: dict[str, float], pallets: list[dict[str, Any]]) -> dict[str, Any] | None:
+    """The true pallet a reported pose is (within the false-accept limits; the nearest), or None."""
+    near = [(pose_error(pose, p)[0], k) for k, p in enumerate(pallets)
+            if (err := pose_error(pose, p))[0] <= FALSE_ACCEPT_MM and err[1] <= FALSE_ACCEPT_DEG]
+    return pallets[min(near)[1]] if near else None
 
 
 def _tracked_metrics(with_target: list[tuple[dict[str, Any], dict[str, Any]]], empty: list[dict[str, Any]],

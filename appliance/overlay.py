@@ -76,7 +76,7 @@ def render(frame: Frame, m: Measurement, est: Estimator, record: list, floor_kno
             poly(p.rect.corners, colour, 2)
         u0, v0, u1, v1 = target.roi
         cv2.rectangle(img, (u0 * scale, v0 * scale), (u1 * scale - 1, v1 * scale - 1), (255, 255, 255), 1)
-        pts = quality.visible_template(est.model.template, target.pose)
+        pts = quality.visible_template(est.model_of(target).template, target.pose)   # its own type's template
         cam = pts @ view.level_from_camera
         cam = cam[cam[:, 2] > 1.0]
         uv = project_points(intr, cam)

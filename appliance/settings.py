@@ -40,7 +40,7 @@ TYPE_SCENARIOS = tuple(f"type-{name}" for name in BUILTIN)
 #: pallet, or debris (drivers/simulator/scenarios.py)
 PUTAWAY_SCENARIOS = ("bay-empty", "bay-occupied", "bay-debris")
 SCENARIOS = ("floor", "loaded", "rack", "pair", "long", "empty", "approach", "rack-approach", "still",
-             *WAREHOUSE_SCENARIOS, *CALIBRATION_SCENARIOS, "teach", "teach-long", *TYPE_SCENARIOS,
+             *WAREHOUSE_SCENARIOS, *CALIBRATION_SCENARIOS, "teach", "teach-long", *TYPE_SCENARIOS, "mixed",
              *PUTAWAY_SCENARIOS)
 RS_FILTERS = ("decimation", "spatial", "temporal", "hole_filling", "threshold")
 #: simulator depth models: exact render, the RMS-formula D415 (drivers/simulator/noise.py), the D4xx model

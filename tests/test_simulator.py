@@ -26,7 +26,7 @@ from appliance.settings import PUTAWAY_SCENARIOS, SCENARIOS, TYPE_SCENARIOS
 from drivers.base import SourceError, StopKind
 from drivers.folder import FolderSource
 from drivers.simulator import Scene, SimulatedD415, apply_d415_noise, depth_rms_mm, render_depth_mm, shadow_band_px
-from drivers.simulator.scenarios import ScenarioPlayer, ground_truth
+from drivers.simulator.scenarios import MIXED_TYPES, ScenarioPlayer, ground_truth
 
 INTR = d415_intrinsics(848, 480)
 LEVEL = Mount(height_mm=0.0, pitch_deg=0.0, roll_deg=0.0)     # camera at the ground-frame origin
@@ -217,8 +217,9 @@ def test_every_scenario_renders_with_sane_ground_truth(scenario: str, width: int
             assert abs(gt["mount"]["roll_deg"]) <= 1
             targets = [p for p in gt["pallets"] if p["target"]]
             assert len(targets) == (0 if scenario in ("empty", "calibration") else 1)
+            shown = MIXED_TYPES if scenario == "mixed" else ("epal", "epal-long")
             for p in gt["pallets"]:
-                assert set(p) == PALLET_KEYS and p["type"] in ("epal", "epal-long")
+                assert set(p) == PALLET_KEYS and p["type"] in shown
                 assert abs(p["yaw_deg"]) <= 18.0
             for p in targets:
                 assert 1100 < p["z_mm"] < 3400

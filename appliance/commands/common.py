@@ -18,7 +18,8 @@ def add_common(p: argparse.ArgumentParser) -> None:
     """Arguments shared by replay, evaluate and inspect."""
     p.add_argument("recording", help="recording folder, .bag or .db3")
     p.add_argument("--config", help="palletd TOML config (estimator, target, mount, pallet sections)")
-    p.add_argument("--pallet-type", help="pallet type name (built-in or a [pallet.custom] entry of the config)")
+    p.add_argument("--pallet-type", help="pallet type name (built-in or a [pallet.custom] entry of the config); "
+                                         "several, comma-separated: [pallet] types, the first the default")
     p.add_argument("--limit", type=int, default=None, help="stop after this many frames")
     p.add_argument("--no-odometry", action="store_true",
                    help="ignore the vehicle odometry a recording holds (as on a vehicle that reports none)")
@@ -34,5 +35,9 @@ def settings_and_pallet(args: argparse.Namespace) -> tuple[Settings, PalletType]
     from appliance.config import load_config, resolve_pallet_type
     settings = load_config(args.config) if args.config else Settings()
     if args.pallet_type:
-        settings = replace(settings, pallet=replace(settings.pallet, type=args.pallet_type))
+        names = [n.strip() for n in args.pallet_type.split(",")]
+        if len(set(names)) != len(names) or not all(names):
+            raise ValueError(f"--pallet-type {args.pallet_type!r}: name each type once")
+        settings = replace(settings, pallet=replace(settings.pallet, type=names[0],
+                                                    types=names if len(names) > 1 else []))
     return settings, resolve_pallet_type(settings.pallet)

@@ -167,6 +167,8 @@ def table(m: dict[str, Any]) -> str:
     lines.append(f"{'yaw error p95 by distance':30s} <= {yb['split_mm']:.0f} mm {f(yb['near'])} ({yb['near_frames']}), "
                  f"beyond {f(yb['far'])} ({yb['far_frames']}) deg")
     lines.append(f"{'accepts on empty frames':30s} {m['accepts_on_empty']}")
+    lines.append(f"{'type right (accepted / tracked)':30s} {rate(m['type_right_rate'])} ({m['type_judged_frames']}) / "
+                 f"{rate(m['tracked_type_right_rate'])}, tracked type changes {m['tracked_type_changes']}")
     lines.append(f"{'reasons':30s} " + ", ".join(f"{k} {v}" for k, v in m["reasons"].items()))
     lines.append(f"{'tracked rate':30s} {rate(m['tracked_rate'])}")
     for key, unit in (("tracked_position_error_mm", "mm"), ("tracked_yaw_error_deg", "deg")):

@@ -233,23 +233,26 @@ class Estimator:
 
     def _pockets(self, ctx: FrameContext, sl: Slice) -> list[tuple[PalletModel, pockets.PocketPair]]:
         """Pocket pairs of one slice, each with the type whose pocket geometry it passes: the hole rectangles
-        found once, paired per type (:meth:`_type_pockets`)."""
+        found and measured once, paired per type; where no type paired them, the face closing per type
+        (:meth:`_closed_pockets`)."""
+        s, view, mask, models = self.settings, ctx.view, sl.mask, self.types.active
         with ctx.stage("Rectangle detection"):
-            holes = rectangles.find_rectangles(sl.mask, *sl.limits, holes_only=True, borders=sl.borders)
+            holes = rectangles.find_rectangles(mask, *sl.limits, holes_only=True, borders=sl.borders)
         if ctx.record is not None:
             ctx.record.append((sl.z0, holes))
-        return [(m, p) for m in self.types.active for p in self._type_pockets(ctx, sl, holes, m)]
+        with ctx.stage("Pocket / face best fit"):
+            measured = pockets.measure_all(holes, mask, view, ctx.side_points) if len(models) > 1 else None
+            pairs = [(m, p) for m in models
+                     for p in pockets.best_pairs(holes, mask, view, m, s, sl.z0, ctx.side_points, measured)]
+        if pairs:
+            return pairs
+        return [(m, p) for m in models for p in self._closed_pockets(ctx, sl, m)]
 
-    def _type_pockets(self, ctx: FrameContext, sl: Slice, holes: list[rectangles.Rect],
-                      model: PalletModel) -> list[pockets.PocketPair]:
-        """Pocket pairs of one slice for one type (§3.3.2-3.3.3: its hole rectangles, best fit by eq. 3.1/3.2);
-        where no pair is found, the face closing of §3.3.4 (the face's solid rectangle, a line under it, the
-        holes again)."""
+    def _closed_pockets(self, ctx: FrameContext, sl: Slice, model: PalletModel) -> list[pockets.PocketPair]:
+        """Where a slice's holes (§3.3.2-3.3.3: its hole rectangles, best fit by eq. 3.1/3.2) paired for no type,
+        the face closing of §3.3.4 for one type: the face's solid rectangle, a line under it, the holes again."""
         s, pt, view, mask = self.settings, model.pallet, ctx.view, sl.mask
         with ctx.stage("Pocket / face best fit"):
-            pairs = pockets.best_pairs(holes, mask, view, model, s, sl.z0, ctx.side_points)
-            if pairs:
-                return pairs
             f = view.intrinsics.fx / view.step
             far, near = sl.z0 + s.slice_depth_mm, max(sl.z0, 200.0)
             solids = rectangles.find_rectangles(

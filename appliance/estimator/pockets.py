@@ -257,10 +257,18 @@ def fits(p: Pocket, model: PalletModel, tol: float, expected_w: float | None = N
     return abs(p.width_mm - w) <= tol and abs(p.height_mm - pallet.pocket_height_mm) <= tol
 
 
+def measure_all(holes: list[Rect], mask: np.ndarray, view: LevelView,
+                seen: SidePoints | None = None) -> list[Pocket | None]:
+    """Every hole measured (:func:`measure`; nothing of the pallet type in it): what :func:`best_pairs` of several
+    types shares. A lone hole pairs with nothing and is not measured."""
+    return [] if len(holes) < 2 else [measure(r, mask, view, seen) for r in holes]
+
+
 def best_pairs(holes: list[Rect], mask: np.ndarray, view: LevelView, model: PalletModel,
-               settings: EstimatorSettings, z0: float, seen: SidePoints | None = None) -> list[PocketPair]:
+               settings: EstimatorSettings, z0: float, seen: SidePoints | None = None,
+               measured: list[Pocket | None] | None = None) -> list[PocketPair]:
     """All disjoint pocket pairs of one slice that pass the gates, best score first (``seen``: the frame's side
-    points so far, see :func:`side_point`).
+    points so far, see :func:`side_point`; ``measured``: the holes already measured, :func:`measure_all`).
 
     A lone hole pairs with nothing and is not measured (a fifth of the measured holes in floor and loaded
     scenes, ~90 µs each)."""
@@ -269,7 +277,7 @@ def best_pairs(holes: list[Rect], mask: np.ndarray, view: LevelView, model: Pall
     pallet = model.pallet
     tol = settings.pocket_tolerance_mm
     pockets, expected = [], []
-    for p in (measure(r, mask, view, seen) for r in holes):
+    for p in (measured if measured is not None else (measure(r, mask, view, seen) for r in holes)):
         if p is None:
             continue
         w = expected_width_mm(p, model, settings.slice_depth_mm, max(p.centre[2], 1.0) / view.intrinsics.fx)

@@ -11,7 +11,9 @@ own (:data:`DAMAGE_STREAM`). Sequences (approach, rack-approach, still) draw one
 and move the camera through it, which is what the tracker needs: the approaches
 drive 3.2 → 1.2 m towards a floor pallet or a rack bay with neighbours.
 The catalogue scenarios ``type-NAME`` (issue 19) are single shots of one built-in pallet type alone on the
-floor, placed as ``floor`` places an EPAL, loaded half the time.
+floor, placed as ``floor`` places an EPAL, loaded half the time; ``mixed`` shows several types at once
+(:data:`MIXED_TYPES`: side by side on the floor, or one on a rack beam among neighbours of other types), and its
+truth names each pallet's type, as every scenario's does.
 The commissioning scenes (calibration, calibration-pallet) are still too: a
 clear floor up to a hall wall, and an EPAL at a known place in the vehicle
 frame, seen by one camera per seed (:func:`calibration_placement`), the ground
@@ -315,6 +317,61 @@ def type_alone(rng: np.random.Generator, view: View, ptype: PalletType) -> tuple
 #: the pallet type each ``type-NAME`` scenario shows
 TYPE_OF_SCENARIO = {f"type-{name}": name for name in BUILTIN}
 assert tuple(TYPE_OF_SCENARIO) == TYPE_SCENARIOS
+
+#: the types ``mixed`` shows (and the accuracy harness configures for it): an EPAL from both sides, the EUR 6's
+#: 800 mm side (the EPAL short side's near twin: both 800 mm, pockets 45 mm apart in width), CP1 and CP3
+MIXED_TYPES = ("epal", "epal-long", "eur6-long", "cp1", "cp3")
+#: the share of ``mixed`` frames that show a rack bay instead of a row on the floor
+MIXED_RACK_P = 1.0 / 3.0
+#: gaps between the faces of a ``mixed`` floor row (mm): pallets put down by hand, not in a rack's slots
+MIXED_GAP_MM = (150.0, 500.0)
+
+
+def mixed(rng: np.random.Generator, view: View) -> tuple[Scene, Mount]:
+    """Several built-in types at once (issue 19): two or three pallets of different :data:`MIXED_TYPES` side by
+    side on the floor (the designated target's face wholly in view, the others beside it, loaded at times), or,
+    in ``MIXED_RACK_P`` of the frames, one on a rack beam with neighbours of other types no wider than it (the
+    bay's slots are sized for it). The truth (:func:`ground_truth`) names every pallet's type."""
+    types = [BUILTIN[name]() for name in MIXED_TYPES]
+    order = [int(k) for k in rng.permutation(len(types))]
+    first = types[order[0]]
+    if rng.random() < MIXED_RACK_P:
+        d, _, underside, mount = _rack_placement(rng, view)
+        scene = Scene()
+        target = scene.add_pallet(first, _lateral(rng, view, d, first), d, _yaw(rng), underside, target=True)
+        narrower = [t for t in types if t is not first and t.face_width_mm <= first.face_width_mm] or [first]
+        bay = _rack_bay(rng)
+        for dx in add_rack(scene, target, bay):
+            if dx != 0.0 and rng.random() < 0.85:
+                t = narrower[int(rng.integers(len(narrower)))]
+                p = target.point(dx, 0.0, float(rng.uniform(-15.0, 15.0)))
+                scene.add_pallet(t, float(p[0]), float(p[2]), target.pose.yaw_deg + float(rng.uniform(-1.0, 1.0)),
+                                 target.underside_mm)
+        for p in list(scene.pallets):
+            if rng.random() < 0.5:
+                add_load(scene, p, rng)
+        if rng.random() < 0.7:
+            add_wall(scene, d + 1200.0 + float(rng.uniform(200.0, 3000.0)), target.pose.yaw_deg, target.pose.x_mm)
+        return scene, mount
+    n = 2 + int(rng.random() < 0.5)
+    row = [types[k] for k in order[:n]]
+    d = _distance(rng)
+    mount = _floor_mount(rng, view, d, max(t.height_mm for t in row))
+    scene = Scene()
+    target = scene.add_pallet(first, _lateral(rng, view, d, first), d, _yaw(rng), 0.0, target=True)
+    reach = {-1.0: first.face_width_mm / 2.0, 1.0: first.face_width_mm / 2.0}   # how far the row reaches each side
+    for t in row[1:]:
+        side = -1.0 if rng.random() < 0.5 else 1.0
+        dx = side * (reach[side] + float(rng.uniform(*MIXED_GAP_MM)) + t.face_width_mm / 2.0)
+        reach[side] = abs(dx) + t.face_width_mm / 2.0
+        p = target.point(dx, 0.0, float(rng.uniform(-150.0, 150.0)))
+        scene.add_pallet(t, float(p[0]), float(p[2]), target.pose.yaw_deg + float(rng.uniform(-3.0, 3.0)), 0.0)
+    for p in list(scene.pallets):
+        if rng.random() < 0.4:
+            add_load(scene, p, rng)
+    _backdrop(scene, rng, view, target)
+    return scene, mount
+
 
 
 # --- warehouse scenarios (issue 16): pallets as they are, not as built ------------------------------------------------
@@ -863,6 +920,8 @@ class ScenarioPlayer:
             if self.scenario in WAREHOUSE:
                 aux = scenario_rng(self.scenario, self.seed, index, DAMAGE_STREAM)
                 scene, mount = WAREHOUSE[self.scenario](rng, self.view, aux)
+            elif self.scenario == "mixed":
+                scene, mount = mixed(rng, self.view)
             elif self.scenario in TYPE_OF_SCENARIO:
                 scene, mount = type_alone(rng, self.view, BUILTIN[TYPE_OF_SCENARIO[self.scenario]]())
             else:
