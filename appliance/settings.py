@@ -36,6 +36,10 @@ WAREHOUSE_SCENARIOS = ("damaged", "dark", "wrapped", "beam", "tilted", "stacked"
 CALIBRATION_SCENARIOS = ("calibration", "calibration-pallet")
 #: one scenario per built-in pallet type (issue 19): ``type-NAME`` shows that type alone on the floor
 TYPE_SCENARIOS = tuple(f"type-{name}" for name in BUILTIN)
+#: the types the ``mixed`` scenario shows (several at once, issue 19; the accuracy harness configures them all for
+#: it): an EPAL from both sides, the EUR 6's 800 mm side (the EPAL short side's near twin: both 800 mm, pockets
+#: 45 mm apart in width), CP1 and CP3
+MIXED_TYPES = ("epal", "epal-long", "eur6-long", "cp1", "cp3")
 #: put-away scenes (issue 20): a rack bay in front of a vehicle carrying a pallet, its drop slot empty, holding a
 #: pallet, or debris (drivers/simulator/scenarios.py)
 PUTAWAY_SCENARIOS = ("bay-empty", "bay-occupied", "bay-debris")

@@ -18,8 +18,11 @@ Three groups of rows, each against its own targets: the standard scenarios
 wrapped, on a beam, tilted, stacked, close, partly in view), whose targets are
 looser on found/accepted and on yaw beyond 2.5 m but count the wrong pallet
 accepted as target as a false accept too, and the catalogue of issue 19: every
-built-in pallet type alone (``type-NAME``) with that type configured, against
-the standard targets.
+built-in pallet type alone (``type-NAME``), against the standard targets, with
+that type configured first and the ``mixed`` scenario's types after it (several
+types at once, so that the type reported can be wrong: the type-right column;
+``--alone``: that type only, as before several types could be configured), and
+``mixed`` (several types side by side and on a rack) with all its types.
 """
 
 from __future__ import annotations
@@ -57,9 +60,14 @@ WAREHOUSE_TARGETS_LINE = ("Warehouse scenarios (issue 16): found ≥ 97 %, accep
                           "or > 3°, or the wrong pallet as target).")
 #: issue 19's built-in pallet catalogue: every built-in type alone on the floor (``type-NAME``), the type
 #: configured, against the standard targets
-CATALOGUE_SCENARIOS = tuple((s, s.removeprefix("type-")) for s in settings.TYPE_SCENARIOS)
-CATALOGUE_TARGETS_LINE = ("Built-in pallet catalogue (issue 19), each type alone with that type configured: " +
-                          TARGETS_LINE.removeprefix("Targets: "))
+CATALOGUE_SCENARIOS = (*((s, s.removeprefix("type-")) for s in settings.TYPE_SCENARIOS),
+                       ("mixed", ",".join(settings.MIXED_TYPES)))
+#: the share of accepted frames naming the true type (issue 19): each type alone, and ``mixed``
+TYPE_RIGHT_TARGET, MIXED_TYPE_RIGHT_TARGET = 0.99, 0.98
+CATALOGUE_TARGETS_LINE = ("Built-in pallet catalogue (issue 19), each type alone (configured first, the `mixed` "
+                          "types after it) and `mixed` (all its types configured): " +
+                          TARGETS_LINE.removeprefix("Targets: ") + " The type right in ≥ 99 % of accepted frames "
+                          "(`mixed`: ≥ 98 %), no type change of a tracked target.")
 #: put-away (issue 20): the bay scenes, replayed in ``volume`` mode (the beam and its drop volume), and two scenes
 #: without a rack (no beam may be reported there)
 PUTAWAY_SCENARIOS = (("bay-empty", None), ("bay-occupied", None), ("bay-debris", None), ("floor", None),
@@ -76,9 +84,21 @@ GROUPS = {"standard": (SCENARIOS, TARGETS, TARGETS_LINE),
           "putaway": (PUTAWAY_SCENARIOS, PUTAWAY_TARGETS, PUTAWAY_TARGETS_LINE)}
 
 
+def configured_types(pallet_type: str | None, alone: bool = False) -> list[str]:
+    """The types a row configures, the default first: ``pallet_type`` (a name, or names joined by commas), a
+    catalogue type followed by the ``mixed`` types unless ``alone``."""
+    if not pallet_type:
+        return ["epal"]
+    names = pallet_type.split(",")
+    if len(names) == 1 and not alone and f"type-{names[0]}" in settings.TYPE_SCENARIOS:
+        names += [t for t in settings.MIXED_TYPES if t != names[0]]
+    return names
+
+
 def run_one(scenario: str, pallet_type: str | None, seed: int, frames: int, workdir: str,
-            noise: str = "d415-real") -> dict[str, Any]:
-    """Simulate one recording, replay and score it: the metrics of ``palletd evaluate --json``."""
+            noise: str = "d415-real", alone: bool = False) -> dict[str, Any]:
+    """Simulate one recording, replay and score it: the metrics of ``palletd evaluate --json`` (``pallet_type``
+    and ``alone``: :func:`configured_types`)."""
     from dataclasses import replace
 
     from appliance.config import resolve_pallet_type
@@ -91,12 +111,12 @@ def run_one(scenario: str, pallet_type: str | None, seed: int, frames: int, work
     out = Path(workdir) / f"{scenario}{seed}"
     write_recording(scenario, frames, seed, out, noise=noise)
     settings = Settings()
-    if pallet_type:
-        settings = replace(settings, pallet=replace(settings.pallet, type=pallet_type))
+    names = configured_types(pallet_type, alone)
+    settings = replace(settings, pallet=replace(settings.pallet, type=names[0], types=names if len(names) > 1 else []))
     rows = [(r, target_of(item.ground_truth if isinstance(item, Frame) else None))
             for item, r in replay_lines(str(out), settings, resolve_pallet_type(settings.pallet),
                                         independent_frames=scenario not in SEQUENCES)]
-    return {"scenario": scenario, "seed": seed, "pallet_type": pallet_type or "epal", "frames": frames,
+    return {"scenario": scenario, "seed": seed, "pallet_type": names[0], "types": names, "frames": frames,
             "metrics": score(rows)}
 
 
@@ -139,12 +159,12 @@ def _plan(groups: tuple[str, ...], only: list[str] | None) -> list[tuple[str, st
 
 def run(seeds: list[int], frames: int, jobs: int, workdir: str | None = None,
         groups: tuple[str, ...] = tuple(GROUPS), only: list[str] | None = None,
-        noise: str = "d415-real") -> dict[str, Any]:
+        noise: str = "d415-real", alone: bool = False) -> dict[str, Any]:
     """Every scenario of ``groups`` (or those of them in ``only``) × seed, ``jobs`` at a time (the numbers do not
     depend on how many run at once); the recordings are kept in ``workdir`` when given, else deleted."""
     if workdir is None:
         with tempfile.TemporaryDirectory(prefix="palletd-accuracy-") as tmp:
-            result = run(seeds, frames, jobs, tmp, groups, only, noise)
+            result = run(seeds, frames, jobs, tmp, groups, only, noise, alone)
         result["settings"]["workdir"] = None
         return result
     from benchmarks.bench_pipeline import machine_info
@@ -156,7 +176,8 @@ def run(seeds: list[int], frames: int, jobs: int, workdir: str | None = None,
             for seed in seeds for s, pt, g in plan]
     results: list[dict[str, Any]] = []
     with ProcessPoolExecutor(max_workers=max(1, jobs)) as pool:
-        futures = [pool.submit(run_one_putaway if g == "putaway" else run_one, *t) for g, t in todo]
+        futures = [pool.submit(run_one_putaway, *t) if g == "putaway" else pool.submit(run_one, *t, alone)
+                   for g, t in todo]
         for n, fut in enumerate(futures, 1):
             results.append({**fut.result(), "group": todo[n - 1][0]})
             r = results[-1]
@@ -165,17 +186,23 @@ def run(seeds: list[int], frames: int, jobs: int, workdir: str | None = None,
     return {"machine": machine_info(), "settings": {"seeds": seeds, "frames": frames, "still_frames":
                                                      frames * STILL_FACTOR, "workdir": str(work),
                                                      "groups": list(groups), "only": only,
-                                                     "noise": noise},
+                                                     "noise": noise, "alone": alone},
             "targets": TARGETS, "warehouse_targets": WAREHOUSE_TARGETS, "putaway_targets": PUTAWAY_TARGETS,
             "results": results}
 
 
-def _misses(m: dict[str, Any], group: str = "standard") -> list[str]:
+def _misses(m: dict[str, Any], group: str = "standard", scenario: str = "") -> list[str]:
     """The targets a scenario's metrics miss (empty scenes: any accept or confirmed track), against its group's."""
     if not m["frames_with_pallet"]:
         return [k for k in ("accepts_on_empty", "tracked_on_empty") if m[k]]
     targets = GROUPS[group][1]
     out = []
+    if group == "catalogue":
+        right = m.get("type_right_rate")
+        if right is not None and right < (MIXED_TYPE_RIGHT_TARGET if scenario == "mixed" else TYPE_RIGHT_TARGET):
+            out.append("type")
+        if m.get("tracked_type_changes"):
+            out.append("type changes")
     if m["found_rate"] < targets["found_rate"]:
         out.append("found")
     if m["accepted_rate"] < targets["accepted_rate"]:
@@ -216,7 +243,7 @@ def table(result: dict[str, Any]) -> str:
             elif group == "putaway":
                 parts.append(_putaway_table(rows))
             else:
-                parts.append(_table(rows, GROUPS[group][2]))
+                parts.append(_table(rows, GROUPS[group][2], group))
     return "\n\n".join(parts)
 
 
@@ -284,21 +311,27 @@ def _warehouse_table(results: list[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
-def _table(results: list[dict[str, Any]], targets_line: str = TARGETS_LINE) -> str:
-    """The standard group's rows (and the catalogue's: the same targets and columns)."""
+def _table(results: list[dict[str, Any]], targets_line: str = TARGETS_LINE, group: str = "standard") -> str:
+    """The standard group's rows (and the catalogue's: the same targets and columns, and the type right)."""
+    typed = group == "catalogue"
     lines = [targets_line, "",
              "| scenario | seed | frames | found | accepted | position p95 (mm) | yaw p95 (°) | false accepts | "
-             "other pallet chosen | tracked position / yaw p95 | empty: accepts / tracks | targets |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "other pallet chosen | tracked position / yaw p95 | empty: accepts / tracks | "
+             + ("type right (of accepted) | " if typed else "") + "targets |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|" + ("---|" if typed else "")]
     for r in results:
         m = r["metrics"]
-        missed = _misses(m)
+        missed = _misses(m, group, r["scenario"])
         mark = "✓" if not missed else "✗ " + ", ".join(missed)
-        shown = r["pallet_type"] not in ("epal", r["scenario"].removeprefix("type-"))
+        shown = r["pallet_type"] not in ("epal", r["scenario"].removeprefix("type-")) and r["scenario"] != "mixed"
         name = r["scenario"] + (f" ({r['pallet_type']})" if shown else "")
+        right = ""
+        if typed:
+            rate = m.get("type_right_rate")
+            right = ("—" if rate is None else f"{rate:.1%} of {m['type_judged_frames']}") + " | "
         if not m["frames_with_pallet"]:
             lines.append(f"| {name} | {r['seed']} | {m['frames']} | — | — | — | — | — | — | — | "
-                         f"{m['accepts_on_empty']} / {m['tracked_on_empty']} | {mark} |")
+                         f"{m['accepts_on_empty']} / {m['tracked_on_empty']} | {right}{mark} |")
             continue
         tracked = "—"
         if m.get("tracked_rate"):
@@ -306,7 +339,7 @@ def _table(results: list[dict[str, Any]], targets_line: str = TARGETS_LINE) -> s
                        f"{_f(m['tracked_yaw_error_deg']['p95'], 3)}°")
         lines.append(f"| {name} | {r['seed']} | {m['frames']} | {m['found_rate']:.1%} | {m['accepted_rate']:.1%} | "
                      f"{_f(m['position_error_mm']['p95'], 2)} | {_f(m['yaw_error_deg']['p95'], 3)} | "
-                     f"{m['false_accepts']} | {m['other_pallet_chosen']} | {tracked} | — | {mark} |")
+                     f"{m['false_accepts']} | {m['other_pallet_chosen']} | {tracked} | — | {right}{mark} |")
     return "\n".join(lines)
 
 
@@ -356,6 +389,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--short", action="store_true", help="3 frames per recording, first seed only (CI smoke run)")
     ap.add_argument("--group", choices=tuple(GROUPS), help="only this group of rows (default: all)")
     ap.add_argument("--scenarios", nargs="+", metavar="NAME", help="only these scenarios (of --group's, or any)")
+    ap.add_argument("--alone", action="store_true", help="catalogue rows: configure the row's type only (default: "
+                    "it first, then the mixed scenario's types)")
     ap.add_argument("--render", type=Path, help="write docs/accuracy.md from --from FILE instead of running")
     ap.add_argument("--from", dest="source", type=Path, help="the JSON of a run (with --render)")
     args = ap.parse_args(argv)
@@ -377,7 +412,7 @@ def main(argv: list[str] | None = None) -> int:
         _plan(groups, args.scenarios)
     except ValueError as exc:
         ap.error(str(exc))
-    result = run(seeds, frames, args.jobs, args.workdir, groups, args.scenarios, args.noise)
+    result = run(seeds, frames, args.jobs, args.workdir, groups, args.scenarios, args.noise, args.alone)
     result["settings"]["short"] = args.short
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)

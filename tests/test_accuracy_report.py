@@ -12,6 +12,7 @@ from pathlib import Path
 import pytest
 
 from appliance.pallet_types import BUILTIN
+from appliance.settings import MIXED_TYPES
 from benchmarks import accuracy
 
 REPO = Path(__file__).resolve().parents[1]
@@ -37,10 +38,15 @@ def test_every_scenario_is_scored(short_run: tuple[str, dict, Path]) -> None:
         ["putaway"] * len(accuracy.PUTAWAY_SCENARIOS)
     assert accuracy.WAREHOUSE_TARGETS_LINE in text and accuracy.CATALOGUE_TARGETS_LINE in text
     assert accuracy.PUTAWAY_TARGETS_LINE in text
-    # every built-in type is measured alone, with that type configured
-    catalogue = [r for r in result["results"] if r["group"] == "catalogue"]
+    # every built-in type is measured alone, with that type configured first (the mixed types after it), and
+    # the mixed scenario with all its types (issue 19), each row with its type-right rate
+    catalogue = [r for r in result["results"] if r["group"] == "catalogue" and r["scenario"] != "mixed"]
     assert sorted(r["pallet_type"] for r in catalogue) == sorted(BUILTIN)
     assert all(r["scenario"] == f"type-{r['pallet_type']}" for r in catalogue)
+    assert all(r["types"][0] == r["pallet_type"] and set(MIXED_TYPES) <= set(r["types"]) for r in catalogue)
+    mixed = next(r for r in result["results"] if r["scenario"] == "mixed")
+    assert mixed["group"] == "catalogue" and mixed["types"] == list(MIXED_TYPES)
+    assert "type right (of accepted)" in text and "type_right_rate" in mixed["metrics"]
     for r in result["results"]:
         m = r["metrics"]
         if r["group"] == "putaway":

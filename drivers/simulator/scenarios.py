@@ -35,7 +35,14 @@ import numpy as np
 
 from appliance.geometry import Intrinsics, Mount, PalletPose, project_points
 from appliance.pallet_types import BUILTIN, PalletType, epal, epal_long
-from appliance.settings import CALIBRATION_SCENARIOS, PUTAWAY_SCENARIOS, SCENARIOS, TYPE_SCENARIOS, WAREHOUSE_SCENARIOS
+from appliance.settings import (
+    CALIBRATION_SCENARIOS,
+    MIXED_TYPES,
+    PUTAWAY_SCENARIOS,
+    SCENARIOS,
+    TYPE_SCENARIOS,
+    WAREHOUSE_SCENARIOS,
+)
 from appliance.vehicle import Odometry, VehicleFrame, VehiclePose
 from drivers.simulator.render import ground_to_camera
 from drivers.simulator.scene import (
@@ -318,9 +325,7 @@ def type_alone(rng: np.random.Generator, view: View, ptype: PalletType) -> tuple
 TYPE_OF_SCENARIO = {f"type-{name}": name for name in BUILTIN}
 assert tuple(TYPE_OF_SCENARIO) == TYPE_SCENARIOS
 
-#: the types ``mixed`` shows (and the accuracy harness configures for it): an EPAL from both sides, the EUR 6's
-#: 800 mm side (the EPAL short side's near twin: both 800 mm, pockets 45 mm apart in width), CP1 and CP3
-MIXED_TYPES = ("epal", "epal-long", "eur6-long", "cp1", "cp3")
+# MIXED_TYPES (appliance.settings): the types ``mixed`` shows
 #: the share of ``mixed`` frames that show a rack bay instead of a row on the floor
 MIXED_RACK_P = 1.0 / 3.0
 #: gaps between the faces of a ``mixed`` floor row (mm): pallets put down by hand, not in a rack's slots
