@@ -58,6 +58,9 @@ class FrameContext:
     side_points: SidePoints = field(default_factory=dict)
     #: the frame's time budget (``[estimator] frame_budget_ms``), which the optional steps consult; none by default
     deadline: Deadline = field(default_factory=lambda: Deadline(0.0))
+    #: the front view's face planes of each solid searched, by (slice z0, box) (several types search one solid:
+    #: :func:`~appliance.estimator.front_view.box_planes`)
+    front_planes: dict = field(default_factory=dict)
 
     def stage(self, name: str) -> Stage:
         return Stage(self.timings, self.totals, name)

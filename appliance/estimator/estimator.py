@@ -144,11 +144,14 @@ class Estimator:
                 return ctx.measurement(problem.reason)
             if not self._level(ctx, mount):
                 return ctx.measurement("no_depth")
+            skipped: list[PalletModel] = []     # types whose front view waits for an unclear answer
             if seeds is None:
                 self._slice(ctx)                                  # §3.3.1 segmentation, floor closing (§3.3.4)
                 pairs = [p for sl in ctx.slices for p in self._pockets(ctx, sl)]  # §3.3.2-3.3.4
                 if all(p.weak for _, p in pairs):     # none found from whole holes: look for whole faces too
-                    pairs += self._front_view(ctx)
+                    pairs += self._front_view(ctx, self.types.active)
+                else:
+                    skipped = [m for m in self.types.active if all(pm is not m or p.weak for pm, p in pairs)]
                 if not pairs:
                     return ctx.measurement("no_pockets")
                 hypotheses = self._rough_poses(ctx, pairs)        # §3.3.5, one per pallet
@@ -163,7 +166,10 @@ class Estimator:
             # the types' fits are compared at one effort.
             cands = [self._register(ctx, h, full) if k == likely or _other_type_at(h, hypotheses[likely])
                      else self._neighbour(ctx, h) for k, h in enumerate(hypotheses)]   # §3.4.1 crop; §3.4.2 ICP
-            return self._conclude(ctx, cands, focus, tracking=seeds is not None)   # Q = 10·r/ε, the target
+            m = self._conclude(ctx, cands, focus, tracking=seeds is not None)   # Q = 10·r/ε, the target
+            if skipped and not m.accepted:
+                return self._with_skipped(ctx, cands, skipped, [p for _, p in pairs if not p.weak], focus) or m
+            return m
         except Exception:  # a bug must cost one frame, not the appliance
             log.exception("estimator: frame %s failed", getattr(frame, "frame_number", "?"))
             ctx.mount = None
@@ -233,8 +239,9 @@ class Estimator:
 
     def _pockets(self, ctx: FrameContext, sl: Slice) -> list[tuple[PalletModel, pockets.PocketPair]]:
         """Pocket pairs of one slice, each with the type whose pocket geometry it passes: the hole rectangles
-        found and measured once, paired per type; where no type paired them, the face closing per type
-        (:meth:`_closed_pockets`)."""
+        found and measured once, paired per type; for a type that paired none of them, its face closing
+        (:meth:`_closed_pockets`), as that type alone would search the slice (a pallet of one type beside
+        another's is found in the slice that holds both)."""
         s, view, mask, models = self.settings, ctx.view, sl.mask, self.types.active
         with ctx.stage("Rectangle detection"):
             holes = rectangles.find_rectangles(mask, *sl.limits, holes_only=True, borders=sl.borders)
@@ -242,15 +249,14 @@ class Estimator:
             ctx.record.append((sl.z0, holes))
         with ctx.stage("Pocket / face best fit"):
             measured = pockets.measure_all(holes, mask, view, ctx.side_points) if len(models) > 1 else None
-            pairs = [(m, p) for m in models
-                     for p in pockets.best_pairs(holes, mask, view, m, s, sl.z0, ctx.side_points, measured)]
-        if pairs:
-            return pairs
-        return [(m, p) for m in models for p in self._closed_pockets(ctx, sl, m)]
+            paired = [pockets.best_pairs(holes, mask, view, m, s, sl.z0, ctx.side_points, measured) for m in models]
+        return [(m, p) for m, pairs in zip(models, paired, strict=True)
+                for p in (pairs or self._closed_pockets(ctx, sl, m))]
 
     def _closed_pockets(self, ctx: FrameContext, sl: Slice, model: PalletModel) -> list[pockets.PocketPair]:
-        """Where a slice's holes (§3.3.2-3.3.3: its hole rectangles, best fit by eq. 3.1/3.2) paired for no type,
-        the face closing of §3.3.4 for one type: the face's solid rectangle, a line under it, the holes again."""
+        """Where a slice's holes (§3.3.2-3.3.3: its hole rectangles, best fit by eq. 3.1/3.2) paired for no pair
+        of one type, the face closing of §3.3.4 for it: the face's solid rectangle, a line under it, the holes
+        again."""
         s, pt, view, mask = self.settings, model.pallet, ctx.view, sl.mask
         with ctx.stage("Pocket / face best fit"):
             f = view.intrinsics.fx / view.step
@@ -266,13 +272,16 @@ class Estimator:
             holes = rectangles.find_rectangles(closed, *sl.limits, holes_only=True)
             return pockets.best_pairs(holes, closed, view, model, s, sl.z0, ctx.side_points)
 
-    def _front_view(self, ctx: FrameContext) -> list[tuple[PalletModel, pockets.PocketPair]]:
+    def _front_view(self, ctx: FrameContext, models: Sequence[PalletModel],
+                    known: Sequence[pockets.PocketPair] = ()) -> list[tuple[PalletModel, pockets.PocketPair]]:
         """Whole faces in rectified front views (:mod:`~appliance.estimator.front_view`), for frames where no
         slice held rectangular pockets (yawed faces, floor-cut or blob-bitten holes).
 
         Every second slice first: consecutive slices overlap by d − s, so two apart still share d − 2s (200 mm
         by default, a yawed face's depth spread), and each slice costs ~1 ms here; the others only when those
-        found nothing. Several types: each slice is matched with every type's face template in turn.
+        found nothing. Several types: ``models``, the types that paired no whole holes, each slice matched with
+        each one's face template in turn, on the solids no pair of another type (``known``) explains
+        (:func:`~appliance.estimator.types.explained`); a type is searched until it found a face.
 
         This is the one step of a frame whose cost the image does not bound (every face-sized solid of every
         slice: ~40 ms in an empty aisle), so it runs within the frame's time budget: before each slice (and
@@ -286,17 +295,22 @@ class Estimator:
         pairs: list[tuple[PalletModel, pockets.PocketPair]] = []
         deadline = ctx.deadline
         with ctx.stage("Front view match"):
-            seen: dict[str, list] = {m.pallet.name: [] for m in self.types.active}
+            seen: dict[str, list] = {m.pallet.name: [] for m in models}
+            todo = list(models)
             for half in (ctx.slices[::2], ctx.slices[1::2]):
                 for sl in half:
                     if deadline.expired(front_view.RESERVE_MS):
                         deadline.cut_short(front_view.STEP)
                         break
-                    for m in self.types.active:
+                    for m in todo:
                         boxes = front_view.face_boxes(sl.borders, ctx.view, sl.z0, m, self.settings)
-                        pairs += [(m, p) for p in front_view.find_pallets(ctx.view, sl.mask, sl.z0, m, self.settings,
-                                                                          boxes, seen[m.pallet.name], deadline)]
-                if pairs or deadline.cut:
+                        if known:
+                            boxes = [b for b in boxes if not types.explained(b, known)]
+                        pairs += [(m, p) for p in front_view.find_pallets(
+                            ctx.view, sl.mask, sl.z0, m, self.settings, boxes, seen[m.pallet.name], deadline,
+                            ctx.front_planes)]
+                todo = [m for m in todo if all(pm is not m for pm, _ in pairs)]
+                if not todo or deadline.cut:
                     break
         return pairs
 
@@ -326,6 +340,22 @@ class Estimator:
         models = [self.types.named(t) for t in (seed_types if seed_types is not None else [None] * len(seeds))]
         boxes = [crop.seed_roi(ctx.view, p, m, self.settings) for p, m in zip(seeds, models, strict=True)]
         return [Hypothesis(None, p, b, m) for p, b, m in zip(seeds, boxes, models, strict=True) if b is not None]
+
+    def _with_skipped(self, ctx: FrameContext, cands: list[Candidate], skipped: list[PalletModel],
+                      known: list[pockets.PocketPair], focus: PalletPose | None) -> Measurement | None:
+        """Several types: a frame whose answer is not a target, searched again for the types the front view
+        skipped (other types' whole pockets were found, so it did not run), on the solids those pockets do not
+        explain; the new pallets registered short and the target concluded again over all (None: nothing new).
+
+        The front view is the costliest search (:meth:`_front_view`); run for every type that paired no whole
+        holes it doubles a frame with three types (docs/tuning.md, "Several pallet types"), while a pallet only
+        it finds matters where the answer is unclear: one beside the target that the face probe sees
+        (``target_unclear``), or the target itself among others."""
+        extra = self._front_view(ctx, skipped, known)
+        if not extra:
+            return None
+        more = [self._neighbour(ctx, h) for h in self._rough_poses(ctx, extra)]
+        return self._conclude(ctx, [*cands, *more], focus, tracking=False)
 
     # registration --------------------------------------------------------------------------------------------
     def _neighbour(self, ctx: FrameContext, hyp: Hypothesis) -> Candidate:

@@ -299,9 +299,45 @@ def _same_box(a: tuple[int, int, int, int], b: tuple[int, int, int, int]) -> boo
     return inter > 0.8 * (a[2] * a[3] + b[2] * b[3] - inter)
 
 
+#: a solid's face planes (:func:`box_planes`): yaw (deg), offset (mm), the 1st and 99th percentile of the
+#: plane's points along it and their lowest and highest y (mm)
+Plane = tuple[float, float, float, float, float, float]
+
+
+def box_planes(view: LevelView, mask: np.ndarray, box: tuple[int, int, int, int],
+               settings: EstimatorSettings) -> list[Plane]:
+    """The face planes of one solid of a slice, nothing of a pallet type in them: its points (subsampled to
+    ``MAX_POINTS``), each plane hypothesis holding at least 30 of them, and their extent in the plane. What
+    :func:`find_pallets` of several types shares (``planes``): ~60 % of its cost a solid."""
+    x0, y0, w, h = box
+    vv, uu = nonzero(mask[y0:y0 + h, x0:x0 + w])
+    step = max(1, math.ceil(len(vv) / MAX_POINTS))
+    vv, uu = vv[::step] + y0, uu[::step] + x0
+    d = view.depth_work[vv, uu].astype(np.float64)
+    ok = d > 0
+    if ok.sum() < 50:
+        return []
+    pts = _work_rays(view, uu[ok].astype(np.float64), vv[ok].astype(np.float64)) * d[ok, None]
+    out = []
+    for yaw_deg, off in plane_hypotheses(pts[:, 0], pts[:, 2], settings.max_yaw_deg):
+        yaw = math.radians(yaw_deg)
+        c, s = math.cos(yaw), math.sin(yaw)
+        a = c * pts[:, 0] - s * pts[:, 2]
+        nrm = s * pts[:, 0] + c * pts[:, 2]
+        on = np.abs(nrm - off) < _band_mm(off)
+        if on.sum() < 30:
+            continue
+        a_on, b_on = a[on], pts[on, 1]
+        p1, p99 = np.percentile(a_on, (1, 99))
+        out.append((yaw_deg, off, float(p1), float(p99), float(b_on.min()), float(b_on.max())))
+    return out
+
+
 def find_pallets(view: LevelView, mask: np.ndarray, z0: float, model: PalletModel,
                  settings: EstimatorSettings, boxes: list[tuple[int, int, int, int]],
-                 seen: list | None = None, deadline: Deadline | None = None) -> list[PocketPair]:
+                 seen: list | None = None, deadline: Deadline | None = None,
+                 planes: dict[tuple[float, tuple[int, int, int, int]], list[Plane]] | None = None,
+                 ) -> list[PocketPair]:
     """Pocket pairs of the pallet faces found by template matching in rectified front views of one slice.
 
     ``boxes`` are the slice's face-sized solids (:func:`face_boxes`). ``seen`` collects what was searched
@@ -309,7 +345,8 @@ def find_pallets(view: LevelView, mask: np.ndarray, z0: float, model: PalletMode
     ``deadline``: the frame's time budget, consulted before each solid's plane search and each plane's match
     (~0.5-1.5 ms apiece, the units a search can be cut into); when less than ``RESERVE_MS`` is left the search
     stops with what it found, and the deadline records the cut. Until then nothing differs from a search
-    without one.
+    without one. ``planes``: the frame's solids' face planes by (z0, box) (:func:`box_planes`), filled and reused
+    (several types search one solid).
     """
     seen = [] if seen is None else seen
     pallet = model.pallet
@@ -326,30 +363,19 @@ def find_pallets(view: LevelView, mask: np.ndarray, z0: float, model: PalletMode
         if deadline is not None and deadline.expired(RESERVE_MS):
             deadline.cut_short(STEP)
             return out
-        vv, uu = nonzero(mask[y0:y0 + h, x0:x0 + w])
-        step = max(1, math.ceil(len(vv) / MAX_POINTS))
-        vv, uu = vv[::step] + y0, uu[::step] + x0
-        d = view.depth_work[vv, uu].astype(np.float64)
-        ok = d > 0
-        if ok.sum() < 50:
-            continue
-        pts = _work_rays(view, uu[ok].astype(np.float64), vv[ok].astype(np.float64)) * d[ok, None]
-        for yaw_deg, off in plane_hypotheses(pts[:, 0], pts[:, 2], settings.max_yaw_deg):
+        found = planes.get((z0, box)) if planes is not None else None
+        if found is None:
+            found = box_planes(view, mask, box, settings)
+            if planes is not None:
+                planes[(z0, box)] = found
+        for yaw_deg, off, p1, p99, b_lo, b_hi in found:
             yaw = math.radians(yaw_deg)
-            c, s = math.cos(yaw), math.sin(yaw)
-            a = c * pts[:, 0] - s * pts[:, 2]
-            nrm = s * pts[:, 0] + c * pts[:, 2]
-            on = np.abs(nrm - off) < _band_mm(off)
-            if on.sum() < 30:
-                continue
-            a_on, b_on = a[on], pts[on, 1]
             # The view reaches a face's width and height beyond the plane's points: the slice may hold only
             # part of the face (a yawed face's far end, the deck without the blocks).
-            p1, p99 = np.percentile(a_on, (1, 99))
-            a0 = float(p1) - pallet.face_width_mm * 0.5
-            a1 = float(p99) + pallet.face_width_mm * 0.5
-            b0 = float(b_on.min()) - pallet.height_mm
-            b1 = float(b_on.max()) + pallet.height_mm
+            a0 = p1 - pallet.face_width_mm * 0.5
+            a1 = p99 + pallet.face_width_mm * 0.5
+            b0 = b_lo - pallet.height_mm
+            b1 = b_hi + pallet.height_mm
             nx, ny = math.ceil((a1 - a0) / GRID_MM), math.ceil((b1 - b0) / GRID_MM)
             if nx < tw or ny < th or nx * ny > MAX_CELLS:
                 continue

@@ -10,6 +10,9 @@ type and filtering before the costly steps:
   (:func:`union_limits`) and for the smallest face's pixel count;
 - each type pairs those holes by its own pocket geometry (width, height, centre distance; cheap, no
   registration), so a hypothesis is registered only against the types whose pockets its pair passes;
+- the front-view search (whole faces, where no whole pockets were found) runs for each type that paired no
+  whole holes, on the face-sized solids no other type's pair explains (:func:`explained`): a pallet of another
+  type found by its pockets is not searched again as this one, while a pallet beside it still is;
 - hypotheses of several types at one place are all registered; the merge of duplicates keeps the accepted one
   with the best Q, which is the type reported (:func:`type_fits` ranks them, :func:`close_fit` says when the two
   best fit within ``TYPE_MARGIN``: an EPAL's 800 mm side and an EUR 6's 800 mm side are nearly one face).
@@ -27,6 +30,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 from appliance.estimator.model import PalletModel
+from appliance.estimator.pockets import PocketPair
 from appliance.pallet_types import PalletType
 
 #: pocket size limits of a slice (working px): min width, min height, max width, max height
@@ -84,6 +88,16 @@ class TypeSet:
     def restricted(self, name: str | None) -> TypeSet:
         """The same models, searched for ``name`` only (None: every one); ValueError for a type not configured."""
         return TypeSet(self.models, name)
+
+
+def explained(box: tuple[int, int, int, int], pairs: Sequence[PocketPair]) -> bool:
+    """Whether a face-sized solid (x, y, w, h, working px) holds both pockets of one of ``pairs`` (their centres):
+    a pallet already found there, by another type's pockets."""
+    x, y, w, h = box
+    for pair in pairs:
+        if all(x <= c[0] < x + w and y <= c[1] < y + h for c in (pair.left.rect.centre, pair.right.rect.centre)):
+            return True
+    return False
 
 
 def union_limits(limits: Sequence[Limits]) -> Limits:
