@@ -109,10 +109,11 @@ def type_metrics(with_target: list[tuple[dict[str, Any], dict[str, Any]]]) -> di
     """Whether the pallet type is reported right (issue 19): ``type_right_rate`` over the accepted frames whose
     pose is a true pallet's (the target's, or another's: a selection miss still names a type), the share naming
     that pallet's type; ``tracked_type_right_rate`` the same for the tracked target's type (frames with a tracked
-    pose on the true target); ``tracked_type_changes`` counts frames whose tracked type differs from the frame
+    pose on the true target); ``type_wrong_not_unclear`` counts the judged frames naming another type without
+    saying ``type_unclear``; ``tracked_type_changes`` counts frames whose tracked type differs from the frame
     before's while the target stayed tracked (a flip-flop of a confirmed track). None where the truth or the
     replay names no type (older recordings and replays)."""
-    right = judged = t_right = t_judged = changes = 0
+    right = judged = t_right = t_judged = changes = wrong_clear = 0
     last: str | None = None
     for r, t in with_target:
         if r["accepted"] and r.get("pallet") is not None and "pallet_type" in r:
@@ -120,6 +121,7 @@ def type_metrics(with_target: list[tuple[dict[str, Any], dict[str, Any]]]) -> di
             if true is not None and true.get("type"):
                 judged += 1
                 right += r["pallet_type"] == true["type"]
+                wrong_clear += r["pallet_type"] != true["type"] and not r.get("type_unclear")
         kept = r.get("tracked_type")
         if kept is not None and r.get("tracked") and t.get("type"):
             e, dy = pose_error(r["tracked"], t)
@@ -130,6 +132,7 @@ def type_metrics(with_target: list[tuple[dict[str, Any], dict[str, Any]]]) -> di
             changes += 1
         last = kept
     return {"type_right_rate": round(right / judged, 4) if judged else None, "type_judged_frames": judged,
+            "type_wrong_not_unclear": wrong_clear,
             "tracked_type_right_rate": round(t_right / t_judged, 4) if t_judged else None,
             "tracked_type_changes": changes}
 

@@ -328,7 +328,8 @@ def _table(results: list[dict[str, Any]], targets_line: str = TARGETS_LINE, grou
         right = ""
         if typed:
             rate = m.get("type_right_rate")
-            right = ("—" if rate is None else f"{rate:.1%} of {m['type_judged_frames']}") + " | "
+            right = ("—" if rate is None else f"{rate:.1%} of {m['type_judged_frames']} "
+                     f"({m.get('type_wrong_not_unclear', 0)} wrong, not unclear)") + " | "
         if not m["frames_with_pallet"]:
             lines.append(f"| {name} | {r['seed']} | {m['frames']} | — | — | — | — | — | — | — | "
                          f"{m['accepts_on_empty']} / {m['tracked_on_empty']} | {right}{mark} |")

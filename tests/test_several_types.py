@@ -269,6 +269,7 @@ def test_type_metrics_count_the_accepted_frames_naming_the_true_pallets_type() -
             (line("epal", {**pose, "x_mm": 500.0}), truth)]                      # no true pallet there: not judged
     m = type_metrics(rows)
     assert m["type_right_rate"] == pytest.approx(2 / 3, abs=1e-4) and m["type_judged_frames"] == 3
+    assert m["type_wrong_not_unclear"] == 1
     assert m["tracked_type_right_rate"] == pytest.approx(2 / 3, abs=1e-4) and m["tracked_type_changes"] == 1
     assert type_metrics([({"accepted": True, "pallet": pose}, truth)])["type_right_rate"] is None
 
