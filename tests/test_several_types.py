@@ -130,6 +130,24 @@ def test_one_type_reports_it_and_a_restriction_searches_that_type_only() -> None
     assert sum(est.estimate(f, f.mount).pallet_type == "cp1" for f in frames) >= 2
 
 
+def test_faces_of_two_types_across_one_another_are_one_pallet() -> None:
+    from appliance.estimator.types import faces_overlap, merge_faces
+    from appliance.geometry import PalletPose
+
+    eur6 = PalletPose(-678.0, -526.0, 2644.0, 12.9)
+    across = PalletPose(-345.0, -523.0, 2560.0, 16.0)        # an EPAL registered across it and the gap beside it
+    assert faces_overlap(eur6, 800.0, across, 800.0) and faces_overlap(across, 800.0, eur6, 800.0)
+    beside = PalletPose(-678.0 + 950.0, -526.0, 2644.0, 0.0)  # the next pallet, 150 mm apart
+    assert not faces_overlap(PalletPose(-678.0, -526.0, 2644.0, 0.0), 800.0, beside, 800.0)
+    on_top = PalletPose(-678.0, -526.0 - 144.0, 2644.0, 12.9)
+    assert not faces_overlap(eur6, 800.0, on_top, 800.0)      # a stack: another height
+    behind = PalletPose(-678.0, -526.0, 2644.0 + 400.0, 12.9)
+    assert not faces_overlap(eur6, 800.0, behind, 800.0)
+    items = [("epal", across, 0.64), ("eur6-long", eur6, 1.43), ("cp3", PalletPose(515.0, -503.0, 2346.0, 13.4), 1.5)]
+    kept = merge_faces(items, lambda i: i[1], lambda i: 800.0 if i[0] != "cp3" else 1140.0, lambda i: (-i[2],))
+    assert [i[0] for i in kept] == ["cp3", "eur6-long"]
+
+
 def test_two_alike_fits_are_unclear() -> None:
     fits = types.type_fits([TypeFit("epal", 1.00), TypeFit("eur6-long", 0.97), TypeFit("epal", 0.5)])
     assert [f.name for f in fits] == ["epal", "eur6-long"] and close_fit(fits)

@@ -467,9 +467,14 @@ class Estimator:
         (:func:`~appliance.estimator.select.unclear`): ``target_unclear``, found but not accepted, every
         candidate still reported."""
         # The unjudged likely target is judged before a merge weighs it against a duplicate.
-        cands = [self._gated(ctx, c) if not c.judged and _has_duplicate(c, cands) else c for c in cands]
+        several = len(self.types.active) > 1
+        cands = [self._gated(ctx, c) if not c.judged and (
+            _has_duplicate(c, cands) or (several and self._overlaps(c, cands))) else c for c in cands]
         judged = cands          # before the merge: every type's fit of each place (several types configured)
         cands = select.merge(cands, lambda c: c.pose, lambda c: (not c.accepted, -c.quality.q))
+        if several:             # two types' faces across one another are one pallet too
+            cands = types.merge_faces(cands, lambda c: c.pose, lambda c: self.model_of(c).pallet.face_width_mm,
+                                      lambda c: (not c.accepted, -c.quality.q))
         only_focus = tracking and focus is not None
         target = None
         while target is None and (k := self._pick(ctx, cands, focus, only_focus)) is not None:
@@ -547,6 +552,12 @@ class Estimator:
             return None
         k = select.choose([poses[k] for k in free], self.target)
         return None if k is None else free[k]
+
+    def _overlaps(self, cand: Candidate, cands: list[Candidate]) -> bool:
+        """Whether another candidate's face overlaps this one's (several types: :func:`types.faces_overlap`)."""
+        width = self.model_of(cand).pallet.face_width_mm
+        return any(o is not cand and types.faces_overlap(o.pose, self.model_of(o).pallet.face_width_mm, cand.pose,
+                                                         width) for o in cands)
 
     def _min_pixels(self, view: LevelView) -> float:
         f = view.intrinsics.fx / view.step

@@ -10,12 +10,16 @@ type and filtering before the costly steps:
   (:func:`union_limits`) and for the smallest face's pixel count;
 - each type pairs those holes by its own pocket geometry (width, height, centre distance; cheap, no
   registration), so a hypothesis is registered only against the types whose pockets its pair passes;
-- the front-view search (whole faces, where no whole pockets were found) runs for each type that paired no
-  whole holes, on the face-sized solids no other type's pair explains (:func:`explained`): a pallet of another
-  type found by its pockets is not searched again as this one, while a pallet beside it still is;
+- the front-view search (whole faces) runs for every type where no type's whole pockets were found; where some
+  were, for the types that paired none only if the frame's answer is no target (``Estimator._with_skipped``),
+  and then on the face-sized solids no pair found explains (:func:`explained`); the solids' face planes are
+  found once for every type (:func:`~appliance.estimator.front_view.box_planes`);
 - hypotheses of several types at one place are all registered; the merge of duplicates keeps the accepted one
   with the best Q, which is the type reported (:func:`type_fits` ranks them, :func:`close_fit` says when the two
-  best fit within ``TYPE_MARGIN``: an EPAL's 800 mm side and an EUR 6's 800 mm side are nearly one face).
+  best fit within ``TYPE_MARGIN``: an EPAL's 800 mm side and an EUR 6's 800 mm side are nearly one face), and so
+  does the merge of candidates whose faces overlap (:func:`faces_overlap`: two types' faces of different widths
+  are one pallet even where their reference points lie further apart than ``select.MERGE_MM``: an EPAL
+  registered across an EUR 6 and the gap beside it).
 
 With one type configured every step runs exactly as before: the union of one type's limits is its limits, and no
 two hypotheses of one type stand at one place (the rough poses are merged per type).
@@ -26,11 +30,15 @@ The PLC's ``pallet_type`` command restricts the search to one configured type (:
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import math
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import TypeVar
 
 from appliance.estimator.model import PalletModel
 from appliance.estimator.pockets import PocketPair
+from appliance.estimator.select import MERGE_HEIGHT_MM, MERGE_MM
+from appliance.geometry import PalletPose
 from appliance.pallet_types import PalletType
 
 #: pocket size limits of a slice (working px): min width, min height, max width, max height
@@ -39,6 +47,11 @@ Limits = tuple[float, float, float, float]
 #: two types whose Q at one place differ by less than this fraction of the better one fit alike: the type is
 #: reported, and flagged unclear (the tracker keeps a track's type through such frames)
 TYPE_MARGIN = 0.05
+#: two faces are one pallet where they overlap along the face by more than this share of the narrower one
+#: (within ``select.MERGE_MM`` of each other's plane and ``select.MERGE_HEIGHT_MM`` in height)
+FACE_OVERLAP = 0.5
+
+T = TypeVar("T")
 
 
 @dataclass(frozen=True)
@@ -98,6 +111,34 @@ def explained(box: tuple[int, int, int, int], pairs: Sequence[PocketPair]) -> bo
         if all(x <= c[0] < x + w and y <= c[1] < y + h for c in (pair.left.rect.centre, pair.right.rect.centre)):
             return True
     return False
+
+
+def faces_overlap(a: PalletPose, a_width_mm: float, b: PalletPose, b_width_mm: float) -> bool:
+    """Whether two level-frame faces of these widths are one pallet's: at one height, in one plane (``b``'s
+    reference point within ``MERGE_MM`` of ``a``'s face plane) and overlapping along ``a``'s face by more than
+    ``FACE_OVERLAP`` of the narrower face."""
+    if abs(a.y_mm - b.y_mm) >= MERGE_HEIGHT_MM:
+        return False
+    yaw = math.radians(a.yaw_deg)
+    dx, dz = b.x_mm - a.x_mm, b.z_mm - a.z_mm
+    along = dx * math.cos(yaw) - dz * math.sin(yaw)          # a's face direction (PalletPose.rotation()[:, 0])
+    depth = dx * math.sin(yaw) + dz * math.cos(yaw)          # its normal (rotation()[:, 2])
+    if abs(depth) >= MERGE_MM:
+        return False
+    overlap = min(a_width_mm / 2.0, along + b_width_mm / 2.0) - max(-a_width_mm / 2.0, along - b_width_mm / 2.0)
+    return overlap > FACE_OVERLAP * min(a_width_mm, b_width_mm)
+
+
+def merge_faces(items: Sequence[T], pose_of: Callable[[T], PalletPose], width_of: Callable[[T], float],
+                better: Callable[[T], tuple]) -> list[T]:
+    """One item per pallet where several types' faces overlap (:func:`faces_overlap`): the best (lowest
+    ``better``) kept, in that order (as ``select.merge``, with the faces' widths)."""
+    out: list[T] = []
+    for item in sorted(items, key=better):
+        p, w = pose_of(item), width_of(item)
+        if not any(faces_overlap(pose_of(o), width_of(o), p, w) for o in out):
+            out.append(item)
+    return out
 
 
 def union_limits(limits: Sequence[Limits]) -> Limits:
