@@ -574,8 +574,13 @@ def _near_focus(pose: PalletPose, focus: PalletPose | None) -> bool:
 
 
 def _other_type_at(hyp: Hypothesis, likely: Hypothesis) -> bool:
-    """Whether a hypothesis is the likely target's pallet as another type (registered in full beside it)."""
-    return hyp.model is not likely.model and select.same_pallet(hyp.rough, likely.rough)
+    """Whether a hypothesis is the likely target's pallet as another type (registered in full beside it, never
+    left unregistered by the frame budget): at its place, or its face across the likely target's
+    (:func:`~appliance.estimator.types.faces_overlap`)."""
+    if hyp.model is likely.model or hyp.model is None or likely.model is None:
+        return False
+    return select.same_pallet(hyp.rough, likely.rough) or types.faces_overlap(
+        likely.rough, likely.model.pallet.face_width_mm, hyp.rough, hyp.model.pallet.face_width_mm)
 
 
 def _type_fits(target: Candidate, judged: Sequence[Candidate]) -> tuple[TypeFit, ...]:
