@@ -41,7 +41,8 @@ td:first-child,th:first-child{text-align:left}
 <div>
 <section><h2>Flags</h2><div id="flags"></div>
 <div>result age <b data-key="result_age">—</b> · quality <b data-key="quality">—</b>
-· pallets seen <b data-key="pallets_seen">—</b> · sequence <b data-key="sequence">—</b></div></section>
+· pallets seen <b data-key="pallets_seen">—</b> · sequence <b data-key="sequence">—</b>
+· type <b data-key="pallet_type">—</b> (unclear <b data-key="type_unclear">—</b>)</div></section>
 <section><h2>Misalignment</h2><table>
 <tr><td>α (deg)</td><td data-key="misalignment.alpha_deg">—</td></tr>
 <tr><td>β (deg)</td><td data-key="misalignment.beta_deg">—</td></tr>

@@ -118,6 +118,9 @@ def build_status(snap: Any, latest: Any, window: list[tuple[int, float, str]], s
         "result_age": snap.result_age,
         "quality": _r(snap.quality, 3),
         "pallets_seen": snap.pallets_seen,
+        # the tracked target's pallet type (several types configured: issue 19) and whether two types fit it alike
+        "pallet_type": result.tracked_type if tracked and result is not None else None,
+        "type_unclear": snap.type_unclear if tracked else None,
         "vehicle": {**_pose({"x_mm": snap.x_mm, "y_mm": snap.y_mm, "z_mm": snap.z_mm, "yaw_deg": snap.yaw_deg}
                             if tracked else None),
                     "distance_mm": _r(snap.distance_mm, 1) if tracked else None,
