@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import copy
 import json
+import math
 import subprocess
 import sys
 from pathlib import Path
@@ -214,3 +215,13 @@ def test_replay_identity_compare_names_what_moved(tmp_path, capsys) -> None:
     assert compare(a, b) == 1
     out = capsys.readouterr().out
     assert "floor-150 frame 3" in out and "all_candidates" in out
+
+
+def test_the_type_benchmark_prints_the_ratio(capsys) -> None:
+    from benchmarks import bench_types
+
+    assert bench_types.main(["--short", "--scenario", "floor"]) == 0
+    text = capsys.readouterr().out
+    assert "| scenario | frames | one type ms/frame | 3 types ms/frame | ratio |" in text
+    assert "| floor | 2 |" in text and "**all but mixed**" in text and "| mixed | 2 |" in text
+    assert math.isfinite(float(text.split("**all but mixed**")[1].split("**")[1].rstrip("×")))

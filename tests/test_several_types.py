@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import dataclasses
 
-import numpy as np
 import pytest
 
 from appliance.config import ConfigError, parse_config, resolve_pallet_types
@@ -290,16 +289,6 @@ def test_type_metrics_count_the_accepted_frames_naming_the_true_pallets_type() -
     assert m["type_wrong_not_unclear"] == 1
     assert m["tracked_type_right_rate"] == pytest.approx(2 / 3, abs=1e-4) and m["tracked_type_changes"] == 1
     assert type_metrics([({"accepted": True, "pallet": pose}, truth)])["type_right_rate"] is None
-
-
-def test_the_type_benchmark_prints_the_ratio(capsys) -> None:
-    from benchmarks import bench_types
-
-    assert bench_types.main(["--short", "--scenario", "floor"]) == 0
-    text = capsys.readouterr().out
-    assert "| scenario | frames | one type ms/frame | 3 types ms/frame | ratio |" in text
-    assert "| floor | 2 |" in text and "**all but mixed**" in text and "| mixed | 2 |" in text
-    assert np.isfinite(float(text.split("**all but mixed**")[1].split("**")[1].rstrip("×")))
 
 
 def test_a_pallet_only_the_front_view_finds_is_found_beside_another_types_pockets() -> None:
