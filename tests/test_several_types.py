@@ -301,3 +301,20 @@ def test_a_pallet_only_the_front_view_finds_is_found_beside_another_types_pocket
     assert [p["type"] for p in frame.ground_truth["pallets"] if p["target"]] == ["cp1"]
     m = Estimator(UNTIMED, pallets=[epal(), builtin("cp1")]).estimate(frame, frame.mount)
     assert m.accepted and m.pallet_type == "cp1" and "Front view match" in m.timings_ms
+
+
+def test_an_approach_keeps_the_tracked_type_with_its_near_twin_configured_first() -> None:
+    """An EPAL approached with the EUR 6's 800 mm side (its near twin) configured first: every accepted frame names
+    the EPAL and the tracked target's type never changes."""
+    from appliance.pipeline import Pipeline
+
+    base = untimed(Settings())
+    settings = dataclasses.replace(base, pallet=dataclasses.replace(base.pallet, type="eur6-long",
+                                                                    types=["eur6-long", "epal"]))
+    pipe = Pipeline(settings, builtin("eur6-long"))
+    with SimulatedD415("approach", seed=32, n_frames=24, noise="d415") as src:
+        lines = [pipe.process(f).record() for f in src]
+    accepted = [obj["pallet_type"] for obj in lines if obj["accepted"]]
+    tracked = [obj["tracked_type"] for obj in lines if obj["tracked_type"] is not None]
+    assert len(accepted) >= 20 and set(accepted) == {"epal"}
+    assert tracked and set(tracked) == {"epal"}
