@@ -36,11 +36,15 @@ WAREHOUSE_SCENARIOS = ("damaged", "dark", "wrapped", "beam", "tilted", "stacked"
 CALIBRATION_SCENARIOS = ("calibration", "calibration-pallet")
 #: one scenario per built-in pallet type (issue 19): ``type-NAME`` shows that type alone on the floor
 TYPE_SCENARIOS = tuple(f"type-{name}" for name in BUILTIN)
+#: the types the ``mixed`` scenario shows (several at once, issue 19; the accuracy harness configures them all for
+#: it): an EPAL from both sides, the EUR 6's 800 mm side (the EPAL short side's near twin: both 800 mm, pockets
+#: 45 mm apart in width), CP1 and CP3
+MIXED_TYPES = ("epal", "epal-long", "eur6-long", "cp1", "cp3")
 #: put-away scenes (issue 20): a rack bay in front of a vehicle carrying a pallet, its drop slot empty, holding a
 #: pallet, or debris (drivers/simulator/scenarios.py)
 PUTAWAY_SCENARIOS = ("bay-empty", "bay-occupied", "bay-debris")
 SCENARIOS = ("floor", "loaded", "rack", "pair", "long", "empty", "approach", "rack-approach", "still",
-             *WAREHOUSE_SCENARIOS, *CALIBRATION_SCENARIOS, "teach", "teach-long", *TYPE_SCENARIOS,
+             *WAREHOUSE_SCENARIOS, *CALIBRATION_SCENARIOS, "teach", "teach-long", *TYPE_SCENARIOS, "mixed",
              *PUTAWAY_SCENARIOS)
 RS_FILTERS = ("decimation", "spatial", "temporal", "hole_filling", "threshold")
 #: simulator depth models: exact render, the RMS-formula D415 (drivers/simulator/noise.py), the D4xx model
@@ -109,6 +113,8 @@ class CustomPalletSettings:
 class PalletSettings:
     type: str = setting("epal", doc="built-in type (epal, epal-long, eur6, cp1, gma, ...: "
                                          "appliance.pallet_types.BUILTIN) or the name of a [pallet.custom] entry")
+    types: list[str] = setting([], doc="several types at once, each a built-in or [pallet.custom] name; the first "
+                                       "is the default target type (and type's value); [] = type alone")
     custom: dict[str, CustomPalletSettings] = setting({}, doc="custom types by name: face geometry tables")
 
 
@@ -169,6 +175,9 @@ class TrackingSettings:
                                       "when the target rule prefers it by this much (forward: 200 mm nearer the "
                                       "axis) ...")
     switch_after_frames: int = setting(5, 1, 1000, doc="... in this many consecutive frames")
+    type_switch_frames: int = setting(5, 1, 1000, doc="several pallet types: a confirmed track changes its type only "
+                                                      "after another type fitted it clearly best this many "
+                                                      "consecutive frames")
     full_search_every: int = setting(10, 0, 1000, doc="while tracking, register the tracked pallets from their "
                                      "predicted poses without a pocket search, and every n-th frame search all "
                                      "depth slices (new pallets); 0 = always search")

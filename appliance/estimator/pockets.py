@@ -278,10 +278,18 @@ def straddles(dist_mm: float, pallet: PalletType) -> bool:
     return across < abs(dist_mm - own)
 
 
+def measure_all(holes: list[Rect], mask: np.ndarray, view: LevelView,
+                seen: SidePoints | None = None) -> list[Pocket | None]:
+    """Every hole measured (:func:`measure`; nothing of the pallet type in it): what :func:`best_pairs` of several
+    types shares. A lone hole pairs with nothing and is not measured."""
+    return [] if len(holes) < 2 else [measure(r, mask, view, seen) for r in holes]
+
+
 def best_pairs(holes: list[Rect], mask: np.ndarray, view: LevelView, model: PalletModel,
-               settings: EstimatorSettings, z0: float, seen: SidePoints | None = None) -> list[PocketPair]:
+               settings: EstimatorSettings, z0: float, seen: SidePoints | None = None,
+               measured: list[Pocket | None] | None = None) -> list[PocketPair]:
     """All disjoint pocket pairs of one slice that pass the gates, best score first (``seen``: the frame's side
-    points so far, see :func:`side_point`).
+    points so far, see :func:`side_point`; ``measured``: the holes already measured, :func:`measure_all`).
 
     A lone hole pairs with nothing and is not measured (a fifth of the measured holes in floor and loaded
     scenes, ~90 µs each)."""
@@ -290,7 +298,7 @@ def best_pairs(holes: list[Rect], mask: np.ndarray, view: LevelView, model: Pall
     pallet = model.pallet
     tol = settings.pocket_tolerance_mm
     pockets, expected = [], []
-    for p in (measure(r, mask, view, seen) for r in holes):
+    for p in (measured if measured is not None else (measure(r, mask, view, seen) for r in holes)):
         if p is None:
             continue
         w = expected_width_mm(p, model, settings.slice_depth_mm, max(p.centre[2], 1.0) / view.intrinsics.fx)

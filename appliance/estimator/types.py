@@ -1,0 +1,169 @@
+"""Several pallet types at once (issue 19, item 2): the types a frame is searched for, and which one a pallet is.
+
+``[pallet] types = ["epal", "epal-long", "cp1"]`` makes one :class:`~appliance.estimator.model.PalletModel` per
+type; the first is the default type (what the rules that need one pallet's size use: stacks, the face probe
+beside a pallet). What a frame costs is kept near one type's by sharing everything that does not depend on the
+type and filtering before the costly steps:
+
+- the slices (their depth sized for the widest face: :func:`~appliance.estimator.slicing.fitted_depth_mm`) and
+  each slice's hole rectangles are found once, within the union of the types' pocket size limits
+  (:func:`union_limits`) and for the smallest face's pixel count;
+- each type pairs those holes by its own pocket geometry (width, height, centre distance; cheap, no
+  registration), so a hypothesis is registered only against the types whose pockets its pair passes;
+- the front-view search (whole faces) runs for every type where no type's whole pockets were found; where some
+  were, for the types that paired none only if the frame's answer is no target (``Estimator._with_skipped``),
+  and then on the face-sized solids no pair found explains (:func:`explained`); the solids' face planes are
+  found once for every type (:func:`~appliance.estimator.front_view.box_planes`);
+- hypotheses of several types at one place are all registered; the merge of duplicates keeps the accepted one
+  with the best Q, which is the type reported (:func:`type_fits` ranks them, :func:`close_fit` says when the two
+  best fit within ``TYPE_MARGIN``: an EPAL's 800 mm side and an EUR 6's 800 mm side are nearly one face), and so
+  does the merge of candidates whose faces overlap (:func:`faces_overlap`: two types' faces of different widths
+  are one pallet even where their reference points lie further apart than ``select.MERGE_MM``: an EPAL
+  registered across an EUR 6 and the gap beside it).
+
+With one type configured every step runs exactly as before: the union of one type's limits is its limits, and no
+two hypotheses of one type stand at one place (the rough poses are merged per type).
+
+The PLC's ``pallet_type`` command restricts the search to one configured type (:meth:`TypeSet.restricted`):
+"this type only".
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import TypeVar
+
+from appliance.estimator.model import PalletModel
+from appliance.estimator.pockets import PocketPair
+from appliance.estimator.select import MERGE_HEIGHT_MM, MERGE_MM
+from appliance.geometry import PalletPose
+from appliance.pallet_types import PalletType
+
+#: pocket size limits of a slice (working px): min width, min height, max width, max height
+Limits = tuple[float, float, float, float]
+
+#: two types whose Q at one place differ by less than this fraction of the better one fit alike: the type is
+#: reported, and flagged unclear (the tracker keeps a track's type through such frames)
+TYPE_MARGIN = 0.05
+#: two faces are one pallet where they overlap along the face by more than this share of the narrower one
+#: (within ``select.MERGE_MM`` of each other's plane and ``select.MERGE_HEIGHT_MM`` in height)
+FACE_OVERLAP = 0.5
+
+T = TypeVar("T")
+
+
+@dataclass(frozen=True)
+class TypeSet:
+    """The configured types' models (the first the default type) and the one type a PLC restricted the search
+    to, if any."""
+
+    models: tuple[PalletModel, ...]
+    #: the name of the only type searched for (the PLC's ``pallet_type`` command), None: every configured type
+    only: str | None = None
+
+    def __post_init__(self) -> None:
+        if not self.models:
+            raise ValueError("no pallet type configured")
+        names = [m.pallet.name for m in self.models]
+        if len(set(names)) != len(names):
+            raise ValueError(f"pallet types listed twice: {names}")
+        if self.only is not None and self.only not in names:
+            raise ValueError(f"pallet type {self.only!r} is not configured ({', '.join(names)})")
+
+    @classmethod
+    def build(cls, pallets: Sequence[PalletType]) -> TypeSet:
+        """One model per type, in the order given (each ~70 ms to build)."""
+        return cls(tuple(PalletModel.build(p) for p in pallets))
+
+    @property
+    def default(self) -> PalletModel:
+        """The default type's model: the first configured, or the one type the search is restricted to."""
+        return self.active[0]
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return tuple(m.pallet.name for m in self.models)
+
+    @property
+    def active(self) -> tuple[PalletModel, ...]:
+        """The models a frame is searched with (every configured one, or the one the PLC asked for)."""
+        if self.only is None:
+            return self.models
+        return tuple(m for m in self.models if m.pallet.name == self.only)
+
+    def named(self, name: str | None) -> PalletModel:
+        """The model of a type searched for, by name; the default's for None or another (a track started before
+        the search was restricted to one type)."""
+        return next((m for m in self.active if m.pallet.name == name), self.default)
+
+    def restricted(self, name: str | None) -> TypeSet:
+        """The same models, searched for ``name`` only (None: every one); ValueError for a type not configured."""
+        return TypeSet(self.models, name)
+
+
+def explained(box: tuple[int, int, int, int], pairs: Sequence[PocketPair]) -> bool:
+    """Whether a face-sized solid (x, y, w, h, working px) holds both pockets of one of ``pairs`` (their centres):
+    a pallet already found there, by another type's pockets."""
+    x, y, w, h = box
+    for pair in pairs:
+        if all(x <= c[0] < x + w and y <= c[1] < y + h for c in (pair.left.rect.centre, pair.right.rect.centre)):
+            return True
+    return False
+
+
+def faces_overlap(a: PalletPose, a_width_mm: float, b: PalletPose, b_width_mm: float) -> bool:
+    """Whether two level-frame faces of these widths are one pallet's: at one height, in one plane (``b``'s
+    reference point within ``MERGE_MM`` of ``a``'s face plane) and overlapping along ``a``'s face by more than
+    ``FACE_OVERLAP`` of the narrower face."""
+    if abs(a.y_mm - b.y_mm) >= MERGE_HEIGHT_MM:
+        return False
+    yaw = math.radians(a.yaw_deg)
+    dx, dz = b.x_mm - a.x_mm, b.z_mm - a.z_mm
+    along = dx * math.cos(yaw) - dz * math.sin(yaw)          # a's face direction (PalletPose.rotation()[:, 0])
+    depth = dx * math.sin(yaw) + dz * math.cos(yaw)          # its normal (rotation()[:, 2])
+    if abs(depth) >= MERGE_MM:
+        return False
+    overlap = min(a_width_mm / 2.0, along + b_width_mm / 2.0) - max(-a_width_mm / 2.0, along - b_width_mm / 2.0)
+    return overlap > FACE_OVERLAP * min(a_width_mm, b_width_mm)
+
+
+def merge_faces(items: Sequence[T], pose_of: Callable[[T], PalletPose], width_of: Callable[[T], float],
+                better: Callable[[T], tuple]) -> list[T]:
+    """One item per pallet where several types' faces overlap (:func:`faces_overlap`): the best (lowest
+    ``better``) kept, in that order (as ``select.merge``, with the faces' widths)."""
+    out: list[T] = []
+    for item in sorted(items, key=better):
+        p, w = pose_of(item), width_of(item)
+        if not any(faces_overlap(pose_of(o), width_of(o), p, w) for o in out):
+            out.append(item)
+    return out
+
+
+def union_limits(limits: Sequence[Limits]) -> Limits:
+    """The pocket size limits that admit every type's pockets: the smallest minima and the largest maxima."""
+    return (min(lim[0] for lim in limits), min(lim[1] for lim in limits),
+            max(lim[2] for lim in limits), max(lim[3] for lim in limits))
+
+
+@dataclass(frozen=True)
+class TypeFit:
+    """How well one type fits a pallet: its name and the Q of that type's accepted candidate there."""
+
+    name: str
+    q: float
+
+
+def type_fits(fits: Sequence[TypeFit]) -> tuple[TypeFit, ...]:
+    """The fits of one place, best first, one per type (its best Q)."""
+    best: dict[str, TypeFit] = {}
+    for f in fits:
+        if f.name not in best or f.q > best[f.name].q:
+            best[f.name] = f
+    return tuple(sorted(best.values(), key=lambda f: -f.q))
+
+
+def close_fit(fits: Sequence[TypeFit], margin: float = TYPE_MARGIN) -> bool:
+    """Whether the two best types of one place (``fits`` best first) fit within ``margin`` of the better Q."""
+    return len(fits) >= 2 and fits[0].q - fits[1].q <= margin * max(fits[0].q, 1e-9)
