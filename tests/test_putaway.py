@@ -14,6 +14,7 @@ from appliance.cli import main
 from appliance.pallet_types import epal
 from appliance.putaway.boxes import YawBox, overlap_mm, volume_state
 from appliance.putaway.metrics import truth_edge
+from appliance.putaway.rack import TOP_SURFACE_BEHIND_MM, _top_surface
 from appliance.putaway.stage import PutawayStage
 from appliance.settings import PUTAWAY_SCENARIOS, MountSettings, Settings
 from appliance.vehicle import VehicleFrame
@@ -57,11 +58,10 @@ def test_bay_scenes_carry_the_beam_and_what_the_drop_volume_holds(scenario: str)
         assert v[0] == pytest.approx(pa["vehicle"]["beam_x_mm"], abs=0.5) and v[1] == pytest.approx(0.0, abs=0.5)
 
 
-@pytest.mark.parametrize("noise, height_mm", [("d415", 25.0), ("d415-real", 60.0)])
-def test_beam_and_volume_on_simulated_frames(noise: str, height_mm: float) -> None:
-    """The beam within a few mm, and never "free" on an occupied volume. With d415-real one frame's top edge is up
-    to ~50 mm high: the D4xx fills the narrow see-through gap between the front beam's top and the rear beam
-    behind it with the front beam's depth (drivers/simulator/d4xx.py fattening); docs/tuning.md has the p95."""
+@pytest.mark.parametrize("noise", ["d415", "d415-real"])
+def test_beam_and_volume_on_simulated_frames(noise: str) -> None:
+    """The beam within a few mm (issue 20: 10 mm at p95), and never "free" on an occupied volume."""
+    height_mm = 10.0
     stage = PutawayStage(Settings(), epal())
     seen_states = {}
     for scenario in PUTAWAY_SCENARIOS:
@@ -76,6 +76,38 @@ def test_beam_and_volume_on_simulated_frames(noise: str, height_mm: float) -> No
                 assert r.volume.state != "free", f"{scenario} {frame.frame_number}: free on occupied"
             seen_states.setdefault(scenario, set()).add(r.volume.state)
     assert "occupied" in seen_states["bay-occupied"] and "occupied" in seen_states["bay-debris"]
+
+
+@pytest.mark.parametrize("seed, index", [(100, 2), (101, 9), (101, 18)])
+def test_top_edge_where_the_d4xx_fills_the_gap_above_the_beam(seed: int, index: int) -> None:
+    """Empty bays seen from 2.5-3 m where the see-through gap between the front beam's top and the rear beam is
+    a few px: d415-real fills it with the front beam's depth and the face's top read 30-37 mm high before the top
+    edge came from the beam's top surface (docs/tuning.md, "Put-away: the top edge from the beam's top
+    surface")."""
+    frame = SimulatedD415("bay-empty", seed=seed, n_frames=index + 1, noise="d415-real").frame(index)
+    r = PutawayStage(Settings(), epal()).process(frame, frame.mount, _vf(frame), "rack")
+    assert r.beam is not None
+    assert abs(r.beam.z_mm - frame.ground_truth["putaway"]["vehicle"]["beam_z_mm"]) < 6.0
+
+
+def test_top_surface_is_the_lowest_sharp_peak_behind_the_face() -> None:
+    """_top_surface: of two sharp peaks of heights behind the face plane (the fattened rows above, the top surface
+    under them), the lower one, even when the upper is fuller; none on the face's noise floor alone, nor for a
+    bump the noise makes."""
+    rng = np.random.default_rng(7)
+    behind = float(np.mean(TOP_SURFACE_BEHIND_MM))
+    floor_y = rng.uniform(300.0, 420.0, 400)                   # the face's noise, 28-80 mm behind its plane
+    fattened = rng.normal(330.0, 1.0, 120)
+    surface = rng.normal(362.0, 1.5, 70)
+    y = np.concatenate([floor_y, fattened, surface])
+    dist = np.full(y.shape, behind)
+    got = _top_surface(dist, y, 300.0, 420.0, 370.0)
+    assert got is not None and abs(got - 362.0) < 2.0
+    assert _top_surface(np.full(floor_y.shape, behind), floor_y, 300.0, 420.0, 370.0) is None
+    bump = np.concatenate([floor_y, rng.normal(400.0, 1.0, 12)])
+    assert _top_surface(np.full(bump.shape, behind), bump, 300.0, 420.0, 370.0) is None
+    # on the face plane, not behind it: not a top surface
+    assert _top_surface(np.zeros(y.shape), y, 300.0, 420.0, 370.0) is None
 
 
 def test_no_beam_in_a_hall_without_racks() -> None:

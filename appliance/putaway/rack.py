@@ -16,10 +16,18 @@ sets a pallet down looks at it from above. The search, in the level frame:
    half as long as the longest such band; of those the nearest face plane (the rear beam and walls lie behind it),
    on that plane the highest level (the one above is above the carriage, the one below a level pitch lower), and
    there the longest band (loads and debris standing on the beam are shorter).
-4. *Refinement*: a total-least-squares line through the band's face points (trimmed twice) gives yaw and offset;
-   the top edge comes from the face's point density per 250 mm along the beam (holes thin it evenly; the lower
-   quartile over the segments, as a pallet on the beam can join its face), moved down by a D4xx's edge growth
-   (``edge_growth_px``); the extent is the run of face points along the beam around the forward axis.
+4. *Refinement*: a total-least-squares line through the band's face points (trimmed twice) gives yaw and offset.
+   The top edge is the height of the beam's *top surface*, which the camera (above the beam when it puts a
+   pallet away) sees as a narrow peak in the heights of the points 28-80 mm behind the face plane
+   (:func:`_top_surface`). Not the face's top: a D4xx fills the narrow gap between the beam's top and what shows
+   behind it (the rear beam, a pallet) with the beam's depth, up to its correlation window (~8 px,
+   drivers/simulator/d4xx.py), so the face seems to go on 20-50 mm higher at 2-3 m; and a pallet on the beam
+   joins the face. A point's height on a horizontal surface comes from its depth, which fattening leaves alone
+   there (the surface is the near side). Where no top surface is seen, the face's point density per 250 mm along
+   the beam gives its top (the lower quartile over the segments), moved down by a D4xx's edge growth
+   (``edge_growth_px``). The face plane is then fitted again to the face under that edge (a pallet's face on the
+   beam stands 20-60 mm ahead of it). The extent is the run of face points along the beam around the forward
+   axis.
 5. *Uprights*: points on the face plane (−15…+40 mm) 150–800 mm above the top edge, binned along the beam;
    the nearest narrow column (50–250 mm wide) either side of the drop point is an upright, the clear width
    between their inner edges.
@@ -76,6 +84,22 @@ ROW_COVERAGE = 0.6
 #: a vertical pixel: level x and z change by less than this fraction of the height change over ±2 rows
 VERTICAL_SLOPE = 0.5
 FACE_BAND_MM = 40.0
+#: the beam's top surface (seen from above) lies this far behind its front face: a box or step beam's section
+#: is 40-65 mm deep; nearer than 20 mm the face's own noise at 2-3 m (σ 10-15 mm along the ray) crowds it
+TOP_SURFACE_BEHIND_MM = (28.0, 80.0)
+#: a D4xx's fattening fills a gap between two nearer surfaces up to about its correlation window (~8 px in
+#: drivers/simulator/d4xx.py): the face's apparent top can be this far (px, full resolution) above its edge
+FATTEN_REACH_PX = 10.0
+LEDGE_ABOVE_MM = 20.0
+#: the face plane's second fit takes the face this far under the top edge and lower
+FIT_UNDER_TOP_MM = 10.0
+LEDGE_BELOW_MM = 80.0
+LEDGE_OVER_BOTTOM_MM = 10.0
+LEDGE_BIN_MM = 4.0
+LEDGE_MIN_POINTS = 30
+LEDGE_PEAK_FRACTION = 0.5
+LEDGE_OVER_FLOOR = 2.2
+LEDGE_FLOOR_BINS = 4
 UPRIGHT_PLANE_MM = (-15.0, 40.0)
 UPRIGHT_ABOVE_MM = (150.0, 800.0)
 UPRIGHT_WIDTH_MM = (50.0, 250.0)
@@ -293,25 +317,12 @@ class BeamFinder:
     def _refine(self, cloud: LevelCloud, vf: VehicleFrame, points: ByHeight, yaw_deg: float, rho: float,
                 top: float, bottom: float) -> Beam | None:
         """Step 4 and 5: the line fit, the top edge, the extent, the uprights, the vehicle frame."""
-        bx, _, bz = points.between(top - HEIGHT_BIN_MM, bottom + HEIGHT_BIN_MM)
+        bx, by, bz = points.between(top - HEIGHT_BIN_MM, bottom + HEIGHT_BIN_MM)
         px, pz = bx.astype(np.float64), bz.astype(np.float64)
-        psi = math.radians(yaw_deg)
-        tol = FACE_BAND_MM
-        sel = np.zeros(px.shape, dtype=bool)
-        for _ in range(3):
-            d = px * math.sin(psi) + pz * math.cos(psi) - rho
-            sel = np.abs(d) < tol
-            if sel.sum() < 30:
-                return None
-            cx, cz = px[sel].mean(), pz[sel].mean()
-            cov = np.cov(np.stack([px[sel] - cx, pz[sel] - cz]))
-            evals, evecs = np.linalg.eigh(cov)
-            nx, nz = evecs[:, 0]                      # normal: the smallest spread
-            if nz < 0:
-                nx, nz = -nx, -nz
-            psi = math.atan2(nx, nz)
-            rho = cx * math.sin(psi) + cz * math.cos(psi)
-            tol = max(12.0, 2.5 * math.sqrt(max(evals[0], 1e-6)))
+        line = _face_line(px, pz, np.ones(px.shape, dtype=bool), math.radians(yaw_deg), rho, FACE_BAND_MM, 3)
+        if line is None:
+            return None
+        psi, rho, sel, tol = line
         if abs(math.degrees(psi)) > self.settings.beam_max_yaw_deg:
             return None
         s_face = px[sel] * math.cos(psi) - pz[sel] * math.sin(psi)
@@ -329,8 +340,24 @@ class BeamFinder:
         face_top = _density_top(s_all[tight], ay[tight])
         if face_top is None:
             return None
-        # a D4xx grows the beam's face ~2 px into the background above its top edge (foreground fattening)
-        top_y = face_top + self.settings.edge_growth_px * rho / cloud.intrinsics.fy
+        # the top edge: the beam's top surface where it is seen (step 4), else the face's top less a D4xx's ~2 px
+        # growth into the background above it; the surface is searched down to where fattening can have raised
+        # the face's top from
+        reach_mm = FATTEN_REACH_PX * rho / cloud.intrinsics.fy
+        # the window: from a little above the face's apparent top down to the fattened rows under its bottom edge
+        # (they lie behind the face plane too)
+        face_bottom = _density_top(s_all[tight], -ay[tight])
+        hi_y = face_top + reach_mm + LEDGE_BELOW_MM
+        if face_bottom is not None:
+            hi_y = min(hi_y, -face_bottom - reach_mm - LEDGE_OVER_BOTTOM_MM)
+        ledge = _top_surface(dist, ay, face_top - LEDGE_ABOVE_MM, hi_y, face_top + reach_mm + LEDGE_ABOVE_MM)
+        top_y = ledge if ledge is not None else face_top + self.settings.edge_growth_px * rho / cloud.intrinsics.fy
+        # the face plane again from the face under the top edge alone: a pallet standing on the beam overhangs it
+        # by 20-60 mm, and its face joins the band the line was fitted to (what fattening added above the edge too)
+        line = _face_line(px, pz, by > top_y + FIT_UNDER_TOP_MM, psi, rho, tol, 2)
+        if line is not None and abs(math.degrees(line[0])) <= self.settings.beam_max_yaw_deg:
+            psi, rho = line[0], line[1]
+            dist = ax * math.sin(psi) + az * math.cos(psi) - rho
         # the extent: the run of face points along the beam around the forward axis
         axis_s = self._axis_s(vf, psi, rho, top_y)
         left, right = _run_around(s_face, axis_s, gap_mm=250.0)
@@ -429,6 +456,29 @@ def _band(points: ByHeight, yaw_deg: float, rho_lo: float, rho_hi: float,
     return t, btm
 
 
+def _face_line(px: np.ndarray, pz: np.ndarray, use: np.ndarray, psi: float, rho: float, tol: float,
+               iterations: int) -> tuple[float, float, np.ndarray, float] | None:
+    """(ψ, ρ, the points on it, the band) of the total-least-squares line through the points ``use`` marks within
+    ``tol`` of the line (ψ, ρ), refitted ``iterations`` times with the band narrowed to 2.5 σ (at least 12 mm);
+    None when fewer than 30 points are on it."""
+    sel = np.zeros(px.shape, dtype=bool)
+    for _ in range(iterations):
+        d = px * math.sin(psi) + pz * math.cos(psi) - rho
+        sel = use & (np.abs(d) < tol)
+        if sel.sum() < 30:
+            return None
+        cx, cz = px[sel].mean(), pz[sel].mean()
+        cov = np.cov(np.stack([px[sel] - cx, pz[sel] - cz]))
+        evals, evecs = np.linalg.eigh(cov)
+        nx, nz = evecs[:, 0]                      # normal: the smallest spread
+        if nz < 0:
+            nx, nz = -nx, -nz
+        psi = math.atan2(nx, nz)
+        rho = cx * math.sin(psi) + cz * math.cos(psi)
+        tol = max(12.0, 2.5 * math.sqrt(max(evals[0], 1e-6)))
+    return psi, rho, sel, tol
+
+
 def _density_top(s: np.ndarray, y: np.ndarray, segment_mm: float = 250.0) -> float | None:
     """The face's top edge (level y): per segment along the beam, the intercept of the points' height against
     their rank (from the top) fitted over the 20-70 % ranks; the 75th percentile over segments of >= 30 points."""
@@ -449,6 +499,48 @@ def _density_top(s: np.ndarray, y: np.ndarray, segment_mm: float = 250.0) -> flo
     if not tops:
         return None
     return float(np.percentile(tops, 75.0))
+
+
+def _top_surface(dist: np.ndarray, y: np.ndarray, lo_y: float, hi_y: float, fattened_to_y: float) -> float | None:
+    """The level y of the beam's top surface between ``lo_y`` and ``hi_y`` (module docstring, step 4), or None.
+
+    The points TOP_SURFACE_BEHIND_MM behind the face plane (``dist``) binned by height: the top surface is a
+    narrow peak (its points share one height) on the floor of the face's noise. Above it lie the fattened rows: a
+    D4xx fills a gap above the beam with the face's depth, which puts those rows behind the face plane too, in
+    peaks as sharp as the top surface's. So the top surface is the *lowest* peak: a pair of LEDGE_BIN_MM bins
+    holding at least LEDGE_MIN_POINTS and LEDGE_OVER_FLOOR times the mean pair LEDGE_FLOOR_BINS below it (the
+    face's floor), and as much over the pairs above it; down to ``fattened_to_y`` (as far under the face's
+    apparent top as the fattening reaches) the fattened rows may fill those, and LEDGE_PEAK_FRACTION of the
+    fullest pair will do instead (a noise bump on the face stands out from one side at most, and is small). Its
+    height is the median of the points within a bin and a half of it."""
+    sel = (dist > TOP_SURFACE_BEHIND_MM[0]) & (dist < TOP_SURFACE_BEHIND_MM[1]) & (y >= lo_y) & (y < hi_y)
+    ys = y[sel]
+    n = int((hi_y - lo_y) / LEDGE_BIN_MM) + 1
+    if ys.size < LEDGE_MIN_POINTS or n < 3:
+        return None
+    counts = np.bincount(((ys - lo_y) * (1.0 / LEDGE_BIN_MM)).astype(np.int64), minlength=n)[:n].astype(np.float64)
+    pairs = counts[:-1] + counts[1:]
+    m = pairs.size
+    csum = np.concatenate([[0.0], np.cumsum(pairs)])
+    j = np.arange(m)
+
+    def floor(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """Mean pair over [a, b) clipped to the window; infinite where fewer than two pairs are there."""
+        a, b = np.clip(a, 0, m), np.clip(b, 0, m)
+        have = b - a
+        return np.where(have >= 2, (csum[b] - csum[a]) / np.maximum(have, 1), np.inf)
+
+    k = LEDGE_FLOOR_BINS
+    below, above = floor(j + 2, j + 2 + k), floor(j - 1 - k, j - 1)     # pairs sharing no bin with pair j
+    ok = (pairs >= LEDGE_MIN_POINTS) & (pairs >= LEDGE_OVER_FLOOR * below) & \
+        ((pairs >= LEDGE_OVER_FLOOR * above) |
+         ((pairs >= LEDGE_PEAK_FRACTION * float(pairs.max())) & (lo_y + (j + 1) * LEDGE_BIN_MM <= fattened_to_y)))
+    idx = np.flatnonzero(ok)
+    if idx.size == 0:
+        return None
+    centre = lo_y + (int(idx[-1]) + 1) * LEDGE_BIN_MM
+    near = ys[np.abs(ys - centre) < 1.5 * LEDGE_BIN_MM]
+    return float(np.median(near))
 
 
 def _run_around(s: np.ndarray, s0: float, gap_mm: float) -> tuple[float, float]:
