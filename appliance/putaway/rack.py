@@ -284,6 +284,8 @@ class BeamFinder:
         seen: set[tuple[int, int]] = set()
         bands = []
         for i in order.tolist():
+            if bands and length[i] < 0.5 * bands[0][0]:
+                break                                      # shorter than half the longest beam band: never chosen
             key = (int(rs[i]) // 3, int(jbs[i]) // 3)
             if key in seen:
                 continue
@@ -465,40 +467,52 @@ def _face_line(px: np.ndarray, pz: np.ndarray, use: np.ndarray, psi: float, rho:
     for _ in range(iterations):
         d = px * math.sin(psi) + pz * math.cos(psi) - rho
         sel = use & (np.abs(d) < tol)
-        if sel.sum() < 30:
+        k = int(sel.sum())
+        if k < 30:
             return None
-        cx, cz = px[sel].mean(), pz[sel].mean()
-        cov = np.cov(np.stack([px[sel] - cx, pz[sel] - cz]))
-        evals, evecs = np.linalg.eigh(cov)
-        nx, nz = evecs[:, 0]                      # normal: the smallest spread
+        qx, qz = px[sel], pz[sel]
+        cx, cz = float(qx.mean()), float(qz.mean())
+        qx, qz = qx - cx, qz - cz
+        sxx, szz, sxz = float(qx @ qx), float(qz @ qz), float(qx @ qz)
+        # the normal (nx, nz) = (sin ψ, cos ψ) is the covariance's minor axis: its major axis lies at
+        # ½·atan2(2 sxz, sxx − szz) from x, the normal a quarter turn on
+        major = 0.5 * math.atan2(2.0 * sxz, sxx - szz)
+        nx, nz = -math.sin(major), math.cos(major)
         if nz < 0:
             nx, nz = -nx, -nz
         psi = math.atan2(nx, nz)
         rho = cx * math.sin(psi) + cz * math.cos(psi)
-        tol = max(12.0, 2.5 * math.sqrt(max(evals[0], 1e-6)))
+        minor = 0.5 * (sxx + szz - math.hypot(sxx - szz, 2.0 * sxz)) / (k - 1)     # the smaller eigenvalue
+        tol = max(12.0, 2.5 * math.sqrt(max(minor, 1e-6)))
     return psi, rho, sel, tol
 
 
 def _density_top(s: np.ndarray, y: np.ndarray, segment_mm: float = 250.0) -> float | None:
     """The face's top edge (level y): per segment along the beam, the intercept of the points' height against
-    their rank (from the top) fitted over the 20-70 % ranks; the 75th percentile over segments of >= 30 points."""
+    their rank (from the top) fitted over the 20-70 % ranks; the 75th percentile over segments of >= 30 points.
+    (All segments at once: one sort by segment and height, the fits as sums over each segment's slice.)"""
     if s.size < 30:
         return None
     seg = ((s - s.min()) / segment_mm).astype(np.int64)
-    tops = []
-    for k in np.unique(seg):
-        ys = np.sort(y[seg == k])
-        n = ys.size
-        if n < 30:
-            continue
-        i = np.arange(int(0.2 * n), int(0.7 * n), dtype=np.float64)
-        v = ys[int(0.2 * n):int(0.7 * n)].astype(np.float64)
-        di = i - i.mean()
-        slope = float(di @ (v - v.mean())) / float(di @ di)
-        tops.append(float(v.mean() - slope * i.mean()))
-    if not tops:
+    order = np.lexsort((y, seg))
+    ys, sg = y[order].astype(np.float64), seg[order]
+    starts = np.flatnonzero(np.r_[True, sg[1:] != sg[:-1]])
+    counts = np.diff(np.r_[starts, sg.size])
+    full = counts >= 30
+    if not full.any():
         return None
-    return float(np.percentile(tops, 75.0))
+    a, n = starts[full], counts[full]
+    lo, hi = (0.2 * n).astype(np.int64), (0.7 * n).astype(np.int64)
+    # the fitted ranks i = lo..hi-1 of each segment, flattened; v its heights
+    m = hi - lo
+    seg_of = np.repeat(np.arange(m.size), m)
+    i = (np.arange(int(m.sum())) - np.repeat(np.cumsum(m) - m, m) + np.repeat(lo, m)).astype(np.float64)
+    v = ys[np.repeat(a, m) + i.astype(np.int64)]
+    mi = np.bincount(seg_of, weights=i) / m
+    mv = np.bincount(seg_of, weights=v) / m
+    di = i - mi[seg_of]
+    slope = np.bincount(seg_of, weights=di * (v - mv[seg_of])) / np.bincount(seg_of, weights=di * di)
+    return float(np.percentile(mv - slope * mi, 75.0))
 
 
 def _top_surface(dist: np.ndarray, y: np.ndarray, lo_y: float, hi_y: float, fattened_to_y: float) -> float | None:
