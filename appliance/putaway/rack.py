@@ -339,7 +339,7 @@ class BeamFinder:
         dist = ax * math.sin(psi) + az * math.cos(psi) - rho
         tight = (np.abs(dist) < max(12.0, 0.6 * tol)) & (ay > top - 100.0) & (ay < bottom + 50.0)
         s_all = ax * math.cos(psi) - az * math.sin(psi)
-        face_top = _density_top(s_all[tight], ay[tight])
+        face_top, face_bottom = _density_edges(s_all[tight], ay[tight])
         if face_top is None:
             return None
         # the top edge: the beam's top surface where it is seen (step 4), else the face's top less a D4xx's ~2 px
@@ -348,10 +348,7 @@ class BeamFinder:
         reach_mm = FATTEN_REACH_PX * rho / cloud.intrinsics.fy
         # the window: from a little above the face's apparent top down to the fattened rows under its bottom edge
         # (they lie behind the face plane too)
-        face_bottom = _density_top(s_all[tight], -ay[tight])
-        hi_y = face_top + reach_mm + LEDGE_BELOW_MM
-        if face_bottom is not None:
-            hi_y = min(hi_y, -face_bottom - reach_mm - LEDGE_OVER_BOTTOM_MM)
+        hi_y = min(face_top + reach_mm + LEDGE_BELOW_MM, face_bottom - reach_mm - LEDGE_OVER_BOTTOM_MM)
         ledge = _top_surface(dist, ay, face_top - LEDGE_ABOVE_MM, hi_y, face_top + reach_mm + LEDGE_ABOVE_MM)
         top_y = ledge if ledge is not None else face_top + self.settings.edge_growth_px * rho / cloud.intrinsics.fy
         # the face plane again from the face under the top edge alone: a pallet standing on the beam overhangs it
@@ -487,12 +484,14 @@ def _face_line(px: np.ndarray, pz: np.ndarray, use: np.ndarray, psi: float, rho:
     return psi, rho, sel, tol
 
 
-def _density_top(s: np.ndarray, y: np.ndarray, segment_mm: float = 250.0) -> float | None:
-    """The face's top edge (level y): per segment along the beam, the intercept of the points' height against
-    their rank (from the top) fitted over the 20-70 % ranks; the 75th percentile over segments of >= 30 points.
-    (All segments at once: one sort by segment and height, the fits as sums over each segment's slice.)"""
+def _density_edges(s: np.ndarray, y: np.ndarray, segment_mm: float = 250.0) -> tuple[float | None, float | None]:
+    """The face's top and bottom edges (level y): per segment along the beam, the intercept of the points' height
+    against their rank (from the top; for the bottom, from the bottom) fitted over the 20-70 % ranks; the 75th
+    percentile over segments of >= 30 points (the lower quartile of tops, the upper of bottoms in height). None
+    where no segment has 30 points. (All segments at once: one sort by segment and height, the fits as sums over
+    each segment's slice.)"""
     if s.size < 30:
-        return None
+        return None, None
     seg = ((s - s.min()) / segment_mm).astype(np.int64)
     order = np.lexsort((y, seg))
     ys, sg = y[order].astype(np.float64), seg[order]
@@ -500,19 +499,26 @@ def _density_top(s: np.ndarray, y: np.ndarray, segment_mm: float = 250.0) -> flo
     counts = np.diff(np.r_[starts, sg.size])
     full = counts >= 30
     if not full.any():
-        return None
+        return None, None
     a, n = starts[full], counts[full]
     lo, hi = (0.2 * n).astype(np.int64), (0.7 * n).astype(np.int64)
-    # the fitted ranks i = lo..hi-1 of each segment, flattened; v its heights
+    # the fitted ranks i = lo..hi-1 of each segment, flattened
     m = hi - lo
     seg_of = np.repeat(np.arange(m.size), m)
-    i = (np.arange(int(m.sum())) - np.repeat(np.cumsum(m) - m, m) + np.repeat(lo, m)).astype(np.float64)
-    v = ys[np.repeat(a, m) + i.astype(np.int64)]
+    ii = np.arange(int(m.sum())) - np.repeat(np.cumsum(m) - m, m) + np.repeat(lo, m)
+    i = ii.astype(np.float64)
     mi = np.bincount(seg_of, weights=i) / m
-    mv = np.bincount(seg_of, weights=v) / m
     di = i - mi[seg_of]
-    slope = np.bincount(seg_of, weights=di * (v - mv[seg_of])) / np.bincount(seg_of, weights=di * di)
-    return float(np.percentile(mv - slope * mi, 75.0))
+    dd = np.bincount(seg_of, weights=di * di)
+
+    def intercept(v: np.ndarray) -> float:
+        mv = np.bincount(seg_of, weights=v) / m
+        slope = np.bincount(seg_of, weights=di * (v - mv[seg_of])) / dd
+        return float(np.percentile(mv - slope * mi, 75.0))
+
+    top = intercept(ys[np.repeat(a, m) + ii])
+    bottom = -intercept(-ys[np.repeat(a + n - 1, m) - ii])      # the ranks from the bottom, heights negated
+    return top, bottom
 
 
 def _top_surface(dist: np.ndarray, y: np.ndarray, lo_y: float, hi_y: float, fattened_to_y: float) -> float | None:

@@ -32,6 +32,8 @@ SAMPLE_MM = 75.0
 RIM_JUMP_MM = 100.0
 #: a sample is seen when the measured depth reaches to within this of it
 SEEN_TOLERANCE_MM = 30.0
+#: the pixels looked at around the box's projection (check_volume): its rim test's neighbour and rounding
+WINDOW_MARGIN_PX = 2
 
 STATES = ("free", "occupied", "unknown")
 
@@ -90,16 +92,34 @@ def rim_pixels(depth: np.ndarray) -> np.ndarray:
     return far & (d > 0)
 
 
+def _window(cloud: LevelCloud, corners_level: np.ndarray) -> tuple[slice, slice]:
+    """The working-image rows and columns the box with these level-frame corners can project onto, with
+    WINDOW_MARGIN_PX more on every side (the rim test looks one pixel beyond; rounding); the whole image where a
+    corner is not in front of the camera."""
+    h, w = cloud.depth.shape
+    u, v, zc = cloud.project(corners_level)
+    if not np.all(zc > 1.0):
+        return slice(0, h), slice(0, w)
+    m = WINDOW_MARGIN_PX
+    c0, c1 = int(np.clip(np.floor(u.min()) - m, 0, w)), int(np.clip(np.ceil(u.max()) + m + 1, 0, w))
+    r0, r1 = int(np.clip(np.floor(v.min()) - m, 0, h)), int(np.clip(np.ceil(v.max()) + m + 1, 0, h))
+    return slice(r0, r1), slice(c0, c1)
+
+
 def check_volume(cloud: LevelCloud, box: YawBox, min_seen_fraction: float) -> VolumeResult:
     """The state of ``box`` in this frame (module docstring)."""
-    ok = cloud.valid & ~rim_pixels(cloud.depth)
-    px, py, pz = cloud.x[ok], cloud.y[ok], cloud.z[ok]
-    # a cheap bounding test first: the box's level-frame corners' extent
+    # only the pixels the box projects onto can hold its points: the bounding rectangle of its projected
+    # corners (all in front of the camera; else the whole image), a pixel wider for the rim test's neighbours
     c = box.corners()
+    win = _window(cloud, c)
+    d = cloud.depth[win]
+    ok = cloud.valid[win] & ~rim_pixels(d)
+    px, py, pz = cloud.x[win][ok], cloud.y[win][ok], cloud.z[win][ok]
+    # a cheap bounding test first: the box's level-frame corners' extent
     lo, hi = c.min(axis=0), c.max(axis=0)
     near = (px >= lo[0]) & (px <= hi[0]) & (py >= lo[1]) & (py <= hi[1]) & (pz >= lo[2]) & (pz <= hi[2])
     pts = np.stack([px[near], py[near], pz[near]], axis=1).astype(np.float64)
-    depth = cloud.depth[ok][near].astype(np.float64)
+    depth = d[ok][near].astype(np.float64)
     cells = points = 0
     if len(pts):
         q = box.to_local(pts)
