@@ -79,8 +79,12 @@ BEAM_ABOVE_FLOOR_MM = 80.0
 #: a beam's face covers at least this much along it in the image (a pallet's face is 800 mm, the view of a beam
 #: 1 m away 1.28 m)
 BEAM_MIN_EXTENT_MM = 1000.0
-#: a row of a beam's band: at least this fraction of the 50 mm bins along the band holds face points
+#: the vertical pixels are taken from every this-th working column
+FACE_COLUMN_STRIDE = 2
+#: a row of a beam's band: at least this fraction of the ROW_BIN_MM bins along the band holds face points (the
+#: bins hold a few of the face's sampled columns at 3 m: FACE_COLUMN_STRIDE working columns apart, ~19 mm)
 ROW_COVERAGE = 0.6
+ROW_BIN_MM = 50.0 * FACE_COLUMN_STRIDE
 #: a vertical pixel: level x and z change by less than this fraction of the height change over ±2 rows
 VERTICAL_SLOPE = 0.5
 FACE_BAND_MM = 40.0
@@ -153,25 +157,28 @@ def _nearest_valid(xyz: np.ndarray, ok: np.ndarray, direction: int) -> tuple[np.
     return out, have
 
 
-def vertical_pixels(cloud: LevelCloud) -> np.ndarray:
+def vertical_pixels(cloud: LevelCloud, column_stride: int = 1) -> np.ndarray:
     """Working pixels on a surface that runs straight down (step 1 of the module docstring): between the
-    nearest valid pixels above and below (1-3 rows), level x and z change by less than VERTICAL_SLOPE of y."""
-    ok = cloud.valid
-    xyz = np.stack([cloud.x, cloud.y, cloud.z])
+    nearest valid pixels above and below (1-3 rows), level x and z change by less than VERTICAL_SLOPE of y.
+    Of every ``column_stride``-th working column (the mask has that many times fewer columns)."""
+    c = slice(None, None, column_stride)
+    ok = cloud.valid[:, c]
+    xyz = np.stack([cloud.x[:, c], cloud.y[:, c], cloud.z[:, c]])
     up, hu = _nearest_valid(xyz, ok, -1)
     down, hd = _nearest_valid(xyz, ok, +1)
     d = down - up
     return ok & hu & hd & (d[1] > 0) & (np.abs(d[0]) + np.abs(d[2]) < VERTICAL_SLOPE * d[1])
 
 
-def dominant_yaw_deg(cloud: LevelCloud, vert: np.ndarray, limit_deg: float) -> float | None:
+def dominant_yaw_deg(cloud: LevelCloud, vert: np.ndarray, limit_deg: float, column_stride: int = 1) -> float | None:
     """The yaw most vertical faces run at (level frame, PalletPose convention), from pairs of vertical pixels
     YAW_PAIR_COLUMNS apart in a row, each weighted by its length: the rack's beams, its pallets and their loads
     all face the aisle, so one direction dominates. The pairs are far apart because a D4xx's depth comes in
     disparity steps: neighbouring pixels of a slanted face often share one depth, and would vote for 0°.
     None when fewer than 50 pairs are there."""
-    k = YAW_PAIR_COLUMNS
-    v, cx, cz = vert[::2], cloud.x[::2], cloud.z[::2]            # every other row is plenty
+    k = YAW_PAIR_COLUMNS // column_stride                      # ``vert`` holds every column_stride-th column
+    c = slice(None, None, column_stride)
+    v, cx, cz = vert[::2], cloud.x[::2, c], cloud.z[::2, c]      # every other row is plenty
     both = v[:, :-k] & v[:, k:]
     dx = cx[:, k:][both] - cx[:, :-k][both]
     dz = cz[:, k:][both] - cz[:, :-k][both]
@@ -198,11 +205,16 @@ class BeamFinder:
         self.yaws_deg = np.arange(-lim, lim + 1e-9, YAW_STEP_DEG)
 
     def find(self, cloud: LevelCloud, vf: VehicleFrame) -> Beam | None:
-        vert = vertical_pixels(cloud)
-        vert &= (cloud.y > SEARCH_BELOW_CAMERA_MM[0]) & (cloud.y < SEARCH_BELOW_CAMERA_MM[1])
+        # the faces on every FACE_COLUMN_STRIDE-th working column: the columns the Hough's votes come from (a
+        # beam runs across the image; half its columns hold thousands of face points, at half the cost of all)
+        k = FACE_COLUMN_STRIDE
+        vert = vertical_pixels(cloud, k)
+        cy = cloud.y[:, ::k]
+        vert &= (cy > SEARCH_BELOW_CAMERA_MM[0]) & (cy < SEARCH_BELOW_CAMERA_MM[1])
         rows, cols = np.nonzero(vert)
         if rows.size < 50:
             return None
+        cols *= k
         x, y, z = cloud.x[rows, cols], cloud.y[rows, cols], cloud.z[rows, cols]
         # every VOTE_STRIDE-th working column votes (a beam is long: a third of its columns find it as well, at a
         # third of the cost), each for the footprint width of that many working columns at its depth
@@ -212,7 +224,7 @@ class BeamFinder:
         # the Hough's yaws: around the faces' dominant direction (a rack's beams, pallets and loads share it),
         # every yaw when that finds no beam
         best = None
-        yaw0 = dominant_yaw_deg(cloud, vert, self.settings.beam_max_yaw_deg)
+        yaw0 = dominant_yaw_deg(cloud, vert, self.settings.beam_max_yaw_deg, k)
         if yaw0 is not None:
             near = self.yaws_deg[np.abs(self.yaws_deg - yaw0) <= YAW_WINDOW_DEG + 1e-9]
             best = self._hough(x, y, z, votes, w, cloud.floor_y_mm, near)
@@ -423,9 +435,9 @@ def _band(points: ByHeight, yaw_deg: float, rho_lo: float, rho_hi: float,
         return None
     s = x[sel] * math.cos(psi) - z[sel] * math.sin(psi)
     a, b = np.percentile(s, [2.0, 98.0])
-    ns = max(1, int((b - a) / 50.0))
+    ns = max(1, int((b - a) / ROW_BIN_MM))
     inside = (s >= a) & (s < b)
-    sb = ((s[inside] - a) / 50.0).astype(np.int64).clip(0, ns - 1)
+    sb = ((s[inside] - a) / ROW_BIN_MM).astype(np.int64).clip(0, ns - 1)
     yb = ((y[sel][inside] - lo_y) / HEIGHT_BIN_MM).astype(np.int64)
     nyb = math.ceil((hi_y - lo_y) / HEIGHT_BIN_MM)
     occ = np.zeros((nyb, ns), dtype=bool)
@@ -442,14 +454,14 @@ def _band(points: ByHeight, yaw_deg: float, rho_lo: float, rho_hi: float,
         return None
     # a beam runs on: its rows' face covers BEAM_MIN_EXTENT_MM along it (a pallet's face is 800 mm)
     span = occ[j:j1 + 1].any(axis=0)
-    if float(span.sum()) * 50.0 < BEAM_MIN_EXTENT_MM:
+    if float(span.sum()) * ROW_BIN_MM < BEAM_MIN_EXTENT_MM:
         return None
     # and nothing stands under it: 40-140 mm below its bottom, from 30 mm ahead of its face to 150 mm behind,
     # faces cover less than BEAM_OPEN_BELOW of its length (a load's face has the pallet's under it)
     under = (rho >= rho_lo - 30.0) & (rho < rho_hi + 150.0) & (y >= btm + 40.0) & (y < btm + 140.0)
     su = x[under] * math.cos(psi) - z[under] * math.sin(psi)
     su = su[(su >= a) & (su < b)]
-    covered = np.unique(((su - a) / 50.0).astype(np.int64).clip(0, ns - 1))
+    covered = np.unique(((su - a) / ROW_BIN_MM).astype(np.int64).clip(0, ns - 1))
     if covered.size > BEAM_OPEN_BELOW * span.sum():
         return None
     return t, btm
