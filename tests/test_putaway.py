@@ -110,6 +110,18 @@ def test_top_surface_is_the_lowest_sharp_peak_behind_the_face() -> None:
     assert _top_surface(np.zeros(y.shape), y, 300.0, 420.0, 370.0) is None
 
 
+@pytest.mark.parametrize("index", [6, 24])
+def test_a_neighbours_load_grown_into_an_empty_volume_leaves_it_free(index: int) -> None:
+    """bay-empty seed 31337: the drop volume is empty and seen 90 %, but the neighbouring slot's load beside it,
+    widened by the D4xx's fattening, put 12-13 points within 27 mm of its side; those read "occupied" before the
+    side sliver was left out (volume.SIDE_GROWTH_PX)."""
+    frame = SimulatedD415("bay-empty", seed=31337, n_frames=index + 1, noise="d415-real").frame(index)
+    assert frame.ground_truth["putaway"]["drop_volume"]["state"] == "empty"
+    r = PutawayStage(Settings(), epal()).process(frame, frame.mount, _vf(frame), "volume")
+    assert r.volume is not None and r.volume.seen_fraction >= 0.8
+    assert r.volume.state == "free"
+
+
 def test_no_beam_in_a_hall_without_racks() -> None:
     stage = PutawayStage(Settings(), epal())
     for frame in SimulatedD415("loaded", seed=8, n_frames=3, noise="d415-real"):

@@ -2,7 +2,8 @@
 
 A volume is **occupied** when enough measured points lie inside it in 50 mm cells that each hold more than a
 stray pixel's worth (flying pixels at depth jumps and isolated noise fall alone into a cell), not counting the
-rim pixels of a nearer surface at a depth jump (where a stereo camera grows the surface outwards); **free** when it
+rim pixels of a nearer surface at a depth jump (where a stereo camera grows the surface outwards) nor the sliver
+along the box's sides that a neighbour's load beside it grows into it the same way; **free** when it
 holds none of those *and* at least ``min_seen_fraction`` of it was seen; **unknown** otherwise. "Seen" is a ray
 cast: the volume is sampled on a grid and each sample projected into the depth image; it is seen when the
 measured depth along its pixel's ray reaches it (the ray passed through it, or ended on a surface there),
@@ -32,6 +33,11 @@ SAMPLE_MM = 75.0
 RIM_JUMP_MM = 100.0
 #: a sample is seen when the measured depth reaches to within this of it
 SEEN_TOLERANCE_MM = 30.0
+#: a near face beside the volume reaches this far into it (px at the stream's resolution, at the face's depth):
+#: empty volumes beside a neighbour's load held points up to 27 mm inside their sides at 2-3 m under d415-real
+#: (the D4xx's ~2 px fattening, more at a face's corners, and its invalid bands' jitter); issue 20's smallest
+#: object (50 mm) keeps its inner 20 mm at 3 m
+SIDE_GROWTH_PX = 6.0
 #: the pixels looked at around the box's projection (check_volume): its rim test's neighbour and rounding
 WINDOW_MARGIN_PX = 2
 
@@ -124,6 +130,10 @@ def check_volume(cloud: LevelCloud, box: YawBox, min_seen_fraction: float) -> Vo
     if len(pts):
         q = box.to_local(pts)
         inb = np.all((q >= np.asarray(box.lo)) & (q <= np.asarray(box.hi)), axis=1)
+        # not the sliver along the box's sides (local x) that a neighbour's load beside the volume grows into it:
+        # a stereo camera's fattening widens a near face sideways in the image (drivers/simulator/d4xx.py)
+        grown = SIDE_GROWTH_PX * depth / cloud.intrinsics.fx
+        inb &= np.minimum(q[:, 0] - box.lo[0], box.hi[0] - q[:, 0]) > grown
         q, depth = q[inb], depth[inb]
         if len(q):
             idx = np.floor((q - np.asarray(box.lo)) / CELL_MM).astype(np.int64)
