@@ -234,6 +234,17 @@ def test_the_cost_benchmark_runs_and_prints_its_table() -> None:
         assert part in out
 
 
+def test_the_cost_benchmark_times_a_git_revision_beside_this_tree() -> None:
+    """``bench_putaway --against REV``: REV's finder and volume check (here HEAD's) and this tree's, a row per code
+    and mode (numbers are the benchmark's)."""
+    from benchmarks import bench_putaway
+    result = bench_putaway.run_against(1, "HEAD", passes=1)
+    out = bench_putaway.table(result)
+    for row in ("| HEAD rack |", "| HEAD volume |", "| this tree rack |", "| this tree volume |"):
+        assert row in out
+    assert all(s["min"] > 0.0 for s in result["ms"].values())
+
+
 def test_a_put_away_frame_error_line_has_the_keys_of_every_put_away_line() -> None:
     """``palletd replay --mode rack``: a frame the source could not deliver is a line with the same keys as a
     processed one (a reader never tests for one), nothing found, the beam's age where it was."""
