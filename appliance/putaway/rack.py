@@ -69,6 +69,9 @@ HOUGH_OPEN_BELOW = 1.0
 #: beam's make one band up to ~150 mm taller than the beam; such bands are measured (_band), not refused
 MERGED_BAND_MM = 420.0
 BANDS_MEASURED = 8
+#: a band's bottom edge is hidden where the image just under it shows a surface this much nearer (_bottom_hidden)
+HIDDEN_NEARER_MM = 300.0
+HIDDEN_ROWS = 6
 VOTE_STRIDE = 2
 #: the Hough searches this far either side of the faces' dominant yaw first (dominant_yaw_deg)
 YAW_WINDOW_DEG = 6.0
@@ -227,19 +230,20 @@ class BeamFinder:
         yaw0 = dominant_yaw_deg(cloud, vert, self.settings.beam_max_yaw_deg, k)
         if yaw0 is not None:
             near = self.yaws_deg[np.abs(self.yaws_deg - yaw0) <= YAW_WINDOW_DEG + 1e-9]
-            best = self._hough(x, y, z, votes, w, cloud.floor_y_mm, near)
+            best = self._hough(cloud, x, y, z, votes, w, near)
         if best is None:
-            best = self._hough(x, y, z, votes, w, cloud.floor_y_mm, self.yaws_deg)
+            best = self._hough(cloud, x, y, z, votes, w, self.yaws_deg)
         if best is None:
             return None
         yaw, rho, top, bottom = best
         return self._refine(cloud, vf, self._by_height, yaw, rho, top, bottom)
 
-    def _hough(self, x_all: np.ndarray, y_all: np.ndarray, z_all: np.ndarray, votes: np.ndarray, w: np.ndarray,
-               floor_y_mm: float, yaws_deg: np.ndarray) -> tuple[float, float, float, float] | None:
+    def _hough(self, cloud: LevelCloud, x_all: np.ndarray, y_all: np.ndarray, z_all: np.ndarray, votes: np.ndarray,
+               w: np.ndarray, yaws_deg: np.ndarray) -> tuple[float, float, float, float] | None:
         """(yaw °, ρ, band top y, band bottom y) of the chosen beam band, or None (steps 2 and 3): the vertical
         pixels ``votes`` marks fill the accumulator, all of them measure its bands."""
         x, y, z = x_all[votes], y_all[votes], z_all[votes]
+        floor_y_mm = cloud.floor_y_mm
         y0 = SEARCH_BELOW_CAMERA_MM[0]
         ny = math.ceil((SEARCH_BELOW_CAMERA_MM[1] - y0) / HEIGHT_BIN_MM)
         yb = ((y - y0) * (1.0 / HEIGHT_BIN_MM)).astype(np.int32)
@@ -310,8 +314,11 @@ class BeamFinder:
                          y0 + (int(j1s[i]) + 1) * HEIGHT_BIN_MM)
             # a beam stands clear of the floor (a face on the floor is a pallet's, a box's, a wall's), and a band
             # at the search window's top may go on above it (a load's face)
-            if band is not None and band[1] < floor_y_mm - BEAM_ABOVE_FLOOR_MM and band[0] > y0 + HEIGHT_BIN_MM:
-                bands.append((float(length[i]), float(yaws_deg[k]), r0 + (r + 1.0) * RHO_BIN_MM, *band))
+            # and its bottom edge is an edge: a band whose bottom a much nearer surface hides in the image (the
+            # carried pallet over a lower load's face) is open below only because what is under it is not seen
+            if band is not None and band[1] < floor_y_mm - BEAM_ABOVE_FLOOR_MM and band[0] > y0 + HEIGHT_BIN_MM \
+                    and not _bottom_hidden(cloud, float(yaws_deg[k]), r0 + (r + 1.0) * RHO_BIN_MM, *band[1:]):
+                bands.append((float(length[i]), float(yaws_deg[k]), r0 + (r + 1.0) * RHO_BIN_MM, *band[:2]))
             if len(seen) >= BANDS_MEASURED:
                 break
         if not bands:
@@ -422,10 +429,11 @@ class ByHeight:
 
 
 def _band(points: ByHeight, yaw_deg: float, rho_lo: float, rho_hi: float,
-          top: float, bottom: float) -> tuple[float, float] | None:
-    """(top, bottom) level y of the beam rows of a Hough cell: from the lowest row whose face runs along at least
-    ROW_COVERAGE of the band's length upwards while the rows do (a pallet's face above a beam is broken by its
-    pockets, a load's by the gaps between pallets); None when that run is not a beam's profile."""
+          top: float, bottom: float) -> tuple[float, float, float, float] | None:
+    """(top, bottom) level y of the beam rows of a Hough cell, and (first, last) s of its face: from the lowest
+    row whose face runs along at least ROW_COVERAGE of the band's length upwards while the rows do (a pallet's face
+    above a beam is broken by its pockets, a load's by the gaps between pallets); None when that run is not a
+    beam's profile."""
     psi = math.radians(yaw_deg)
     lo_y, hi_y = top - 2 * HEIGHT_BIN_MM, bottom + HEIGHT_BIN_MM
     x, y, z = points.between(lo_y, hi_y + 160.0)
@@ -464,7 +472,29 @@ def _band(points: ByHeight, yaw_deg: float, rho_lo: float, rho_hi: float,
     covered = np.unique(((su - a) / ROW_BIN_MM).astype(np.int64).clip(0, ns - 1))
     if covered.size > BEAM_OPEN_BELOW * span.sum():
         return None
-    return t, btm
+    return t, btm, float(a), float(b)
+
+
+def _bottom_hidden(cloud: LevelCloud, yaw_deg: float, rho: float, bottom: float, s_lo: float, s_hi: float) -> bool:
+    """Whether a much nearer surface (HIDDEN_NEARER_MM) lies in the image just under most of a band's bottom edge
+    (two of the HIDDEN_ROWS working rows under it, sampled every 50 mm along the band from ``s_lo`` to ``s_hi``;
+    the band's bottom is measured in 20 mm bins, so the hiding edge may lie a few rows lower)."""
+    psi = math.radians(yaw_deg)
+    s = np.arange(s_lo, s_hi, 50.0)
+    if s.size == 0:
+        return False
+    pts = np.column_stack([s * math.cos(psi) + rho * math.sin(psi), np.full(s.size, bottom),
+                           -s * math.sin(psi) + rho * math.cos(psi)])
+    u, v, zc = cloud.project(pts)
+    h, w = cloud.depth.shape
+    ui, vi = np.round(u).astype(np.int64), np.round(v).astype(np.int64)
+    inside = (zc > 1.0) & (ui >= 0) & (ui < w) & (vi >= 0) & (vi + HIDDEN_ROWS < h)
+    if not inside.any():
+        return False
+    ui, vi, zc = ui[inside], vi[inside], zc[inside]
+    under = np.stack([cloud.depth[vi + k, ui] for k in range(1, HIDDEN_ROWS + 1)])
+    nearer = ((under > 0) & (under < zc - HIDDEN_NEARER_MM)).sum(axis=0) >= 2
+    return bool(nearer.mean() > 0.5)
 
 
 def _face_line(px: np.ndarray, pz: np.ndarray, use: np.ndarray, psi: float, rho: float, tol: float,
