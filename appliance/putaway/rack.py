@@ -273,23 +273,24 @@ class BeamFinder:
         # what stands on a beam joins its band (pallets 20-60 mm ahead, uprights flush): the beam is at the run's
         # bottom, so the run's lowest MERGED_BAND_MM are measured
         jbs = np.maximum(js, j1s + 1 - int(MERGED_BAND_MM / HEIGHT_BIN_MM))
-        total = np.zeros(ks.size)
-        for t in range(int(MERGED_BAND_MM / HEIGHT_BIN_MM)):
-            jt = jbs + t
-            total += np.where(jt <= j1s, acc[ks, rs, np.minimum(jt, ny - 1)], 0.0)
-        length = total / (j1s + 1 - jbs)
+        # the face per height bin summed over the band's rows: cumulative sums along the height (one pass over
+        # the live cells, not a gather per row)
+        cum = np.zeros((ks.size, ny + 1))
+        np.cumsum(acc[ks, rs], axis=1, out=cum[:, 1:])
+        sel = np.arange(ks.size)
+        length = (cum[sel, j1s + 1] - cum[sel, jbs]) / (j1s + 1 - jbs)
         # open below: 40-140 mm under the band, from 30 mm ahead to 150 mm behind its face, hardly any face (what
-        # stands on a beam has the beam under it; a pallet's face has it 20-60 mm behind)
+        # stands on a beam has the beam under it; a pallet's face has it 20-60 mm behind): the offset bins
+        # r-1 .. r+5 summed (a sliding sum over the zero-padded offsets), the fullest of the height bins 2-6 under
+        pad = np.zeros((nk, nr + 8, ny))
+        np.cumsum(single, axis=1, out=pad[:, 2:nr + 2])
+        pad[:, nr + 2:] = pad[:, nr + 1:nr + 2]
+        window = pad[:, 7:nr + 7] - pad[:, 0:nr]              # window[k, r] = Σ single[k, r-1 .. r+5]
         below = np.zeros(ks.size)
         for t in range(2, 7):
-            jt = np.minimum(j1s + t, ny - 1)
-            inside = j1s + t < ny
-            row = np.zeros(ks.size)
-            for dr in range(-1, 6):
-                rr = rs + dr
-                ok = inside & (rr >= 0) & (rr < nr)
-                row += np.where(ok, single[ks, np.clip(rr, 0, nr - 1), jt], 0.0)
-            below = np.maximum(below, row)
+            jt = j1s + t
+            inside = jt < ny
+            below = np.maximum(below, np.where(inside, window[ks, rs, np.minimum(jt, ny - 1)], 0.0))
         keep = below < HOUGH_OPEN_BELOW * length
         if not keep.any():
             return None
