@@ -16,10 +16,18 @@ sets a pallet down looks at it from above. The search, in the level frame:
    half as long as the longest such band; of those the nearest face plane (the rear beam and walls lie behind it),
    on that plane the highest level (the one above is above the carriage, the one below a level pitch lower), and
    there the longest band (loads and debris standing on the beam are shorter).
-4. *Refinement*: a total-least-squares line through the band's face points (trimmed twice) gives yaw and offset;
-   the top edge comes from the face's point density per 250 mm along the beam (holes thin it evenly; the lower
-   quartile over the segments, as a pallet on the beam can join its face), moved down by a D4xx's edge growth
-   (``edge_growth_px``); the extent is the run of face points along the beam around the forward axis.
+4. *Refinement*: a total-least-squares line through the band's face points (trimmed twice) gives yaw and offset.
+   The top edge is the height of the beam's *top surface*, which the camera (above the beam when it puts a
+   pallet away) sees as a narrow peak in the heights of the points 28-80 mm behind the face plane
+   (:func:`_top_surface`). Not the face's top: a D4xx fills the narrow gap between the beam's top and what shows
+   behind it (the rear beam, a pallet) with the beam's depth, up to its correlation window (~8 px,
+   drivers/simulator/d4xx.py), so the face seems to go on 20-50 mm higher at 2-3 m; and a pallet on the beam
+   joins the face. A point's height on a horizontal surface comes from its depth, which fattening leaves alone
+   there (the surface is the near side). Where no top surface is seen, the face's point density per 250 mm along
+   the beam gives its top (the lower quartile over the segments), moved down by a D4xx's edge growth
+   (``edge_growth_px``). The face plane is then fitted again to the face under that edge (a pallet's face on the
+   beam stands 20-60 mm ahead of it). The extent is the run of face points along the beam around the forward
+   axis.
 5. *Uprights*: points on the face plane (−15…+40 mm) 150–800 mm above the top edge, binned along the beam;
    the nearest narrow column (50–250 mm wide) either side of the drop point is an upright, the clear width
    between their inner edges.
@@ -61,6 +69,9 @@ HOUGH_OPEN_BELOW = 1.0
 #: beam's make one band up to ~150 mm taller than the beam; such bands are measured (_band), not refused
 MERGED_BAND_MM = 420.0
 BANDS_MEASURED = 8
+#: a band's bottom edge is hidden where the image just under it shows a surface this much nearer (_bottom_hidden)
+HIDDEN_NEARER_MM = 300.0
+HIDDEN_ROWS = 6
 VOTE_STRIDE = 2
 #: the Hough searches this far either side of the faces' dominant yaw first (dominant_yaw_deg)
 YAW_WINDOW_DEG = 6.0
@@ -71,11 +82,31 @@ BEAM_ABOVE_FLOOR_MM = 80.0
 #: a beam's face covers at least this much along it in the image (a pallet's face is 800 mm, the view of a beam
 #: 1 m away 1.28 m)
 BEAM_MIN_EXTENT_MM = 1000.0
-#: a row of a beam's band: at least this fraction of the 50 mm bins along the band holds face points
+#: the vertical pixels are taken from every this-th working column
+FACE_COLUMN_STRIDE = 2
+#: a row of a beam's band: at least this fraction of the ROW_BIN_MM bins along the band holds face points (the
+#: bins hold a few of the face's sampled columns at 3 m: FACE_COLUMN_STRIDE working columns apart, ~19 mm)
 ROW_COVERAGE = 0.6
+ROW_BIN_MM = 50.0 * FACE_COLUMN_STRIDE
 #: a vertical pixel: level x and z change by less than this fraction of the height change over ±2 rows
 VERTICAL_SLOPE = 0.5
 FACE_BAND_MM = 40.0
+#: the beam's top surface (seen from above) lies this far behind its front face: a box or step beam's section
+#: is 40-65 mm deep; nearer than 20 mm the face's own noise at 2-3 m (σ 10-15 mm along the ray) crowds it
+TOP_SURFACE_BEHIND_MM = (28.0, 80.0)
+#: a D4xx's fattening fills a gap between two nearer surfaces up to about its correlation window (~8 px in
+#: drivers/simulator/d4xx.py): the face's apparent top can be this far (px, full resolution) above its edge
+FATTEN_REACH_PX = 10.0
+LEDGE_ABOVE_MM = 20.0
+#: the face plane's second fit takes the face this far under the top edge and lower
+FIT_UNDER_TOP_MM = 10.0
+LEDGE_BELOW_MM = 80.0
+LEDGE_OVER_BOTTOM_MM = 10.0
+LEDGE_BIN_MM = 4.0
+LEDGE_MIN_POINTS = 30
+LEDGE_PEAK_FRACTION = 0.5
+LEDGE_OVER_FLOOR = 2.2
+LEDGE_FLOOR_BINS = 4
 UPRIGHT_PLANE_MM = (-15.0, 40.0)
 UPRIGHT_ABOVE_MM = (150.0, 800.0)
 UPRIGHT_WIDTH_MM = (50.0, 250.0)
@@ -129,25 +160,28 @@ def _nearest_valid(xyz: np.ndarray, ok: np.ndarray, direction: int) -> tuple[np.
     return out, have
 
 
-def vertical_pixels(cloud: LevelCloud) -> np.ndarray:
+def vertical_pixels(cloud: LevelCloud, column_stride: int = 1) -> np.ndarray:
     """Working pixels on a surface that runs straight down (step 1 of the module docstring): between the
-    nearest valid pixels above and below (1-3 rows), level x and z change by less than VERTICAL_SLOPE of y."""
-    ok = cloud.valid
-    xyz = np.stack([cloud.x, cloud.y, cloud.z])
+    nearest valid pixels above and below (1-3 rows), level x and z change by less than VERTICAL_SLOPE of y.
+    Of every ``column_stride``-th working column (the mask has that many times fewer columns)."""
+    c = slice(None, None, column_stride)
+    ok = cloud.valid[:, c]
+    xyz = np.stack([cloud.x[:, c], cloud.y[:, c], cloud.z[:, c]])
     up, hu = _nearest_valid(xyz, ok, -1)
     down, hd = _nearest_valid(xyz, ok, +1)
     d = down - up
     return ok & hu & hd & (d[1] > 0) & (np.abs(d[0]) + np.abs(d[2]) < VERTICAL_SLOPE * d[1])
 
 
-def dominant_yaw_deg(cloud: LevelCloud, vert: np.ndarray, limit_deg: float) -> float | None:
+def dominant_yaw_deg(cloud: LevelCloud, vert: np.ndarray, limit_deg: float, column_stride: int = 1) -> float | None:
     """The yaw most vertical faces run at (level frame, PalletPose convention), from pairs of vertical pixels
     YAW_PAIR_COLUMNS apart in a row, each weighted by its length: the rack's beams, its pallets and their loads
     all face the aisle, so one direction dominates. The pairs are far apart because a D4xx's depth comes in
     disparity steps: neighbouring pixels of a slanted face often share one depth, and would vote for 0°.
     None when fewer than 50 pairs are there."""
-    k = YAW_PAIR_COLUMNS
-    v, cx, cz = vert[::2], cloud.x[::2], cloud.z[::2]            # every other row is plenty
+    k = YAW_PAIR_COLUMNS // column_stride                      # ``vert`` holds every column_stride-th column
+    c = slice(None, None, column_stride)
+    v, cx, cz = vert[::2], cloud.x[::2, c], cloud.z[::2, c]      # every other row is plenty
     both = v[:, :-k] & v[:, k:]
     dx = cx[:, k:][both] - cx[:, :-k][both]
     dz = cz[:, k:][both] - cz[:, :-k][both]
@@ -174,11 +208,16 @@ class BeamFinder:
         self.yaws_deg = np.arange(-lim, lim + 1e-9, YAW_STEP_DEG)
 
     def find(self, cloud: LevelCloud, vf: VehicleFrame) -> Beam | None:
-        vert = vertical_pixels(cloud)
-        vert &= (cloud.y > SEARCH_BELOW_CAMERA_MM[0]) & (cloud.y < SEARCH_BELOW_CAMERA_MM[1])
+        # the faces on every FACE_COLUMN_STRIDE-th working column: the columns the Hough's votes come from (a
+        # beam runs across the image; half its columns hold thousands of face points, at half the cost of all)
+        k = FACE_COLUMN_STRIDE
+        vert = vertical_pixels(cloud, k)
+        cy = cloud.y[:, ::k]
+        vert &= (cy > SEARCH_BELOW_CAMERA_MM[0]) & (cy < SEARCH_BELOW_CAMERA_MM[1])
         rows, cols = np.nonzero(vert)
         if rows.size < 50:
             return None
+        cols *= k
         x, y, z = cloud.x[rows, cols], cloud.y[rows, cols], cloud.z[rows, cols]
         # every VOTE_STRIDE-th working column votes (a beam is long: a third of its columns find it as well, at a
         # third of the cost), each for the footprint width of that many working columns at its depth
@@ -188,22 +227,23 @@ class BeamFinder:
         # the Hough's yaws: around the faces' dominant direction (a rack's beams, pallets and loads share it),
         # every yaw when that finds no beam
         best = None
-        yaw0 = dominant_yaw_deg(cloud, vert, self.settings.beam_max_yaw_deg)
+        yaw0 = dominant_yaw_deg(cloud, vert, self.settings.beam_max_yaw_deg, k)
         if yaw0 is not None:
             near = self.yaws_deg[np.abs(self.yaws_deg - yaw0) <= YAW_WINDOW_DEG + 1e-9]
-            best = self._hough(x, y, z, votes, w, cloud.floor_y_mm, near)
+            best = self._hough(cloud, x, y, z, votes, w, near)
         if best is None:
-            best = self._hough(x, y, z, votes, w, cloud.floor_y_mm, self.yaws_deg)
+            best = self._hough(cloud, x, y, z, votes, w, self.yaws_deg)
         if best is None:
             return None
         yaw, rho, top, bottom = best
         return self._refine(cloud, vf, self._by_height, yaw, rho, top, bottom)
 
-    def _hough(self, x_all: np.ndarray, y_all: np.ndarray, z_all: np.ndarray, votes: np.ndarray, w: np.ndarray,
-               floor_y_mm: float, yaws_deg: np.ndarray) -> tuple[float, float, float, float] | None:
+    def _hough(self, cloud: LevelCloud, x_all: np.ndarray, y_all: np.ndarray, z_all: np.ndarray, votes: np.ndarray,
+               w: np.ndarray, yaws_deg: np.ndarray) -> tuple[float, float, float, float] | None:
         """(yaw °, ρ, band top y, band bottom y) of the chosen beam band, or None (steps 2 and 3): the vertical
         pixels ``votes`` marks fill the accumulator, all of them measure its bands."""
         x, y, z = x_all[votes], y_all[votes], z_all[votes]
+        floor_y_mm = cloud.floor_y_mm
         y0 = SEARCH_BELOW_CAMERA_MM[0]
         ny = math.ceil((SEARCH_BELOW_CAMERA_MM[1] - y0) / HEIGHT_BIN_MM)
         yb = ((y - y0) * (1.0 / HEIGHT_BIN_MM)).astype(np.int32)
@@ -233,23 +273,24 @@ class BeamFinder:
         # what stands on a beam joins its band (pallets 20-60 mm ahead, uprights flush): the beam is at the run's
         # bottom, so the run's lowest MERGED_BAND_MM are measured
         jbs = np.maximum(js, j1s + 1 - int(MERGED_BAND_MM / HEIGHT_BIN_MM))
-        total = np.zeros(ks.size)
-        for t in range(int(MERGED_BAND_MM / HEIGHT_BIN_MM)):
-            jt = jbs + t
-            total += np.where(jt <= j1s, acc[ks, rs, np.minimum(jt, ny - 1)], 0.0)
-        length = total / (j1s + 1 - jbs)
+        # the face per height bin summed over the band's rows: cumulative sums along the height (one pass over
+        # the live cells, not a gather per row)
+        cum = np.zeros((ks.size, ny + 1))
+        np.cumsum(acc[ks, rs], axis=1, out=cum[:, 1:])
+        sel = np.arange(ks.size)
+        length = (cum[sel, j1s + 1] - cum[sel, jbs]) / (j1s + 1 - jbs)
         # open below: 40-140 mm under the band, from 30 mm ahead to 150 mm behind its face, hardly any face (what
-        # stands on a beam has the beam under it; a pallet's face has it 20-60 mm behind)
+        # stands on a beam has the beam under it; a pallet's face has it 20-60 mm behind): the offset bins
+        # r-1 .. r+5 summed (a sliding sum over the zero-padded offsets), the fullest of the height bins 2-6 under
+        pad = np.zeros((nk, nr + 8, ny))
+        np.cumsum(single, axis=1, out=pad[:, 2:nr + 2])
+        pad[:, nr + 2:] = pad[:, nr + 1:nr + 2]
+        window = pad[:, 7:nr + 7] - pad[:, 0:nr]              # window[k, r] = Σ single[k, r-1 .. r+5]
         below = np.zeros(ks.size)
         for t in range(2, 7):
-            jt = np.minimum(j1s + t, ny - 1)
-            inside = j1s + t < ny
-            row = np.zeros(ks.size)
-            for dr in range(-1, 6):
-                rr = rs + dr
-                ok = inside & (rr >= 0) & (rr < nr)
-                row += np.where(ok, single[ks, np.clip(rr, 0, nr - 1), jt], 0.0)
-            below = np.maximum(below, row)
+            jt = j1s + t
+            inside = jt < ny
+            below = np.maximum(below, np.where(inside, window[ks, rs, np.minimum(jt, ny - 1)], 0.0))
         keep = below < HOUGH_OPEN_BELOW * length
         if not keep.any():
             return None
@@ -260,6 +301,8 @@ class BeamFinder:
         seen: set[tuple[int, int]] = set()
         bands = []
         for i in order.tolist():
+            if bands and length[i] < 0.5 * bands[0][0]:
+                break                                      # shorter than half the longest beam band: never chosen
             key = (int(rs[i]) // 3, int(jbs[i]) // 3)
             if key in seen:
                 continue
@@ -272,8 +315,11 @@ class BeamFinder:
                          y0 + (int(j1s[i]) + 1) * HEIGHT_BIN_MM)
             # a beam stands clear of the floor (a face on the floor is a pallet's, a box's, a wall's), and a band
             # at the search window's top may go on above it (a load's face)
-            if band is not None and band[1] < floor_y_mm - BEAM_ABOVE_FLOOR_MM and band[0] > y0 + HEIGHT_BIN_MM:
-                bands.append((float(length[i]), float(yaws_deg[k]), r0 + (r + 1.0) * RHO_BIN_MM, *band))
+            # and its bottom edge is an edge: a band whose bottom a much nearer surface hides in the image (the
+            # carried pallet over a lower load's face) is open below only because what is under it is not seen
+            if band is not None and band[1] < floor_y_mm - BEAM_ABOVE_FLOOR_MM and band[0] > y0 + HEIGHT_BIN_MM \
+                    and not _bottom_hidden(cloud, float(yaws_deg[k]), r0 + (r + 1.0) * RHO_BIN_MM, *band[1:]):
+                bands.append((float(length[i]), float(yaws_deg[k]), r0 + (r + 1.0) * RHO_BIN_MM, *band[:2]))
             if len(seen) >= BANDS_MEASURED:
                 break
         if not bands:
@@ -293,25 +339,12 @@ class BeamFinder:
     def _refine(self, cloud: LevelCloud, vf: VehicleFrame, points: ByHeight, yaw_deg: float, rho: float,
                 top: float, bottom: float) -> Beam | None:
         """Step 4 and 5: the line fit, the top edge, the extent, the uprights, the vehicle frame."""
-        bx, _, bz = points.between(top - HEIGHT_BIN_MM, bottom + HEIGHT_BIN_MM)
+        bx, by, bz = points.between(top - HEIGHT_BIN_MM, bottom + HEIGHT_BIN_MM)
         px, pz = bx.astype(np.float64), bz.astype(np.float64)
-        psi = math.radians(yaw_deg)
-        tol = FACE_BAND_MM
-        sel = np.zeros(px.shape, dtype=bool)
-        for _ in range(3):
-            d = px * math.sin(psi) + pz * math.cos(psi) - rho
-            sel = np.abs(d) < tol
-            if sel.sum() < 30:
-                return None
-            cx, cz = px[sel].mean(), pz[sel].mean()
-            cov = np.cov(np.stack([px[sel] - cx, pz[sel] - cz]))
-            evals, evecs = np.linalg.eigh(cov)
-            nx, nz = evecs[:, 0]                      # normal: the smallest spread
-            if nz < 0:
-                nx, nz = -nx, -nz
-            psi = math.atan2(nx, nz)
-            rho = cx * math.sin(psi) + cz * math.cos(psi)
-            tol = max(12.0, 2.5 * math.sqrt(max(evals[0], 1e-6)))
+        line = _face_line(px, pz, np.ones(px.shape, dtype=bool), math.radians(yaw_deg), rho, FACE_BAND_MM, 3)
+        if line is None:
+            return None
+        psi, rho, sel, tol = line
         if abs(math.degrees(psi)) > self.settings.beam_max_yaw_deg:
             return None
         s_face = px[sel] * math.cos(psi) - pz[sel] * math.sin(psi)
@@ -326,11 +359,24 @@ class BeamFinder:
         dist = ax * math.sin(psi) + az * math.cos(psi) - rho
         tight = (np.abs(dist) < max(12.0, 0.6 * tol)) & (ay > top - 100.0) & (ay < bottom + 50.0)
         s_all = ax * math.cos(psi) - az * math.sin(psi)
-        face_top = _density_top(s_all[tight], ay[tight])
+        face_top, face_bottom = _density_edges(s_all[tight], ay[tight])
         if face_top is None:
             return None
-        # a D4xx grows the beam's face ~2 px into the background above its top edge (foreground fattening)
-        top_y = face_top + self.settings.edge_growth_px * rho / cloud.intrinsics.fy
+        # the top edge: the beam's top surface where it is seen (step 4), else the face's top less a D4xx's ~2 px
+        # growth into the background above it; the surface is searched down to where fattening can have raised
+        # the face's top from
+        reach_mm = FATTEN_REACH_PX * rho / cloud.intrinsics.fy
+        # the window: from a little above the face's apparent top down to the fattened rows under its bottom edge
+        # (they lie behind the face plane too)
+        hi_y = min(face_top + reach_mm + LEDGE_BELOW_MM, face_bottom - reach_mm - LEDGE_OVER_BOTTOM_MM)
+        ledge = _top_surface(dist, ay, face_top - LEDGE_ABOVE_MM, hi_y, face_top + reach_mm + LEDGE_ABOVE_MM)
+        top_y = ledge if ledge is not None else face_top + self.settings.edge_growth_px * rho / cloud.intrinsics.fy
+        # the face plane again from the face under the top edge alone: a pallet standing on the beam overhangs it
+        # by 20-60 mm, and its face joins the band the line was fitted to (what fattening added above the edge too)
+        line = _face_line(px, pz, by > top_y + FIT_UNDER_TOP_MM, psi, rho, tol, 2)
+        if line is not None and abs(math.degrees(line[0])) <= self.settings.beam_max_yaw_deg:
+            psi, rho = line[0], line[1]
+            dist = ax * math.sin(psi) + az * math.cos(psi) - rho
         # the extent: the run of face points along the beam around the forward axis
         axis_s = self._axis_s(vf, psi, rho, top_y)
         left, right = _run_around(s_face, axis_s, gap_mm=250.0)
@@ -384,10 +430,11 @@ class ByHeight:
 
 
 def _band(points: ByHeight, yaw_deg: float, rho_lo: float, rho_hi: float,
-          top: float, bottom: float) -> tuple[float, float] | None:
-    """(top, bottom) level y of the beam rows of a Hough cell: from the lowest row whose face runs along at least
-    ROW_COVERAGE of the band's length upwards while the rows do (a pallet's face above a beam is broken by its
-    pockets, a load's by the gaps between pallets); None when that run is not a beam's profile."""
+          top: float, bottom: float) -> tuple[float, float, float, float] | None:
+    """(top, bottom) level y of the beam rows of a Hough cell, and (first, last) s of its face: from the lowest
+    row whose face runs along at least ROW_COVERAGE of the band's length upwards while the rows do (a pallet's face
+    above a beam is broken by its pockets, a load's by the gaps between pallets); None when that run is not a
+    beam's profile."""
     psi = math.radians(yaw_deg)
     lo_y, hi_y = top - 2 * HEIGHT_BIN_MM, bottom + HEIGHT_BIN_MM
     x, y, z = points.between(lo_y, hi_y + 160.0)
@@ -397,9 +444,9 @@ def _band(points: ByHeight, yaw_deg: float, rho_lo: float, rho_hi: float,
         return None
     s = x[sel] * math.cos(psi) - z[sel] * math.sin(psi)
     a, b = np.percentile(s, [2.0, 98.0])
-    ns = max(1, int((b - a) / 50.0))
+    ns = max(1, int((b - a) / ROW_BIN_MM))
     inside = (s >= a) & (s < b)
-    sb = ((s[inside] - a) / 50.0).astype(np.int64).clip(0, ns - 1)
+    sb = ((s[inside] - a) / ROW_BIN_MM).astype(np.int64).clip(0, ns - 1)
     yb = ((y[sel][inside] - lo_y) / HEIGHT_BIN_MM).astype(np.int64)
     nyb = math.ceil((hi_y - lo_y) / HEIGHT_BIN_MM)
     occ = np.zeros((nyb, ns), dtype=bool)
@@ -416,39 +463,147 @@ def _band(points: ByHeight, yaw_deg: float, rho_lo: float, rho_hi: float,
         return None
     # a beam runs on: its rows' face covers BEAM_MIN_EXTENT_MM along it (a pallet's face is 800 mm)
     span = occ[j:j1 + 1].any(axis=0)
-    if float(span.sum()) * 50.0 < BEAM_MIN_EXTENT_MM:
+    if float(span.sum()) * ROW_BIN_MM < BEAM_MIN_EXTENT_MM:
         return None
     # and nothing stands under it: 40-140 mm below its bottom, from 30 mm ahead of its face to 150 mm behind,
     # faces cover less than BEAM_OPEN_BELOW of its length (a load's face has the pallet's under it)
     under = (rho >= rho_lo - 30.0) & (rho < rho_hi + 150.0) & (y >= btm + 40.0) & (y < btm + 140.0)
     su = x[under] * math.cos(psi) - z[under] * math.sin(psi)
     su = su[(su >= a) & (su < b)]
-    covered = np.unique(((su - a) / 50.0).astype(np.int64).clip(0, ns - 1))
+    covered = np.unique(((su - a) / ROW_BIN_MM).astype(np.int64).clip(0, ns - 1))
     if covered.size > BEAM_OPEN_BELOW * span.sum():
         return None
-    return t, btm
+    return t, btm, float(a), float(b)
 
 
-def _density_top(s: np.ndarray, y: np.ndarray, segment_mm: float = 250.0) -> float | None:
-    """The face's top edge (level y): per segment along the beam, the intercept of the points' height against
-    their rank (from the top) fitted over the 20-70 % ranks; the 75th percentile over segments of >= 30 points."""
+def _bottom_hidden(cloud: LevelCloud, yaw_deg: float, rho: float, bottom: float, s_lo: float, s_hi: float) -> bool:
+    """Whether a much nearer surface (HIDDEN_NEARER_MM) lies in the image just under most of a band's bottom edge
+    (two of the HIDDEN_ROWS working rows under it, sampled every 50 mm along the band from ``s_lo`` to ``s_hi``;
+    the band's bottom is measured in 20 mm bins, so the hiding edge may lie a few rows lower)."""
+    psi = math.radians(yaw_deg)
+    s = np.arange(s_lo, s_hi, 50.0)
+    if s.size == 0:
+        return False
+    pts = np.column_stack([s * math.cos(psi) + rho * math.sin(psi), np.full(s.size, bottom),
+                           -s * math.sin(psi) + rho * math.cos(psi)])
+    u, v, zc = cloud.project(pts)
+    h, w = cloud.depth.shape
+    ui, vi = np.round(u).astype(np.int64), np.round(v).astype(np.int64)
+    inside = (zc > 1.0) & (ui >= 0) & (ui < w) & (vi >= 0) & (vi + HIDDEN_ROWS < h)
+    if not inside.any():
+        return False
+    ui, vi, zc = ui[inside], vi[inside], zc[inside]
+    under = np.stack([cloud.depth[vi + k, ui] for k in range(1, HIDDEN_ROWS + 1)])
+    nearer = ((under > 0) & (under < zc - HIDDEN_NEARER_MM)).sum(axis=0) >= 2
+    return bool(nearer.mean() > 0.5)
+
+
+def _face_line(px: np.ndarray, pz: np.ndarray, use: np.ndarray, psi: float, rho: float, tol: float,
+               iterations: int) -> tuple[float, float, np.ndarray, float] | None:
+    """(ψ, ρ, the points on it, the band) of the total-least-squares line through the points ``use`` marks within
+    ``tol`` of the line (ψ, ρ), refitted ``iterations`` times with the band narrowed to 2.5 σ (at least 12 mm);
+    None when fewer than 30 points are on it."""
+    sel = np.zeros(px.shape, dtype=bool)
+    for _ in range(iterations):
+        d = px * math.sin(psi) + pz * math.cos(psi) - rho
+        sel = use & (np.abs(d) < tol)
+        k = int(sel.sum())
+        if k < 30:
+            return None
+        qx, qz = px[sel], pz[sel]
+        cx, cz = float(qx.mean()), float(qz.mean())
+        qx, qz = qx - cx, qz - cz
+        sxx, szz, sxz = float(qx @ qx), float(qz @ qz), float(qx @ qz)
+        # the normal (nx, nz) = (sin ψ, cos ψ) is the covariance's minor axis: its major axis lies at
+        # ½·atan2(2 sxz, sxx − szz) from x, the normal a quarter turn on
+        major = 0.5 * math.atan2(2.0 * sxz, sxx - szz)
+        nx, nz = -math.sin(major), math.cos(major)
+        if nz < 0:
+            nx, nz = -nx, -nz
+        psi = math.atan2(nx, nz)
+        rho = cx * math.sin(psi) + cz * math.cos(psi)
+        minor = 0.5 * (sxx + szz - math.hypot(sxx - szz, 2.0 * sxz)) / (k - 1)     # the smaller eigenvalue
+        tol = max(12.0, 2.5 * math.sqrt(max(minor, 1e-6)))
+    return psi, rho, sel, tol
+
+
+def _density_edges(s: np.ndarray, y: np.ndarray, segment_mm: float = 250.0) -> tuple[float | None, float | None]:
+    """The face's top and bottom edges (level y): per segment along the beam, the intercept of the points' height
+    against their rank (from the top; for the bottom, from the bottom) fitted over the 20-70 % ranks; the 75th
+    percentile over segments of >= 30 points (the lower quartile of tops, the upper of bottoms in height). None
+    where no segment has 30 points. (All segments at once: one sort by segment and height, the fits as sums over
+    each segment's slice.)"""
     if s.size < 30:
-        return None
+        return None, None
     seg = ((s - s.min()) / segment_mm).astype(np.int64)
-    tops = []
-    for k in np.unique(seg):
-        ys = np.sort(y[seg == k])
-        n = ys.size
-        if n < 30:
-            continue
-        i = np.arange(int(0.2 * n), int(0.7 * n), dtype=np.float64)
-        v = ys[int(0.2 * n):int(0.7 * n)].astype(np.float64)
-        di = i - i.mean()
-        slope = float(di @ (v - v.mean())) / float(di @ di)
-        tops.append(float(v.mean() - slope * i.mean()))
-    if not tops:
+    order = np.lexsort((y, seg))
+    ys, sg = y[order].astype(np.float64), seg[order]
+    starts = np.flatnonzero(np.r_[True, sg[1:] != sg[:-1]])
+    counts = np.diff(np.r_[starts, sg.size])
+    full = counts >= 30
+    if not full.any():
+        return None, None
+    a, n = starts[full], counts[full]
+    lo, hi = (0.2 * n).astype(np.int64), (0.7 * n).astype(np.int64)
+    # the fitted ranks i = lo..hi-1 of each segment, flattened
+    m = hi - lo
+    seg_of = np.repeat(np.arange(m.size), m)
+    ii = np.arange(int(m.sum())) - np.repeat(np.cumsum(m) - m, m) + np.repeat(lo, m)
+    i = ii.astype(np.float64)
+    mi = np.bincount(seg_of, weights=i) / m
+    di = i - mi[seg_of]
+    dd = np.bincount(seg_of, weights=di * di)
+
+    def intercept(v: np.ndarray) -> float:
+        mv = np.bincount(seg_of, weights=v) / m
+        slope = np.bincount(seg_of, weights=di * (v - mv[seg_of])) / dd
+        return float(np.percentile(mv - slope * mi, 75.0))
+
+    top = intercept(ys[np.repeat(a, m) + ii])
+    bottom = -intercept(-ys[np.repeat(a + n - 1, m) - ii])      # the ranks from the bottom, heights negated
+    return top, bottom
+
+
+def _top_surface(dist: np.ndarray, y: np.ndarray, lo_y: float, hi_y: float, fattened_to_y: float) -> float | None:
+    """The level y of the beam's top surface between ``lo_y`` and ``hi_y`` (module docstring, step 4), or None.
+
+    The points TOP_SURFACE_BEHIND_MM behind the face plane (``dist``) binned by height: the top surface is a
+    narrow peak (its points share one height) on the floor of the face's noise. Above it lie the fattened rows: a
+    D4xx fills a gap above the beam with the face's depth, which puts those rows behind the face plane too, in
+    peaks as sharp as the top surface's. So the top surface is the *lowest* peak: a pair of LEDGE_BIN_MM bins
+    holding at least LEDGE_MIN_POINTS and LEDGE_OVER_FLOOR times the mean pair LEDGE_FLOOR_BINS below it (the
+    face's floor), and as much over the pairs above it; down to ``fattened_to_y`` (as far under the face's
+    apparent top as the fattening reaches) the fattened rows may fill those, and LEDGE_PEAK_FRACTION of the
+    fullest pair will do instead (a noise bump on the face stands out from one side at most, and is small). Its
+    height is the median of the points within a bin and a half of it."""
+    sel = (dist > TOP_SURFACE_BEHIND_MM[0]) & (dist < TOP_SURFACE_BEHIND_MM[1]) & (y >= lo_y) & (y < hi_y)
+    ys = y[sel]
+    n = int((hi_y - lo_y) / LEDGE_BIN_MM) + 1
+    if ys.size < LEDGE_MIN_POINTS or n < 3:
         return None
-    return float(np.percentile(tops, 75.0))
+    counts = np.bincount(((ys - lo_y) * (1.0 / LEDGE_BIN_MM)).astype(np.int64), minlength=n)[:n].astype(np.float64)
+    pairs = counts[:-1] + counts[1:]
+    m = pairs.size
+    csum = np.concatenate([[0.0], np.cumsum(pairs)])
+    j = np.arange(m)
+
+    def floor(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """Mean pair over [a, b) clipped to the window; infinite where fewer than two pairs are there."""
+        a, b = np.clip(a, 0, m), np.clip(b, 0, m)
+        have = b - a
+        return np.where(have >= 2, (csum[b] - csum[a]) / np.maximum(have, 1), np.inf)
+
+    k = LEDGE_FLOOR_BINS
+    below, above = floor(j + 2, j + 2 + k), floor(j - 1 - k, j - 1)     # pairs sharing no bin with pair j
+    ok = (pairs >= LEDGE_MIN_POINTS) & (pairs >= LEDGE_OVER_FLOOR * below) & \
+        ((pairs >= LEDGE_OVER_FLOOR * above) |
+         ((pairs >= LEDGE_PEAK_FRACTION * float(pairs.max())) & (lo_y + (j + 1) * LEDGE_BIN_MM <= fattened_to_y)))
+    idx = np.flatnonzero(ok)
+    if idx.size == 0:
+        return None
+    centre = lo_y + (int(idx[-1]) + 1) * LEDGE_BIN_MM
+    near = ys[np.abs(ys - centre) < 1.5 * LEDGE_BIN_MM]
+    return float(np.median(near))
 
 
 def _run_around(s: np.ndarray, s0: float, gap_mm: float) -> tuple[float, float]:
