@@ -544,32 +544,42 @@ class Estimator:
         The probe says a face stands there, one the rule prefers, whose pockets no slice held (on a rack beam the
         D4xx bites them into holes no rectangle fits); the slices' whole-face search did not run, as the
         neighbour's pockets were found. The front view of the probed plane alone (``PROBED_REACH_MM`` either
-        side of the probe along it) costs ~1 ms where the whole search costs up to 50. It is searched as
-        ``model``'s type (the chosen pallet's: a rack bay's pallets are mostly of one type)."""
+        side of the probe along it) costs ~1 ms a type where the whole search costs up to 50. Every configured
+        type is matched there, ``model``'s (the chosen pallet's) first; the best match is registered as its type."""
         if ctx.deadline.expired(PROBED_RESERVE_MS):
             ctx.deadline.cut_short(PROBED_STEP)
             return None
-        pallet, s = model.pallet, self.settings
+        s = self.settings
         yaw = math.radians(probe.yaw_deg)
         c, sn = math.cos(yaw), math.sin(yaw)
         along, off = c * probe.x_mm - sn * probe.z_mm, sn * probe.x_mm + c * probe.z_mm
-        a0 = along - pallet.face_width_mm / 2.0 - PROBED_REACH_MM
-        b0 = probe.y_mm - 1.5 * pallet.height_mm
-        nx = math.ceil((pallet.face_width_mm + 2.0 * PROBED_REACH_MM) / front_view.GRID_MM)
-        ny = math.ceil(3.0 * pallet.height_mm / front_view.GRID_MM)
+        found: list[tuple[float, PalletModel, pockets.PocketPair]] = []
         with ctx.stage("Front view match"):
-            pairs = front_view.match_plane(ctx.view, yaw, off, a0, b0, nx, ny, model,
-                                           off - s.slice_depth_mm / 2.0, PROBED_MIN_MATCH)
-        if not pairs:
+            for m in (model, *(o for o in self.types.active if o is not model)):
+                pallet = m.pallet
+                a0 = along - pallet.face_width_mm / 2.0 - PROBED_REACH_MM
+                b0 = probe.y_mm - 1.5 * pallet.height_mm
+                nx = math.ceil((pallet.face_width_mm + 2.0 * PROBED_REACH_MM) / front_view.GRID_MM)
+                ny = math.ceil(3.0 * pallet.height_mm / front_view.GRID_MM)
+                # another type than the chosen pallet's is one the probe (the chosen one's face) did not see:
+                # it must match as well as in the whole-frame search
+                pairs = front_view.match_plane(ctx.view, yaw, off, a0, b0, nx, ny, m, off - s.slice_depth_mm / 2.0,
+                                               PROBED_MIN_MATCH if m is model else front_view.MIN_MATCH)
+                found += [(pairs[0].score, m, pairs[0])] if pairs else []
+        if not found:
             return None
-        hyps = self._rough_poses(ctx, [(model, pairs[0])])
+        _, model, pair = min(found, key=lambda f: f[0])
+        hyps = self._rough_poses(ctx, [(model, pair)])
         if not hyps:
             return None
         hyp = hyps[0]
         if any(select.same_pallet(hyp.rough, c.pose) for c in cands):
             return None
         cand = self._finish(ctx, self._gated(ctx, self._register(ctx, hyp, Budget.FULL)))
-        return cand if cand.accepted else None
+        # ICP may slide a poor match onto a pallet already found: that is no new pallet
+        if not cand.accepted or any(select.same_pallet(cand.pose, c.pose) for c in cands):
+            return None
+        return cand
 
     def _pick(self, ctx: FrameContext, cands: list[Candidate], focus: PalletPose | None,
               only_focus: bool) -> int | None:
