@@ -112,6 +112,22 @@ def _window(cloud: LevelCloud, corners_level: np.ndarray) -> tuple[slice, slice]
     return slice(r0, r1), slice(c0, c1)
 
 
+def _cell_counts(flat: np.ndarray, depth: np.ndarray, n_cells: int) -> tuple[np.ndarray, np.ndarray]:
+    """Per occupied cell (ascending cell index ``flat``, of ``n_cells``): its number of points and its nearest
+    point's depth. A count per cell of the box's grid where the grid is no larger than a few times the points (the
+    drop box's is ~10 000 cells), a sort of the points otherwise (a PLC box may be large)."""
+    if n_cells <= max(4 * flat.size, 65536):
+        counts = np.bincount(flat, minlength=n_cells)
+        nearest = np.full(n_cells, np.inf)
+        np.minimum.at(nearest, flat, depth)
+        have = np.flatnonzero(counts)
+        return counts[have], nearest[have]
+    uniq, inv, counts = np.unique(flat, return_inverse=True, return_counts=True)
+    nearest = np.full(uniq.size, np.inf)
+    np.minimum.at(nearest, inv, depth)
+    return counts, nearest
+
+
 def check_volume(cloud: LevelCloud, box: YawBox, min_seen_fraction: float) -> VolumeResult:
     """The state of ``box`` in this frame (module docstring)."""
     # only the pixels the box projects onto can hold its points: the bounding rectangle of its projected
@@ -129,20 +145,22 @@ def check_volume(cloud: LevelCloud, box: YawBox, min_seen_fraction: float) -> Vo
     cells = points = 0
     if len(pts):
         q = box.to_local(pts)
-        inb = np.all((q >= np.asarray(box.lo)) & (q <= np.asarray(box.hi)), axis=1)
+        # per axis on the (N, 3) points' columns (reductions along a row of three are slow in numpy)
+        q0, q1, q2 = q[:, 0], q[:, 1], q[:, 2]
+        (lo0, lo1, lo2), (hi0, hi1, hi2) = box.lo, box.hi
+        inb = (q0 >= lo0) & (q0 <= hi0) & (q1 >= lo1) & (q1 <= hi1) & (q2 >= lo2) & (q2 <= hi2)
         # not the sliver along the box's sides (local x) that a neighbour's load beside the volume grows into it:
         # a stereo camera's fattening widens a near face sideways in the image (drivers/simulator/d4xx.py)
         grown = SIDE_GROWTH_PX * depth / cloud.intrinsics.fx
-        inb &= np.minimum(q[:, 0] - box.lo[0], box.hi[0] - q[:, 0]) > grown
-        q, depth = q[inb], depth[inb]
-        if len(q):
-            idx = np.floor((q - np.asarray(box.lo)) / CELL_MM).astype(np.int64)
-            dims = idx.max(axis=0) + 1
-            flat = (idx[:, 0] * dims[1] + idx[:, 1]) * dims[2] + idx[:, 2]
-            uniq, inv, counts = np.unique(flat, return_inverse=True, return_counts=True)
+        inb &= np.minimum(q0 - lo0, hi0 - q0) > grown
+        if inb.any():
+            depth = depth[inb]
+            i0, i1, i2 = (np.floor((qa[inb] - la) / CELL_MM).astype(np.int64)
+                          for qa, la in ((q0, lo0), (q1, lo1), (q2, lo2)))
+            n1, n2 = int(i1.max()) + 1, int(i2.max()) + 1
+            flat = (i0 * n1 + i1) * n2 + i2
+            counts, near_depth = _cell_counts(flat, depth, (int(i0.max()) + 1) * n1 * n2)
             # pixels a filled 50 mm cell face gives at the cell's depth (its nearest point's)
-            near_depth = np.full(len(uniq), np.inf)
-            np.minimum.at(near_depth, inv, depth)
             pixel_mm = near_depth * cloud.step / cloud.intrinsics.fx
             need = np.maximum(MIN_CELL_POINTS, CELL_FILL * (CELL_MM / pixel_mm) ** 2)
             keep = counts >= need
