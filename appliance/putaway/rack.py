@@ -144,33 +144,37 @@ class Beam:
                 "face_points": self.face_points}
 
 
-def _nearest_valid(xyz: np.ndarray, ok: np.ndarray, direction: int) -> tuple[np.ndarray, np.ndarray]:
-    """Per pixel, the (3, H, W) level coordinates at the nearest valid pixel 2, 3 or 1 rows up (direction −1) or
-    down (+1) its column, and whether there is one: a metal beam's face loses a third of its pixels to holes on a
-    D4xx, and a test that needed both pixels two rows away would lose most of it."""
+def _nearest_valid_rows(ok: np.ndarray, direction: int) -> np.ndarray:
+    """Per pixel, how many rows up (direction −1) or down (+1) its column the nearest valid pixel 2, 3 or 1 rows
+    away lies (preferred in that order), 0 where none is: a metal beam's face loses a third of its pixels to holes
+    on a D4xx, and a test that needed both pixels two rows away would lose most of it."""
     h = ok.shape[0]
-    out = np.zeros_like(xyz)
-    have = np.zeros(ok.shape, dtype=bool)
+    off = np.zeros(ok.shape, dtype=np.int8)
     for k in (1, 3, 2):                                   # the preferred distance last: it overwrites
         src = slice(0, h - k) if direction < 0 else slice(k, h)
         dst = slice(k, h) if direction < 0 else slice(0, h - k)
-        take = ok[src]
-        np.copyto(out[:, dst], xyz[:, src], where=take[None])
-        have[dst] |= take
-    return out, have
+        np.copyto(off[dst], np.int8(k), where=ok[src])
+    return off
 
 
 def vertical_pixels(cloud: LevelCloud, column_stride: int = 1) -> np.ndarray:
     """Working pixels on a surface that runs straight down (step 1 of the module docstring): between the
     nearest valid pixels above and below (1-3 rows), level x and z change by less than VERTICAL_SLOPE of y.
-    Of every ``column_stride``-th working column (the mask has that many times fewer columns)."""
+    Of every ``column_stride``-th working column (the mask has that many times fewer columns). (The row offsets
+    are found on the mask, the coordinates gathered only for the pixels that have both neighbours.)"""
     c = slice(None, None, column_stride)
     ok = cloud.valid[:, c]
-    xyz = np.stack([cloud.x[:, c], cloud.y[:, c], cloud.z[:, c]])
-    up, hu = _nearest_valid(xyz, ok, -1)
-    down, hd = _nearest_valid(xyz, ok, +1)
-    d = down - up
-    return ok & hu & hd & (d[1] > 0) & (np.abs(d[0]) + np.abs(d[2]) < VERTICAL_SLOPE * d[1])
+    w = ok.shape[1]
+    up, down = _nearest_valid_rows(ok, -1), _nearest_valid_rows(ok, +1)
+    idx = np.flatnonzero(ok & (up > 0) & (down > 0))
+    i_up = idx - up.ravel()[idx].astype(np.intp) * w
+    i_down = idx + down.ravel()[idx].astype(np.intp) * w
+    xyz = np.stack([cloud.x[:, c], cloud.y[:, c], cloud.z[:, c]]).reshape(3, -1)
+    d = xyz[:, i_down] - xyz[:, i_up]
+    good = (d[1] > 0) & (np.abs(d[0]) + np.abs(d[2]) < VERTICAL_SLOPE * d[1])
+    out = np.zeros(ok.shape, dtype=bool)
+    out.ravel()[idx[good]] = True
+    return out
 
 
 def dominant_yaw_deg(cloud: LevelCloud, vert: np.ndarray, limit_deg: float, column_stride: int = 1) -> float | None:
@@ -282,15 +286,19 @@ class BeamFinder:
         # open below: 40-140 mm under the band, from 30 mm ahead to 150 mm behind its face, hardly any face (what
         # stands on a beam has the beam under it; a pallet's face has it 20-60 mm behind): the offset bins
         # r-1 .. r+5 summed (a sliding sum over the zero-padded offsets), the fullest of the height bins 2-6 under
-        pad = np.zeros((nk, nr + 8, ny))
-        np.cumsum(single, axis=1, out=pad[:, 2:nr + 2])
+        # (the sums along the offsets only for the (yaw, height bin) pairs the bands look under)
+        jts = j1s[None, :] + np.arange(2, 7)[:, None]                 # (5, bands): the height bins 2-6 under
+        pair = ks[None, :] * ny + np.minimum(jts, ny - 1)
+        pairs, which = np.unique(pair, return_inverse=True)
+        pad = np.zeros((pairs.size, nr + 8))
+        np.cumsum(single[pairs // ny, :, pairs % ny], axis=1, out=pad[:, 2:nr + 2])
         pad[:, nr + 2:] = pad[:, nr + 1:nr + 2]
-        window = pad[:, 7:nr + 7] - pad[:, 0:nr]              # window[k, r] = Σ single[k, r-1 .. r+5]
+        which = which.reshape(pair.shape)
         below = np.zeros(ks.size)
-        for t in range(2, 7):
-            jt = j1s + t
-            inside = jt < ny
-            below = np.maximum(below, np.where(inside, window[ks, rs, np.minimum(jt, ny - 1)], 0.0))
+        for t in range(5):
+            # window = Σ single[k, r-1 .. r+5, j]
+            window = pad[which[t], rs + 7] - pad[which[t], rs]
+            below = np.maximum(below, np.where(jts[t] < ny, window, 0.0))
         keep = below < HOUGH_OPEN_BELOW * length
         if not keep.any():
             return None
@@ -421,12 +429,27 @@ class ByHeight:
 
     def between(self, lo_y: float, hi_y: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(x, y, z) of the points with lo_y <= y < hi_y."""
-        j0 = int(np.clip((lo_y - self.y0) // HEIGHT_BIN_MM, 0, self.n))
-        j1 = int(np.clip((hi_y - self.y0) // HEIGHT_BIN_MM + 1, 0, self.n))
+        j0 = min(max(int((lo_y - self.y0) // HEIGHT_BIN_MM), 0), self.n)
+        j1 = min(max(int((hi_y - self.y0) // HEIGHT_BIN_MM + 1), 0), self.n)
         a, b = int(self.starts[j0]), int(self.starts[j1])
         x, y, z = self.x[a:b], self.y[a:b], self.z[a:b]
         keep = (y >= lo_y) & (y < hi_y)
         return x[keep], y[keep], z[keep]
+
+
+def _percentiles(v: np.ndarray, q: tuple[float, ...]) -> np.ndarray:
+    """``np.percentile(v, q)`` of a 1-d array (its 'linear' method, the same arithmetic and dtype) on one
+    partition: without np.percentile's generic machinery, which costs more than the partition on the few thousand
+    points of a band."""
+    n = v.size
+    vi = (n - 1) * (np.asarray(q, dtype=np.float64) / 100.0)
+    prev = np.floor(vi).astype(np.intp)
+    nxt = np.minimum(prev + 1, n - 1)
+    part = np.partition(v, np.unique(np.concatenate([prev, nxt])))
+    a, b = part[prev], part[nxt]
+    t = vi - prev
+    diff = b - a
+    return np.where(t >= 0.5, b - diff * (1 - t), a + diff * t)
 
 
 def _band(points: ByHeight, yaw_deg: float, rho_lo: float, rho_hi: float,
@@ -443,7 +466,7 @@ def _band(points: ByHeight, yaw_deg: float, rho_lo: float, rho_hi: float,
     if int(sel.sum()) < 30:
         return None
     s = x[sel] * math.cos(psi) - z[sel] * math.sin(psi)
-    a, b = np.percentile(s, [2.0, 98.0])
+    a, b = _percentiles(s, (2.0, 98.0))
     ns = max(1, int((b - a) / ROW_BIN_MM))
     inside = (s >= a) & (s < b)
     sb = ((s[inside] - a) / ROW_BIN_MM).astype(np.int64).clip(0, ns - 1)
@@ -493,7 +516,7 @@ def _bottom_hidden(cloud: LevelCloud, yaw_deg: float, rho: float, bottom: float,
     if not inside.any():
         return False
     ui, vi, zc = ui[inside], vi[inside], zc[inside]
-    under = np.stack([cloud.depth[vi + k, ui] for k in range(1, HIDDEN_ROWS + 1)])
+    under = cloud.depth[vi[None, :] + np.arange(1, HIDDEN_ROWS + 1)[:, None], ui[None, :]]
     nearer = ((under > 0) & (under < zc - HIDDEN_NEARER_MM)).sum(axis=0) >= 2
     return bool(nearer.mean() > 0.5)
 
@@ -536,7 +559,9 @@ def _density_edges(s: np.ndarray, y: np.ndarray, segment_mm: float = 250.0) -> t
     if s.size < 30:
         return None, None
     seg = ((s - s.min()) / segment_mm).astype(np.int64)
-    order = np.lexsort((y, seg))
+    # np.lexsort((y, seg)) as two stable sorts, the segments' (few, small) as int16: numpy radix-sorts those
+    by_y = np.argsort(y, kind="stable")
+    order = by_y[np.argsort(seg[by_y].astype(np.int16), kind="stable")]
     ys, sg = y[order].astype(np.float64), seg[order]
     starts = np.flatnonzero(np.r_[True, sg[1:] != sg[:-1]])
     counts = np.diff(np.r_[starts, sg.size])
@@ -557,7 +582,7 @@ def _density_edges(s: np.ndarray, y: np.ndarray, segment_mm: float = 250.0) -> t
     def intercept(v: np.ndarray) -> float:
         mv = np.bincount(seg_of, weights=v) / m
         slope = np.bincount(seg_of, weights=di * (v - mv[seg_of])) / dd
-        return float(np.percentile(mv - slope * mi, 75.0))
+        return float(_percentiles(mv - slope * mi, (75.0,))[0])
 
     top = intercept(ys[np.repeat(a, m) + ii])
     bottom = -intercept(-ys[np.repeat(a + n - 1, m) - ii])      # the ranks from the bottom, heights negated
@@ -631,19 +656,13 @@ def _uprights(s: np.ndarray, s0: float, half_pallet_mm: float) -> tuple[float | 
     counts = np.bincount(((s - lo) / UPRIGHT_BIN_MM).astype(np.int64), minlength=n)
     thr = max(3.0, 0.25 * float(counts.max()))
     on = counts >= thr
+    # the runs of bins holding a column's worth (their first and one-past-last bins)
+    edges = np.diff(np.concatenate([[0], on.astype(np.int8), [0]]))
     runs = []
-    j = 0
-    while j < n:
-        if not on[j]:
-            j += 1
-            continue
-        j1 = j
-        while j1 + 1 < n and on[j1 + 1]:
-            j1 += 1
-        a, b = lo + j * UPRIGHT_BIN_MM, lo + (j1 + 1) * UPRIGHT_BIN_MM
+    for j, j_end in zip(np.flatnonzero(edges == 1).tolist(), np.flatnonzero(edges == -1).tolist(), strict=True):
+        a, b = lo + j * UPRIGHT_BIN_MM, lo + j_end * UPRIGHT_BIN_MM
         if UPRIGHT_WIDTH_MM[0] <= b - a <= UPRIGHT_WIDTH_MM[1]:
             runs.append((a, b))
-        j = j1 + 1
     left = [b for a, b in runs if b <= s0 - half_pallet_mm]
     right = [a for a, b in runs if a >= s0 + half_pallet_mm]
     return (max(left) if left else None), (min(right) if right else None)
