@@ -157,20 +157,24 @@ def _nearest_valid_rows(ok: np.ndarray, direction: int) -> np.ndarray:
     return off
 
 
-def vertical_pixels(cloud: LevelCloud, column_stride: int = 1) -> np.ndarray:
+def vertical_pixels(cloud: LevelCloud, column_stride: int = 1, within: np.ndarray | None = None) -> np.ndarray:
     """Working pixels on a surface that runs straight down (step 1 of the module docstring): between the
     nearest valid pixels above and below (1-3 rows), level x and z change by less than VERTICAL_SLOPE of y.
-    Of every ``column_stride``-th working column (the mask has that many times fewer columns). (The row offsets
-    are found on the mask, the coordinates gathered only for the pixels that have both neighbours.)"""
+    Of every ``column_stride``-th working column (the mask has that many times fewer columns), and only where
+    ``within`` (that mask's shape) is set, when given. (The row offsets are found on the mask, the coordinates
+    gathered only for the pixels that have both neighbours.)"""
     c = slice(None, None, column_stride)
     ok = cloud.valid[:, c]
     w = ok.shape[1]
     up, down = _nearest_valid_rows(ok, -1), _nearest_valid_rows(ok, +1)
-    idx = np.flatnonzero(ok & (up > 0) & (down > 0))
+    cand = ok & (up > 0) & (down > 0)
+    if within is not None:
+        cand &= within
+    idx = np.flatnonzero(cand)
     i_up = idx - up.ravel()[idx].astype(np.intp) * w
     i_down = idx + down.ravel()[idx].astype(np.intp) * w
     xyz = np.stack([cloud.x[:, c], cloud.y[:, c], cloud.z[:, c]]).reshape(3, -1)
-    d = xyz[:, i_down] - xyz[:, i_up]
+    d = np.take(xyz, i_down, axis=1) - np.take(xyz, i_up, axis=1)
     good = (d[1] > 0) & (np.abs(d[0]) + np.abs(d[2]) < VERTICAL_SLOPE * d[1])
     out = np.zeros(ok.shape, dtype=bool)
     out.ravel()[idx[good]] = True
@@ -215,18 +219,19 @@ class BeamFinder:
         # the faces on every FACE_COLUMN_STRIDE-th working column: the columns the Hough's votes come from (a
         # beam runs across the image; half its columns hold thousands of face points, at half the cost of all)
         k = FACE_COLUMN_STRIDE
-        vert = vertical_pixels(cloud, k)
         cy = cloud.y[:, ::k]
-        vert &= (cy > SEARCH_BELOW_CAMERA_MM[0]) & (cy < SEARCH_BELOW_CAMERA_MM[1])
-        rows, cols = np.nonzero(vert)
-        if rows.size < 50:
+        vert = vertical_pixels(cloud, k, (cy > SEARCH_BELOW_CAMERA_MM[0]) & (cy < SEARCH_BELOW_CAMERA_MM[1]))
+        flat = np.flatnonzero(vert)
+        if flat.size < 50:
             return None
+        rows, cols = np.divmod(flat, vert.shape[1])
         cols *= k
-        x, y, z = cloud.x[rows, cols], cloud.y[rows, cols], cloud.z[rows, cols]
+        at = rows * cloud.x.shape[1] + cols                   # flat indices into the working image
+        x, y, z = cloud.x.ravel().take(at), cloud.y.ravel().take(at), cloud.z.ravel().take(at)
         # every VOTE_STRIDE-th working column votes (a beam is long: a third of its columns find it as well, at a
         # third of the cost), each for the footprint width of that many working columns at its depth
         votes = cols % VOTE_STRIDE == 0
-        w = cloud.depth[rows[votes], cols[votes]] * (VOTE_STRIDE * cloud.step / cloud.intrinsics.fx)
+        w = cloud.depth.ravel().take(at[votes]) * (VOTE_STRIDE * cloud.step / cloud.intrinsics.fx)
         self._by_height = ByHeight(x, y, z)
         # the Hough's yaws: around the faces' dominant direction (a rack's beams, pallets and loads share it),
         # every yaw when that finds no beam
@@ -362,8 +367,8 @@ class BeamFinder:
         # every valid point on the face plane, not only the vertical ones: the vertical test needs a face pixel
         # 1-3 rows above, so it drops the face's top rows (~10 mm)
         # (the points from the band's bottom up to the uprights' window above it: one gather for both)
-        ok = cloud.valid & (cloud.y > top - UPRIGHT_ABOVE_MM[1] - 50.0) & (cloud.y < bottom + 50.0)
-        ax, ay, az = cloud.x[ok], cloud.y[ok], cloud.z[ok]
+        ok = np.flatnonzero(cloud.valid & (cloud.y > top - UPRIGHT_ABOVE_MM[1] - 50.0) & (cloud.y < bottom + 50.0))
+        ax, ay, az = cloud.x.ravel().take(ok), cloud.y.ravel().take(ok), cloud.z.ravel().take(ok)
         dist = ax * math.sin(psi) + az * math.cos(psi) - rho
         tight = (np.abs(dist) < max(12.0, 0.6 * tol)) & (ay > top - 100.0) & (ay < bottom + 50.0)
         s_all = ax * math.cos(psi) - az * math.sin(psi)
