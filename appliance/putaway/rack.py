@@ -467,10 +467,14 @@ def _band(points: ByHeight, yaw_deg: float, rho_lo: float, rho_hi: float,
     lo_y, hi_y = top - 2 * HEIGHT_BIN_MM, bottom + HEIGHT_BIN_MM
     x, y, z = points.between(lo_y, hi_y + 160.0)
     rho = x * math.sin(psi) + z * math.cos(psi)
+    # what follows looks only from 30 mm ahead of the cell to 150 mm behind it (the open-below test's reach)
+    near = np.flatnonzero((rho >= rho_lo - 30.0) & (rho < rho_hi + 150.0))
+    y, rho = y.take(near), rho.take(near)
+    s_all = x.take(near) * math.cos(psi) - z.take(near) * math.sin(psi)
     sel = (rho >= rho_lo) & (rho < rho_hi) & (y >= lo_y) & (y < hi_y)
     if int(sel.sum()) < 30:
         return None
-    s = x[sel] * math.cos(psi) - z[sel] * math.sin(psi)
+    s = s_all[sel]
     a, b = _percentiles(s, (2.0, 98.0))
     ns = max(1, int((b - a) / ROW_BIN_MM))
     inside = (s >= a) & (s < b)
@@ -495,11 +499,10 @@ def _band(points: ByHeight, yaw_deg: float, rho_lo: float, rho_hi: float,
         return None
     # and nothing stands under it: 40-140 mm below its bottom, from 30 mm ahead of its face to 150 mm behind,
     # faces cover less than BEAM_OPEN_BELOW of its length (a load's face has the pallet's under it)
-    under = (rho >= rho_lo - 30.0) & (rho < rho_hi + 150.0) & (y >= btm + 40.0) & (y < btm + 140.0)
-    su = x[under] * math.cos(psi) - z[under] * math.sin(psi)
+    su = s_all[(y >= btm + 40.0) & (y < btm + 140.0)]
     su = su[(su >= a) & (su < b)]
-    covered = np.unique(((su - a) / ROW_BIN_MM).astype(np.int64).clip(0, ns - 1))
-    if covered.size > BEAM_OPEN_BELOW * span.sum():
+    covered = np.count_nonzero(np.bincount(((su - a) / ROW_BIN_MM).astype(np.int64).clip(0, ns - 1), minlength=ns))
+    if covered > BEAM_OPEN_BELOW * span.sum():
         return None
     return t, btm, float(a), float(b)
 
