@@ -558,6 +558,24 @@ def _face_line(px: np.ndarray, pz: np.ndarray, use: np.ndarray, psi: float, rho:
     return psi, rho, sel, tol
 
 
+def _sorted_by_segment(seg: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(y, seg) ordered by segment, then height: ``y[o], seg[o]`` for ``o = np.lexsort((y, seg))``. For float32
+    heights one sort of 64-bit keys (segment above, the height's bits mapped to an order-keeping unsigned integer
+    below), which takes half the time of lexsort's two stable sorts and gives the same values (points that tie
+    have equal heights; -0.0 is taken as 0.0)."""
+    if y.dtype != np.float32 or seg.size == 0 or seg.min() < 0:
+        o = np.lexsort((y, seg))
+        return y[o], seg[o]
+    u = (y + np.float32(0.0)).view(np.uint32)
+    top_bit = np.uint32(0x80000000)
+    key = np.where(u >= top_bit, ~u, u | top_bit).astype(np.uint64)      # negative heights: bits inverted
+    key |= seg.astype(np.uint64) << np.uint64(32)
+    key.sort()
+    low = key.astype(np.uint32)
+    back = np.where(low >= top_bit, low & ~top_bit, ~low).view(np.float32)
+    return back, (key >> np.uint64(32)).astype(seg.dtype)
+
+
 def _density_edges(s: np.ndarray, y: np.ndarray, segment_mm: float = 250.0) -> tuple[float | None, float | None]:
     """The face's top and bottom edges (level y): per segment along the beam, the intercept of the points' height
     against their rank (from the top; for the bottom, from the bottom) fitted over the 20-70 % ranks; the 75th
@@ -567,10 +585,8 @@ def _density_edges(s: np.ndarray, y: np.ndarray, segment_mm: float = 250.0) -> t
     if s.size < 30:
         return None, None
     seg = ((s - s.min()) / segment_mm).astype(np.int64)
-    # np.lexsort((y, seg)) as two stable sorts, the segments' (few, small) as int16: numpy radix-sorts those
-    by_y = np.argsort(y, kind="stable")
-    order = by_y[np.argsort(seg[by_y].astype(np.int16), kind="stable")]
-    ys, sg = y[order].astype(np.float64), seg[order]
+    ys, sg = _sorted_by_segment(seg, y)
+    ys = ys.astype(np.float64)
     starts = np.flatnonzero(np.r_[True, sg[1:] != sg[:-1]])
     counts = np.diff(np.r_[starts, sg.size])
     full = counts >= 30
