@@ -273,7 +273,9 @@ class BeamFinder:
         live_k, live_r = np.nonzero(long_.any(axis=2))        # only the (yaw, ρ) cells holding a run
         if live_k.size == 0:
             return None
-        edges = np.diff(np.pad(long_[live_k, live_r], ((0, 0), (1, 1))).astype(np.int8), axis=1)
+        runs = np.zeros((live_k.size, ny + 2), dtype=np.int8)      # zero-padded at both ends (np.pad's, cheaper)
+        runs[:, 1:-1] = long_[live_k, live_r]
+        edges = np.diff(runs, axis=1)
         flat = np.flatnonzero(edges)
         sign = edges.ravel()[flat]
         cell, js = np.divmod(flat[sign == 1], ny + 1)
