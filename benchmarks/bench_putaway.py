@@ -11,7 +11,9 @@ its parts: levelling the frame into points (``cloud``), the beam search (``beam`
 ``--against REV``: the beam finder and the volume check of git revision REV (``appliance/putaway/rack.py`` and
 ``volume.py`` as ``git show`` gives them, imported beside this tree's) run on the same frames, interleaved with
 this tree's frame by frame (the order swapped every pass), so that a before/after on a shared machine compares
-like with like; the table then has a row per code and mode.
+like with like; the table then has a row per code and mode, and a line saying on how many frames the two codes'
+beams and drop-volume results agree in every field (exactly: a cost cut that should not move results is checked
+by it).
 """
 
 from __future__ import annotations
@@ -109,6 +111,7 @@ def run_against(frames: int, rev: str, passes: int = 2) -> dict[str, Any]:
     codes = {rev: (old_rack.BeamFinder(p, epal()), old_volume.check_volume, CloudMaker()),
              "this tree": (rack.BeamFinder(p, epal()), volume.check_volume, CloudMaker())}
     ms: dict[str, list[float]] = {f"{c} {m}": [] for c in codes for m in ("rack", "volume")}
+    outputs: dict[int, dict[str, Any]] = {}
     for k in range(passes + 1):
         for f in shots:
             m = f.mount
@@ -119,15 +122,38 @@ def run_against(frames: int, rev: str, passes: int = 2) -> dict[str, Any]:
                 cloud = clouds(f.depth, f.depth_scale_m, f.intrinsics, m, settings.estimator.max_range_mm)
                 beam = finder.find(cloud, vf)
                 t1 = time.thread_time()
+                vol = None
                 if beam is not None:
-                    check(cloud, drop_box(beam.edge_level, beam.yaw_level_deg, p, epal()), p.min_seen_fraction)
+                    vol = check(cloud, drop_box(beam.edge_level, beam.yaw_level_deg, p, epal()), p.min_seen_fraction)
                 t2 = time.thread_time()
                 if k > 0:
                     ms[f"{code} rack"].append((t1 - t0) * 1e3)
                     ms[f"{code} volume"].append((t2 - t0) * 1e3)
+                else:
+                    outputs.setdefault(id(f), {})[code] = _fields(beam, vol)
     w, h = shots[0].intrinsics.width, shots[0].intrinsics.height
+    same = sum(1 for o in outputs.values() if _equal(*o.values()))
     return {"frames": len(shots), "passes": passes, "resolution": f"{w}x{h}", "target_ms": TARGET_MS,
-            "against": rev, "ms": {k: _stats(v) for k, v in ms.items()}}
+            "against": rev, "ms": {k: _stats(v) for k, v in ms.items()}, "identical_frames": same}
+
+
+def _fields(beam: Any, vol: Any) -> dict[str, Any]:
+    """Every field of a frame's beam and drop-volume result (None where there is none), for a field-by-field
+    comparison of two codes' outputs (the two codes' classes differ, so their dataclass equality cannot be used)."""
+    import dataclasses
+    return {"beam": None if beam is None else dataclasses.asdict(beam),
+            "volume": None if vol is None else dataclasses.asdict(vol)}
+
+
+def _equal(a: Any, b: Any) -> bool:
+    """Exact equality of two _fields() results (arrays element by element and by dtype)."""
+    import numpy as np
+    if isinstance(a, dict) and isinstance(b, dict):
+        return a.keys() == b.keys() and all(_equal(a[k], b[k]) for k in a)
+    if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+        return isinstance(a, np.ndarray) and isinstance(b, np.ndarray) and a.dtype == b.dtype \
+            and np.array_equal(a, b)
+    return type(a) is type(b) and a == b
 
 
 def table(result: dict[str, Any]) -> str:
@@ -139,6 +165,9 @@ def table(result: dict[str, Any]) -> str:
     for k, s in result["ms"].items():
         ok = ("✓" if s["p95"] <= result["target_ms"] else "✗") if k.split()[-1] in ("rack", "volume") else ""
         lines.append(f"| {k} | {s['mean']:.2f} | {s['p50']:.2f} | {s['p95']:.2f} | {s['min']:.2f} | {ok} |")
+    if "identical_frames" in result:
+        lines += ["", f"outputs (beam and drop volume, every field) identical to {result['against']}'s on "
+                      f"{result['identical_frames']} of {result['frames']} frames"]
     return "\n".join(lines)
 
 

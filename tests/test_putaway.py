@@ -243,6 +243,15 @@ def test_the_cost_benchmark_times_a_git_revision_beside_this_tree() -> None:
     for row in ("| HEAD rack |", "| HEAD volume |", "| this tree rack |", "| this tree volume |"):
         assert row in out
     assert all(s["min"] > 0.0 for s in result["ms"].values())
+    assert f"on {result['identical_frames']} of {result['frames']} frames" in out
+    # the field-by-field comparison it counts with: exact, arrays by value and dtype
+    a = {"beam": {"x_mm": 1.0, "edge_level": np.array([1.0, 2.0])}, "volume": None}
+    assert bench_putaway._equal(a, {"beam": {"x_mm": 1.0, "edge_level": np.array([1.0, 2.0])}, "volume": None})
+    assert not bench_putaway._equal(a, {"beam": {"x_mm": 1.0 + 1e-12, "edge_level": np.array([1.0, 2.0])},
+                                        "volume": None})
+    assert not bench_putaway._equal(a, {"beam": {"x_mm": 1.0, "edge_level": np.array([1.0, 2.0], np.float32)},
+                                        "volume": None})
+    assert not bench_putaway._equal(a, {"beam": None, "volume": None})
 
 
 def test_a_put_away_frame_error_line_has_the_keys_of_every_put_away_line() -> None:
