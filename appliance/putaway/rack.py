@@ -144,33 +144,41 @@ class Beam:
                 "face_points": self.face_points}
 
 
-def _nearest_valid(xyz: np.ndarray, ok: np.ndarray, direction: int) -> tuple[np.ndarray, np.ndarray]:
-    """Per pixel, the (3, H, W) level coordinates at the nearest valid pixel 2, 3 or 1 rows up (direction −1) or
-    down (+1) its column, and whether there is one: a metal beam's face loses a third of its pixels to holes on a
-    D4xx, and a test that needed both pixels two rows away would lose most of it."""
+def _nearest_valid_rows(ok: np.ndarray, direction: int) -> np.ndarray:
+    """Per pixel, how many rows up (direction −1) or down (+1) its column the nearest valid pixel 2, 3 or 1 rows
+    away lies (preferred in that order), 0 where none is: a metal beam's face loses a third of its pixels to holes
+    on a D4xx, and a test that needed both pixels two rows away would lose most of it."""
     h = ok.shape[0]
-    out = np.zeros_like(xyz)
-    have = np.zeros(ok.shape, dtype=bool)
+    off = np.zeros(ok.shape, dtype=np.int8)
     for k in (1, 3, 2):                                   # the preferred distance last: it overwrites
         src = slice(0, h - k) if direction < 0 else slice(k, h)
         dst = slice(k, h) if direction < 0 else slice(0, h - k)
-        take = ok[src]
-        np.copyto(out[:, dst], xyz[:, src], where=take[None])
-        have[dst] |= take
-    return out, have
+        np.copyto(off[dst], np.int8(k), where=ok[src])
+    return off
 
 
-def vertical_pixels(cloud: LevelCloud, column_stride: int = 1) -> np.ndarray:
+def vertical_pixels(cloud: LevelCloud, column_stride: int = 1, within: np.ndarray | None = None) -> np.ndarray:
     """Working pixels on a surface that runs straight down (step 1 of the module docstring): between the
     nearest valid pixels above and below (1-3 rows), level x and z change by less than VERTICAL_SLOPE of y.
-    Of every ``column_stride``-th working column (the mask has that many times fewer columns)."""
+    Of every ``column_stride``-th working column (the mask has that many times fewer columns), and only where
+    ``within`` (that mask's shape) is set, when given. (The row offsets are found on the mask, the coordinates
+    gathered only for the pixels that have both neighbours.)"""
     c = slice(None, None, column_stride)
     ok = cloud.valid[:, c]
-    xyz = np.stack([cloud.x[:, c], cloud.y[:, c], cloud.z[:, c]])
-    up, hu = _nearest_valid(xyz, ok, -1)
-    down, hd = _nearest_valid(xyz, ok, +1)
-    d = down - up
-    return ok & hu & hd & (d[1] > 0) & (np.abs(d[0]) + np.abs(d[2]) < VERTICAL_SLOPE * d[1])
+    w = ok.shape[1]
+    up, down = _nearest_valid_rows(ok, -1), _nearest_valid_rows(ok, +1)
+    cand = ok & (up > 0) & (down > 0)
+    if within is not None:
+        cand &= within
+    idx = np.flatnonzero(cand)
+    i_up = idx - up.ravel()[idx].astype(np.intp) * w
+    i_down = idx + down.ravel()[idx].astype(np.intp) * w
+    xyz = np.stack([cloud.x[:, c], cloud.y[:, c], cloud.z[:, c]]).reshape(3, -1)
+    d = np.take(xyz, i_down, axis=1) - np.take(xyz, i_up, axis=1)
+    good = (d[1] > 0) & (np.abs(d[0]) + np.abs(d[2]) < VERTICAL_SLOPE * d[1])
+    out = np.zeros(ok.shape, dtype=bool)
+    out.ravel()[idx[good]] = True
+    return out
 
 
 def dominant_yaw_deg(cloud: LevelCloud, vert: np.ndarray, limit_deg: float, column_stride: int = 1) -> float | None:
@@ -211,18 +219,19 @@ class BeamFinder:
         # the faces on every FACE_COLUMN_STRIDE-th working column: the columns the Hough's votes come from (a
         # beam runs across the image; half its columns hold thousands of face points, at half the cost of all)
         k = FACE_COLUMN_STRIDE
-        vert = vertical_pixels(cloud, k)
         cy = cloud.y[:, ::k]
-        vert &= (cy > SEARCH_BELOW_CAMERA_MM[0]) & (cy < SEARCH_BELOW_CAMERA_MM[1])
-        rows, cols = np.nonzero(vert)
-        if rows.size < 50:
+        vert = vertical_pixels(cloud, k, (cy > SEARCH_BELOW_CAMERA_MM[0]) & (cy < SEARCH_BELOW_CAMERA_MM[1]))
+        flat = np.flatnonzero(vert)
+        if flat.size < 50:
             return None
+        rows, cols = np.divmod(flat, vert.shape[1])
         cols *= k
-        x, y, z = cloud.x[rows, cols], cloud.y[rows, cols], cloud.z[rows, cols]
+        at = rows * cloud.x.shape[1] + cols                   # flat indices into the working image
+        x, y, z = cloud.x.ravel().take(at), cloud.y.ravel().take(at), cloud.z.ravel().take(at)
         # every VOTE_STRIDE-th working column votes (a beam is long: a third of its columns find it as well, at a
         # third of the cost), each for the footprint width of that many working columns at its depth
         votes = cols % VOTE_STRIDE == 0
-        w = cloud.depth[rows[votes], cols[votes]] * (VOTE_STRIDE * cloud.step / cloud.intrinsics.fx)
+        w = cloud.depth.ravel().take(at[votes]) * (VOTE_STRIDE * cloud.step / cloud.intrinsics.fx)
         self._by_height = ByHeight(x, y, z)
         # the Hough's yaws: around the faces' dominant direction (a rack's beams, pallets and loads share it),
         # every yaw when that finds no beam
@@ -264,7 +273,9 @@ class BeamFinder:
         live_k, live_r = np.nonzero(long_.any(axis=2))        # only the (yaw, ρ) cells holding a run
         if live_k.size == 0:
             return None
-        edges = np.diff(np.pad(long_[live_k, live_r], ((0, 0), (1, 1))).astype(np.int8), axis=1)
+        runs = np.zeros((live_k.size, ny + 2), dtype=np.int8)      # zero-padded at both ends (np.pad's, cheaper)
+        runs[:, 1:-1] = long_[live_k, live_r]
+        edges = np.diff(runs, axis=1)
         flat = np.flatnonzero(edges)
         sign = edges.ravel()[flat]
         cell, js = np.divmod(flat[sign == 1], ny + 1)
@@ -282,15 +293,19 @@ class BeamFinder:
         # open below: 40-140 mm under the band, from 30 mm ahead to 150 mm behind its face, hardly any face (what
         # stands on a beam has the beam under it; a pallet's face has it 20-60 mm behind): the offset bins
         # r-1 .. r+5 summed (a sliding sum over the zero-padded offsets), the fullest of the height bins 2-6 under
-        pad = np.zeros((nk, nr + 8, ny))
-        np.cumsum(single, axis=1, out=pad[:, 2:nr + 2])
+        # (the sums along the offsets only for the (yaw, height bin) pairs the bands look under)
+        jts = j1s[None, :] + np.arange(2, 7)[:, None]                 # (5, bands): the height bins 2-6 under
+        pair = ks[None, :] * ny + np.minimum(jts, ny - 1)
+        pairs, which = np.unique(pair, return_inverse=True)
+        pad = np.zeros((pairs.size, nr + 8))
+        np.cumsum(single[pairs // ny, :, pairs % ny], axis=1, out=pad[:, 2:nr + 2])
         pad[:, nr + 2:] = pad[:, nr + 1:nr + 2]
-        window = pad[:, 7:nr + 7] - pad[:, 0:nr]              # window[k, r] = Σ single[k, r-1 .. r+5]
+        which = which.reshape(pair.shape)
         below = np.zeros(ks.size)
-        for t in range(2, 7):
-            jt = j1s + t
-            inside = jt < ny
-            below = np.maximum(below, np.where(inside, window[ks, rs, np.minimum(jt, ny - 1)], 0.0))
+        for t in range(5):
+            # window = Σ single[k, r-1 .. r+5, j]
+            window = pad[which[t], rs + 7] - pad[which[t], rs]
+            below = np.maximum(below, np.where(jts[t] < ny, window, 0.0))
         keep = below < HOUGH_OPEN_BELOW * length
         if not keep.any():
             return None
@@ -354,8 +369,8 @@ class BeamFinder:
         # every valid point on the face plane, not only the vertical ones: the vertical test needs a face pixel
         # 1-3 rows above, so it drops the face's top rows (~10 mm)
         # (the points from the band's bottom up to the uprights' window above it: one gather for both)
-        ok = cloud.valid & (cloud.y > top - UPRIGHT_ABOVE_MM[1] - 50.0) & (cloud.y < bottom + 50.0)
-        ax, ay, az = cloud.x[ok], cloud.y[ok], cloud.z[ok]
+        ok = np.flatnonzero(cloud.valid & (cloud.y > top - UPRIGHT_ABOVE_MM[1] - 50.0) & (cloud.y < bottom + 50.0))
+        ax, ay, az = cloud.x.ravel().take(ok), cloud.y.ravel().take(ok), cloud.z.ravel().take(ok)
         dist = ax * math.sin(psi) + az * math.cos(psi) - rho
         tight = (np.abs(dist) < max(12.0, 0.6 * tol)) & (ay > top - 100.0) & (ay < bottom + 50.0)
         s_all = ax * math.cos(psi) - az * math.sin(psi)
@@ -421,12 +436,27 @@ class ByHeight:
 
     def between(self, lo_y: float, hi_y: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(x, y, z) of the points with lo_y <= y < hi_y."""
-        j0 = int(np.clip((lo_y - self.y0) // HEIGHT_BIN_MM, 0, self.n))
-        j1 = int(np.clip((hi_y - self.y0) // HEIGHT_BIN_MM + 1, 0, self.n))
+        j0 = min(max(int((lo_y - self.y0) // HEIGHT_BIN_MM), 0), self.n)
+        j1 = min(max(int((hi_y - self.y0) // HEIGHT_BIN_MM + 1), 0), self.n)
         a, b = int(self.starts[j0]), int(self.starts[j1])
         x, y, z = self.x[a:b], self.y[a:b], self.z[a:b]
         keep = (y >= lo_y) & (y < hi_y)
         return x[keep], y[keep], z[keep]
+
+
+def _percentiles(v: np.ndarray, q: tuple[float, ...]) -> np.ndarray:
+    """``np.percentile(v, q)`` of a 1-d array (its 'linear' method, the same arithmetic and dtype) on one
+    partition: without np.percentile's generic machinery, which costs more than the partition on the few thousand
+    points of a band."""
+    n = v.size
+    vi = (n - 1) * (np.asarray(q, dtype=np.float64) / 100.0)
+    prev = np.floor(vi).astype(np.intp)
+    nxt = np.minimum(prev + 1, n - 1)
+    part = np.partition(v, np.unique(np.concatenate([prev, nxt])))
+    a, b = part[prev], part[nxt]
+    t = vi - prev
+    diff = b - a
+    return np.where(t >= 0.5, b - diff * (1 - t), a + diff * t)
 
 
 def _band(points: ByHeight, yaw_deg: float, rho_lo: float, rho_hi: float,
@@ -439,11 +469,15 @@ def _band(points: ByHeight, yaw_deg: float, rho_lo: float, rho_hi: float,
     lo_y, hi_y = top - 2 * HEIGHT_BIN_MM, bottom + HEIGHT_BIN_MM
     x, y, z = points.between(lo_y, hi_y + 160.0)
     rho = x * math.sin(psi) + z * math.cos(psi)
+    # what follows looks only from 30 mm ahead of the cell to 150 mm behind it (the open-below test's reach)
+    near = np.flatnonzero((rho >= rho_lo - 30.0) & (rho < rho_hi + 150.0))
+    y, rho = y.take(near), rho.take(near)
+    s_all = x.take(near) * math.cos(psi) - z.take(near) * math.sin(psi)
     sel = (rho >= rho_lo) & (rho < rho_hi) & (y >= lo_y) & (y < hi_y)
     if int(sel.sum()) < 30:
         return None
-    s = x[sel] * math.cos(psi) - z[sel] * math.sin(psi)
-    a, b = np.percentile(s, [2.0, 98.0])
+    s = s_all[sel]
+    a, b = _percentiles(s, (2.0, 98.0))
     ns = max(1, int((b - a) / ROW_BIN_MM))
     inside = (s >= a) & (s < b)
     sb = ((s[inside] - a) / ROW_BIN_MM).astype(np.int64).clip(0, ns - 1)
@@ -467,11 +501,10 @@ def _band(points: ByHeight, yaw_deg: float, rho_lo: float, rho_hi: float,
         return None
     # and nothing stands under it: 40-140 mm below its bottom, from 30 mm ahead of its face to 150 mm behind,
     # faces cover less than BEAM_OPEN_BELOW of its length (a load's face has the pallet's under it)
-    under = (rho >= rho_lo - 30.0) & (rho < rho_hi + 150.0) & (y >= btm + 40.0) & (y < btm + 140.0)
-    su = x[under] * math.cos(psi) - z[under] * math.sin(psi)
+    su = s_all[(y >= btm + 40.0) & (y < btm + 140.0)]
     su = su[(su >= a) & (su < b)]
-    covered = np.unique(((su - a) / ROW_BIN_MM).astype(np.int64).clip(0, ns - 1))
-    if covered.size > BEAM_OPEN_BELOW * span.sum():
+    covered = np.count_nonzero(np.bincount(((su - a) / ROW_BIN_MM).astype(np.int64).clip(0, ns - 1), minlength=ns))
+    if covered > BEAM_OPEN_BELOW * span.sum():
         return None
     return t, btm, float(a), float(b)
 
@@ -493,7 +526,7 @@ def _bottom_hidden(cloud: LevelCloud, yaw_deg: float, rho: float, bottom: float,
     if not inside.any():
         return False
     ui, vi, zc = ui[inside], vi[inside], zc[inside]
-    under = np.stack([cloud.depth[vi + k, ui] for k in range(1, HIDDEN_ROWS + 1)])
+    under = cloud.depth[vi[None, :] + np.arange(1, HIDDEN_ROWS + 1)[:, None], ui[None, :]]
     nearer = ((under > 0) & (under < zc - HIDDEN_NEARER_MM)).sum(axis=0) >= 2
     return bool(nearer.mean() > 0.5)
 
@@ -527,6 +560,24 @@ def _face_line(px: np.ndarray, pz: np.ndarray, use: np.ndarray, psi: float, rho:
     return psi, rho, sel, tol
 
 
+def _sorted_by_segment(seg: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(y, seg) ordered by segment, then height: ``y[o], seg[o]`` for ``o = np.lexsort((y, seg))``. For float32
+    heights one sort of 64-bit keys (segment above, the height's bits mapped to an order-keeping unsigned integer
+    below), which takes half the time of lexsort's two stable sorts and gives the same values (points that tie
+    have equal heights; -0.0 is taken as 0.0)."""
+    if y.dtype != np.float32 or seg.size == 0 or seg.min() < 0:
+        o = np.lexsort((y, seg))
+        return y[o], seg[o]
+    u = (y + np.float32(0.0)).view(np.uint32)
+    top_bit = np.uint32(0x80000000)
+    key = np.where(u >= top_bit, ~u, u | top_bit).astype(np.uint64)      # negative heights: bits inverted
+    key |= seg.astype(np.uint64) << np.uint64(32)
+    key.sort()
+    low = key.astype(np.uint32)
+    back = np.where(low >= top_bit, low & ~top_bit, ~low).view(np.float32)
+    return back, (key >> np.uint64(32)).astype(seg.dtype)
+
+
 def _density_edges(s: np.ndarray, y: np.ndarray, segment_mm: float = 250.0) -> tuple[float | None, float | None]:
     """The face's top and bottom edges (level y): per segment along the beam, the intercept of the points' height
     against their rank (from the top; for the bottom, from the bottom) fitted over the 20-70 % ranks; the 75th
@@ -536,8 +587,8 @@ def _density_edges(s: np.ndarray, y: np.ndarray, segment_mm: float = 250.0) -> t
     if s.size < 30:
         return None, None
     seg = ((s - s.min()) / segment_mm).astype(np.int64)
-    order = np.lexsort((y, seg))
-    ys, sg = y[order].astype(np.float64), seg[order]
+    ys, sg = _sorted_by_segment(seg, y)
+    ys = ys.astype(np.float64)
     starts = np.flatnonzero(np.r_[True, sg[1:] != sg[:-1]])
     counts = np.diff(np.r_[starts, sg.size])
     full = counts >= 30
@@ -557,7 +608,7 @@ def _density_edges(s: np.ndarray, y: np.ndarray, segment_mm: float = 250.0) -> t
     def intercept(v: np.ndarray) -> float:
         mv = np.bincount(seg_of, weights=v) / m
         slope = np.bincount(seg_of, weights=di * (v - mv[seg_of])) / dd
-        return float(np.percentile(mv - slope * mi, 75.0))
+        return float(_percentiles(mv - slope * mi, (75.0,))[0])
 
     top = intercept(ys[np.repeat(a, m) + ii])
     bottom = -intercept(-ys[np.repeat(a + n - 1, m) - ii])      # the ranks from the bottom, heights negated
@@ -631,19 +682,13 @@ def _uprights(s: np.ndarray, s0: float, half_pallet_mm: float) -> tuple[float | 
     counts = np.bincount(((s - lo) / UPRIGHT_BIN_MM).astype(np.int64), minlength=n)
     thr = max(3.0, 0.25 * float(counts.max()))
     on = counts >= thr
+    # the runs of bins holding a column's worth (their first and one-past-last bins)
+    edges = np.diff(np.concatenate([[0], on.astype(np.int8), [0]]))
     runs = []
-    j = 0
-    while j < n:
-        if not on[j]:
-            j += 1
-            continue
-        j1 = j
-        while j1 + 1 < n and on[j1 + 1]:
-            j1 += 1
-        a, b = lo + j * UPRIGHT_BIN_MM, lo + (j1 + 1) * UPRIGHT_BIN_MM
+    for j, j_end in zip(np.flatnonzero(edges == 1).tolist(), np.flatnonzero(edges == -1).tolist(), strict=True):
+        a, b = lo + j * UPRIGHT_BIN_MM, lo + j_end * UPRIGHT_BIN_MM
         if UPRIGHT_WIDTH_MM[0] <= b - a <= UPRIGHT_WIDTH_MM[1]:
             runs.append((a, b))
-        j = j1 + 1
     left = [b for a, b in runs if b <= s0 - half_pallet_mm]
     right = [a for a, b in runs if a >= s0 + half_pallet_mm]
     return (max(left) if left else None), (min(right) if right else None)
