@@ -308,6 +308,7 @@ class Estimator:
         deadline = ctx.deadline
         with ctx.stage("Front view match"):
             seen: dict[str, list] = {m.pallet.name: [] for m in models}
+            views = front_view.FaceViews(models, ctx.front_planes)     # planes and class images, once for all
             todo = list(models)
             for half in (ctx.slices[::2], ctx.slices[1::2]):
                 for sl in half:
@@ -315,12 +316,12 @@ class Estimator:
                         deadline.cut_short(front_view.STEP)
                         break
                     for m in todo:
-                        boxes = front_view.face_boxes(sl.borders, ctx.view, sl.z0, m, self.settings)
+                        boxes = views.face_boxes(sl.borders, ctx.view, sl.z0, m, self.settings)
                         if known:
                             boxes = [b for b in boxes if not types.explained(b, known)]
                         pairs += [(m, p) for p in front_view.find_pallets(
                             ctx.view, sl.mask, sl.z0, m, self.settings, boxes, seen[m.pallet.name], deadline,
-                            ctx.front_planes)]
+                            views)]
                 todo = [m for m in todo if all(pm is not m for pm, _ in pairs)]
                 if not todo or deadline.cut:
                     break

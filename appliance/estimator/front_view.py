@@ -25,6 +25,7 @@ a pallet 0.83–1.0 (0.95 typical); clutter and empty rack bays reach ~0.67.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
 import cv2
@@ -270,26 +271,47 @@ def _pocket(view: LevelView, yaw: float, off: float, cx: float, ref_b: float, mo
     return Pocket(rect, c, mw, mh, float(ref_b + h / 2), float(ref_b - h / 2), c.mean(axis=0), math.degrees(yaw))
 
 
-def face_boxes(borders: Borders, view: LevelView, z0: float, model: PalletModel,
-               settings: EstimatorSettings) -> list[tuple[int, int, int, int]]:
-    """Bounding boxes (x, y, w, h, working px) of the slice's solids large enough to hold a pallet face, largest
-    first, from the slice's Suzuki–Abe borders (outer borders have parent −1)."""
+def face_size_px(view: LevelView, z0: float, model: PalletModel, settings: EstimatorSettings) -> tuple[float, float]:
+    """The least bounding width and height (working px) of a solid of the slice at ``z0`` that may hold a face of
+    ``model``'s type: 0.6 of the face at the slice's far edge, the face's width turned by the largest yaw."""
     pallet = model.pallet
     f = view.intrinsics.fx / view.step
     far = z0 + settings.slice_depth_mm
-    min_w = pallet.face_width_mm * math.cos(math.radians(settings.max_yaw_deg)) * 0.6 * f / far
-    min_h = pallet.height_mm * 0.6 * f / far
+    return (pallet.face_width_mm * math.cos(math.radians(settings.max_yaw_deg)) * 0.6 * f / far,
+            pallet.height_mm * 0.6 * f / far)
+
+
+#: a solid of a slice (:func:`solids`): its area (px²), bounding box (x, y, w, h) and its border's bounding size
+Solid = tuple[float, tuple[int, int, int, int], float, float]
+
+
+def solids(borders: Borders, min_w: float, min_h: float) -> list[Solid]:
+    """The slice's solids (outer borders: parent −1) of at least ``min_w`` × ``min_h`` px, largest first (a stable
+    sort: of equal areas the first border first), from the slice's Suzuki–Abe borders."""
     found, parents = borders.found, borders.parents
-    out = []
+    out: list[Solid] = []
     if not found:
         return out
     lens, ws, hs = borders.sizes
     for k in np.flatnonzero((parents == -1) & (lens >= 4) & (ws >= min_w) & (hs >= min_h)):
         contour = found[k]
-        x, y, w, h = cv2.boundingRect(contour)
-        out.append((cv2.contourArea(contour), (x, y, w, h)))
+        out.append((cv2.contourArea(contour), cv2.boundingRect(contour), ws[k], hs[k]))
     out.sort(key=lambda t: -t[0])
-    return [b for _, b in out[:MAX_COMPONENTS]]
+    return out
+
+
+def largest(found: list[Solid], min_w: float, min_h: float) -> list[tuple[int, int, int, int]]:
+    """The boxes of the ``MAX_COMPONENTS`` largest of ``found`` (:func:`solids`, of thresholds no larger) of at
+    least ``min_w`` × ``min_h`` px: what :func:`solids` with these thresholds would put first."""
+    return [tuple(b) for _, b, w, h in found if w >= min_w and h >= min_h][:MAX_COMPONENTS]
+
+
+def face_boxes(borders: Borders, view: LevelView, z0: float, model: PalletModel,
+               settings: EstimatorSettings) -> list[tuple[int, int, int, int]]:
+    """Bounding boxes (x, y, w, h, working px) of the slice's solids large enough to hold a pallet face
+    (:func:`face_size_px`), largest first, from the slice's Suzuki–Abe borders."""
+    min_w, min_h = face_size_px(view, z0, model, settings)
+    return largest(solids(borders, min_w, min_h), min_w, min_h)
 
 
 def _same_box(a: tuple[int, int, int, int], b: tuple[int, int, int, int]) -> bool:
@@ -333,11 +355,117 @@ def box_planes(view: LevelView, mask: np.ndarray, box: tuple[int, int, int, int]
     return out
 
 
+def region(plane: Plane, pallet: PalletType) -> tuple[float, float, int, int]:
+    """(a0, b0, nx, ny): the origin (mm along the plane and down) and the cells of the front view that a face of
+    ``pallet`` on ``plane`` needs. The view reaches a face's width and height beyond the plane's points: the slice
+    may hold only part of the face (a yawed face's far end, the deck without the blocks)."""
+    _, _, p1, p99, b_lo, b_hi = plane
+    a0 = p1 - pallet.face_width_mm * 0.5
+    a1 = p99 + pallet.face_width_mm * 0.5
+    b0 = b_lo - pallet.height_mm
+    b1 = b_hi + pallet.height_mm
+    return a0, b0, math.ceil((a1 - a0) / GRID_MM), math.ceil((b1 - b0) / GRID_MM)
+
+
+def _fits(model: PalletModel, nx: int, ny: int) -> bool:
+    """Whether a front view of nx × ny cells is searched for ``model``'s face: it holds the template, and it is
+    not a wall (``MAX_CELLS``)."""
+    th, tw = model.front_template[0].shape
+    return nx >= tw and ny >= th and nx * ny <= MAX_CELLS
+
+
+#: a solid's key in one frame: (slice z0, its box)
+SolidKey = tuple[float, tuple[int, int, int, int]]
+
+
+class FaceViews:
+    """What the front-view search of one frame shares between the pallet types it searches for: each solid's face
+    planes (:func:`box_planes`) and each plane's rectified class image (:func:`rectified`), neither of which
+    depends on the type.
+
+    A plane's class image is rectified once, over the union of the regions every type of ``models`` needs on it
+    (:func:`region`), on the cell lattice of the first of them whose face fits there: its region is then a
+    sub-window at its own origin, and another type's a sub-window whose origin is its own rounded to that lattice
+    (at most half a cell, ``GRID_MM`` / 2, off: the sub-cell peak and the registration place the face, and a
+    type's region has no exact origin anyway, the 1st percentile of the plane's points sets it). With one type
+    the image is that type's region exactly, as its own rectification was. Several types: three rectifications
+    of a plane become one of about the widest type's region (the empty-aisle frame, where every type searches
+    every solid: docs/tuning.md, "Several pallet types at once")."""
+
+    def __init__(self, models: Sequence[PalletModel],
+                 planes: dict[SolidKey, list[Plane]] | None = None) -> None:
+        self.models = tuple(models)
+        #: each solid's face planes by (z0, box); may be the frame's, kept across searches of one frame
+        self.planes: dict[SolidKey, list[Plane]] = {} if planes is None else planes
+        #: (z0, box, plane index) → (class image, its origin a0, b0 mm, each type's window: j, k, nx, ny cells)
+        self._images: dict[tuple, tuple[np.ndarray, float, float, dict[str, tuple[int, int, int, int]]]] = {}
+        #: each slice's solids that may hold a face of any of ``models``, by z0 (:func:`solids`)
+        self._solids: dict[float, list[Solid]] = {}
+        #: each solid's pixel count, by (z0, box)
+        self._counts: dict[SolidKey, int] = {}
+
+    def face_boxes(self, borders: Borders, view: LevelView, z0: float, model: PalletModel,
+                   settings: EstimatorSettings) -> list[tuple[int, int, int, int]]:
+        """:func:`face_boxes` of ``model`` (one of ``models``) in the slice at ``z0``, its solids followed once for
+        every type (by the loosest of the types' sizes, then each type's own)."""
+        found = self._solids.get(z0)
+        if found is None:
+            sizes = [face_size_px(view, z0, m, settings) for m in self.models]
+            found = solids(borders, min(w for w, _ in sizes), min(h for _, h in sizes))
+            self._solids[z0] = found
+        return largest(found, *face_size_px(view, z0, model, settings))
+
+    def count(self, mask: np.ndarray, key: SolidKey) -> int:
+        """The pixels of the solid ``key``'s box in its slice's ``mask``, counted once."""
+        n = self._counts.get(key)
+        if n is None:
+            x0, y0, w, h = key[1]
+            n = cv2.countNonZero(mask[y0:y0 + h, x0:x0 + w])
+            self._counts[key] = n
+        return n
+
+    def face_planes(self, view: LevelView, mask: np.ndarray, key: SolidKey,
+                    settings: EstimatorSettings) -> list[Plane]:
+        """:func:`box_planes` of the solid ``key`` of the slice ``mask``, found once a frame."""
+        found = self.planes.get(key)
+        if found is None:
+            found = box_planes(view, mask, key[1], settings)
+            self.planes[key] = found
+        return found
+
+    def window(self, view: LevelView, key: SolidKey, index: int, plane: Plane,
+               model: PalletModel) -> tuple[np.ndarray, float, float]:
+        """(class image, a0, b0 mm) of ``model``'s region (:func:`region`) of the solid's ``index``-th plane, from
+        the one image of that plane (see the class docstring); ``model`` must be one of ``models`` whose face fits
+        there (:func:`_fits`)."""
+        entry = self._images.get((*key, index))
+        if entry is None:
+            entry = self._rectify(view, plane)
+            self._images[(*key, index)] = entry
+        img, a0, b0, cells = entry
+        j, k, nx, ny = cells[model.pallet.name]
+        return img[k:k + ny, j:j + nx], a0 + j * GRID_MM, b0 + k * GRID_MM
+
+    def _rectify(self, view: LevelView, plane: Plane,
+                 ) -> tuple[np.ndarray, float, float, dict[str, tuple[int, int, int, int]]]:
+        regions = [(m.pallet.name, *region(plane, m.pallet)) for m in self.models]
+        regions = [r for r, m in zip(regions, self.models, strict=True) if _fits(m, r[3], r[4])]
+        _, ref_a, ref_b, _, _ = regions[0]
+        cells = {name: (round((a0 - ref_a) / GRID_MM), round((b0 - ref_b) / GRID_MM), nx, ny)
+                 for name, a0, b0, nx, ny in regions}
+        j0 = min(j for j, _, _, _ in cells.values())
+        k0 = min(k for _, k, _, _ in cells.values())
+        j1 = max(j + nx for j, _, nx, _ in cells.values())
+        k1 = max(k + ny for _, k, _, ny in cells.values())
+        a0, b0 = ref_a + j0 * GRID_MM, ref_b + k0 * GRID_MM
+        img = rectified(view, math.radians(plane[0]), plane[1], a0, b0, j1 - j0, k1 - k0)
+        return img, a0, b0, {name: (j - j0, k - k0, nx, ny) for name, (j, k, nx, ny) in cells.items()}
+
+
 def find_pallets(view: LevelView, mask: np.ndarray, z0: float, model: PalletModel,
                  settings: EstimatorSettings, boxes: list[tuple[int, int, int, int]],
                  seen: list | None = None, deadline: Deadline | None = None,
-                 planes: dict[tuple[float, tuple[int, int, int, int]], list[Plane]] | None = None,
-                 ) -> list[PocketPair]:
+                 views: FaceViews | None = None) -> list[PocketPair]:
     """Pocket pairs of the pallet faces found by template matching in rectified front views of one slice.
 
     ``boxes`` are the slice's face-sized solids (:func:`face_boxes`). ``seen`` collects what was searched
@@ -345,16 +473,15 @@ def find_pallets(view: LevelView, mask: np.ndarray, z0: float, model: PalletMode
     ``deadline``: the frame's time budget, consulted before each solid's plane search and each plane's match
     (~0.5-1.5 ms apiece, the units a search can be cut into); when less than ``RESERVE_MS`` is left the search
     stops with what it found, and the deadline records the cut. Until then nothing differs from a search
-    without one. ``planes``: the frame's solids' face planes by (z0, box) (:func:`box_planes`), filled and reused
-    (several types search one solid).
+    without one. ``views``: the frame's front views shared by the types searched (:class:`FaceViews`, of which
+    ``model`` is one: several types search one solid); None: this search's own.
     """
     seen = [] if seen is None else seen
-    pallet = model.pallet
-    th, tw = model.front_template[0].shape
+    views = FaceViews((model,)) if views is None else views
     out: list[PocketPair] = []
     for box in boxes:
-        x0, y0, w, h = box
-        count = cv2.countNonZero(mask[y0:y0 + h, x0:x0 + w])
+        key = (z0, box)
+        count = views.count(mask, key)
         # The same solid in the next slice (same box, about the same pixels) needs no second search.
         if any(len(s) == 2 and _same_box(box, s[0]) and abs(count - s[1]) < 0.05 * s[1] for s in seen):
             continue
@@ -362,22 +489,13 @@ def find_pallets(view: LevelView, mask: np.ndarray, z0: float, model: PalletMode
         if deadline is not None and deadline.expired(RESERVE_MS):
             deadline.cut_short(STEP)
             return out
-        found = planes.get((z0, box)) if planes is not None else None
-        if found is None:
-            found = box_planes(view, mask, box, settings)
-            if planes is not None:
-                planes[(z0, box)] = found
-        for yaw_deg, off, p1, p99, b_lo, b_hi in found:
-            yaw = math.radians(yaw_deg)
-            # The view reaches a face's width and height beyond the plane's points: the slice may hold only
-            # part of the face (a yawed face's far end, the deck without the blocks).
-            a0 = p1 - pallet.face_width_mm * 0.5
-            a1 = p99 + pallet.face_width_mm * 0.5
-            b0 = b_lo - pallet.height_mm
-            b1 = b_hi + pallet.height_mm
-            nx, ny = math.ceil((a1 - a0) / GRID_MM), math.ceil((b1 - b0) / GRID_MM)
-            if nx < tw or ny < th or nx * ny > MAX_CELLS:
+        for index, plane in enumerate(views.face_planes(view, mask, key, settings)):
+            yaw_deg, off = plane[0], plane[1]
+            a0, b0, nx, ny = region(plane, model.pallet)
+            if not _fits(model, nx, ny):
                 continue
+            a1 = plane[3] + model.pallet.face_width_mm * 0.5
+            b1 = plane[5] + model.pallet.height_mm
             if any(len(p) == 6 and abs(yaw_deg - p[0]) < 2.0 and abs(off - p[1]) < 40.0
                    and a0 >= p[2] and a1 <= p[3] and b0 >= p[4] and b1 <= p[5] for p in seen):
                 continue
@@ -385,19 +503,25 @@ def find_pallets(view: LevelView, mask: np.ndarray, z0: float, model: PalletMode
             if deadline is not None and deadline.expired(RESERVE_MS):
                 deadline.cut_short(STEP)
                 return out
-            out += match_plane(view, yaw, off, a0, b0, nx, ny, model, z0)
+            img, a0_img, b0_img = views.window(view, key, index, plane, model)
+            out += match_plane(view, math.radians(yaw_deg), off, a0_img, b0_img, nx, ny, model, z0, img=img)
     return out
 
 
 def match_plane(view: LevelView, yaw: float, off: float, a0: float, b0: float, nx: int, ny: int,
-                model: PalletModel, z0: float, min_match: float = MIN_MATCH) -> list[PocketPair]:
+                model: PalletModel, z0: float, min_match: float = MIN_MATCH,
+                img: np.ndarray | None = None) -> list[PocketPair]:
     """Pocket pairs of the faces matched in the front view of one vertical plane (yaw rad, ``off`` mm along its
     normal), over ``nx`` × ``ny`` cells of ``GRID_MM`` from (a0, b0) along the plane and down: up to
-    ``MAX_PEAKS`` template peaks of at least ``min_match``, each peak's surroundings then masked."""
+    ``MAX_PEAKS`` template peaks of at least ``min_match``, each peak's surroundings then masked. ``img``: that
+    view's class image where it is rectified already (:class:`FaceViews`), None: rectified here."""
     pallet = model.pallet
     tmpl, tx_lo, ty_lo = model.front_template
     out: list[PocketPair] = []
-    img = rectified(view, yaw, off, a0, b0, nx, ny)
+    if img is None:
+        img = rectified(view, yaw, off, a0, b0, nx, ny)
+    elif img.shape != (ny, nx):
+        raise ValueError(f"front view image {img.shape} is not the {ny} x {nx} cells asked for")
     score = cv2.matchTemplate(img, tmpl, cv2.TM_CCORR)
     for _ in range(MAX_PEAKS):
         _, best, _, (j, k) = cv2.minMaxLoc(score)
