@@ -293,7 +293,9 @@ class Estimator:
         by default, a yawed face's depth spread), and each slice costs ~1 ms here; the others only when those
         found nothing. Several types: ``models``, the types that paired no whole holes, each slice matched with
         each one's face template in turn, on the solids no pair of another type (``known``) explains
-        (:func:`~appliance.estimator.types.explained`); a type is searched until it found a face.
+        (:func:`~appliance.estimator.types.explained`); a type is searched until it found a face. What no type
+        changes (a slice's solids, their face planes, a plane's rectified class image) is found once for all
+        (:class:`~appliance.estimator.front_view.FaceViews`).
 
         This is the one step of a frame whose cost the image does not bound (every face-sized solid of every
         slice: ~40 ms in an empty aisle), so it runs within the frame's time budget: before each slice (and

@@ -443,6 +443,9 @@ class FaceViews:
             entry = self._rectify(view, plane)
             self._images[(*key, index)] = entry
         img, a0, b0, cells = entry
+        if model.pallet.name not in cells:
+            raise ValueError(f"front view: no window of {model.pallet.name!r} on this plane (searched for "
+                             f"{', '.join(m.pallet.name for m in self.models)}; its face must fit the view)")
         j, k, nx, ny = cells[model.pallet.name]
         return img[k:k + ny, j:j + nx], a0 + j * GRID_MM, b0 + k * GRID_MM
 
