@@ -2,6 +2,7 @@
 
     taskset -c 1 python -m benchmarks.bench_types [--short] [--frames 20] [--seed 4242] [--repeats 3]
         [--types epal,epal-long,cp1] [--scenario floor loaded rack pair empty mixed] [--json FILE]
+        [--same-slices]
 
 Each frame is a full search (``Estimator.estimate`` with the frame's mount, no tracking seeds, no frame time
 budget: the budget would cut the search by wall time and hide the cost) by two estimators built in one process:
@@ -10,7 +11,10 @@ each, and a frame's time is the smallest of its repeats (thread CPU time, ``time
 costs, not what the other processes on a shared machine took from it. One markdown row per scenario: the
 summed per-frame minima of each configuration, their ratio, and the frames each accepted; the last row sums
 every scenario but ``mixed`` (the one type's own scenes, where the other types only add cost), the issue's
-target ``RATIO_TARGET``. ``--short`` is the CI smoke run (two frames of two scenarios).
+target ``RATIO_TARGET``. ``--short`` is the CI smoke run (two frames of two scenarios). ``--same-slices``: the
+one type searches the slices of all the types (their depth sized for the widest face, as ``Estimator`` does
+for them), so that the ratio is what the per-type steps cost alone, without the deeper slices' share (a
+decomposition of the cost, not the issue's baseline).
 """
 
 from __future__ import annotations
@@ -44,15 +48,18 @@ def cpu_ms(est: Any, frame: Any) -> tuple[float, Any]:
     return (time.thread_time() - t0) * 1000.0, m
 
 
-def run(scenarios: list[str], types: list[str], frames: int, seed: int, repeats: int) -> dict[str, Any]:
+def run(scenarios: list[str], types: list[str], frames: int, seed: int, repeats: int,
+        same_slices: bool = False) -> dict[str, Any]:
     """Every scenario's per-frame minima for one type and for all of ``types`` (see the module docstring)."""
-    from appliance.estimator import Estimator
+    from appliance.estimator import Estimator, slicing
     from appliance.pallet_types import builtin
     from appliance.settings import EstimatorSettings
 
     settings = replace(EstimatorSettings(), frame_budget_ms=0.0)
     pallets = [builtin(t) for t in types]
-    one = Estimator(settings, pallets=pallets[:1])
+    one_settings = (replace(settings, slice_depth_mm=slicing.fitted_depth_mm(settings, *pallets)) if same_slices
+                    else settings)
+    one = Estimator(one_settings, pallets=pallets[:1])
     many = Estimator(settings, pallets=pallets)
     rows = []
     for scenario in scenarios:
@@ -80,14 +87,16 @@ def run(scenarios: list[str], types: list[str], frames: int, seed: int, repeats:
     total = {"one_ms": round(sum(r["one_ms"] for r in own), 2), "many_ms": round(sum(r["many_ms"] for r in own), 2)}
     total["ratio"] = round(total["many_ms"] / max(total["one_ms"], 1e-9), 3) if own else None
     return {"types": types, "frames": frames, "seed": seed, "repeats": repeats, "rows": rows,
-            "own_scenes": total, "target_ratio": RATIO_TARGET}
+            "own_scenes": total, "target_ratio": RATIO_TARGET, "same_slices": same_slices,
+            "slice_depth_mm": {"one": one.settings.slice_depth_mm, "many": many.settings.slice_depth_mm}}
 
 
 def table(result: dict[str, Any]) -> str:
     """The markdown table of :func:`run`'s result."""
     types = result["types"]
     out = [f"Estimator CPU time per frame (min of {result['repeats']} interleaved repeats, thread time, no frame "
-           f"budget, seed {result['seed']}): `{types[0]}` alone vs `{', '.join(types)}`.", "",
+           f"budget, seed {result['seed']}): `{types[0]}` alone vs `{', '.join(types)}` (slices "
+           f"{result['slice_depth_mm']['one']:.0f} / {result['slice_depth_mm']['many']:.0f} mm deep).", "",
            f"| scenario | frames | one type ms/frame | {len(types)} types ms/frame | ratio | accepted (one / "
            f"{len(types)}) |", "|---|---:|---:|---:|---:|---:|"]
     for r in result["rows"]:
@@ -111,6 +120,8 @@ def main(argv: list[str] | None = None) -> int:
                                                            "baseline (default %(default)s)")
     ap.add_argument("--scenario", nargs="+", default=list(DEFAULT_SCENARIOS))
     ap.add_argument("--json", type=Path, help="write the numbers to this file")
+    ap.add_argument("--same-slices", action="store_true", help="the one type on the slices of all the types (the "
+                                                               "per-type steps' cost alone)")
     args = ap.parse_args(argv)
     types = [t.strip() for t in args.types.split(",") if t.strip()]
     if len(types) < 2:
@@ -119,7 +130,7 @@ def main(argv: list[str] | None = None) -> int:
         args.frames, args.repeats, args.scenario = 2, 1, ["floor", "mixed"]
     if args.frames < 1 or args.repeats < 1:
         ap.error("--frames and --repeats must be >= 1")
-    result = run(args.scenario, types, args.frames, args.seed, args.repeats)
+    result = run(args.scenario, types, args.frames, args.seed, args.repeats, args.same_slices)
     print(table(result))
     if args.json:
         args.json.write_text(json.dumps(result, indent=1) + "\n")
