@@ -1,10 +1,12 @@
 """The front view's work shared by several pallet types (:class:`~appliance.estimator.front_view.FaceViews`):
-one rectified class image a plane, each type's region a window of it, and the slice's solids followed once."""
+one rectified class image a plane, each type's region a window of it, the slice's solids followed once, and the
+coarse screen of a type's match where several are searched."""
 
 from __future__ import annotations
 
 import math
 
+import cv2
 import numpy as np
 import pytest
 
@@ -92,3 +94,19 @@ def test_a_window_for_a_type_the_views_were_not_made_for_is_an_error(models) -> 
     key, index, plane = next(_planes(views, view, mask, z0, s, borders, models[0]))
     with pytest.raises(ValueError, match="no window of 'cp1'"):
         views.window(view, key, index, plane, models[2])
+
+
+def test_the_coarse_screen_keeps_the_face_and_one_type_is_never_screened(models) -> None:
+    assert not front_view.FaceViews(models[:1]).screens and front_view.FaceViews(models).screens
+    best = []
+    for view, mask, z0, s, borders in _slices():
+        views = front_view.FaceViews(models)
+        for key, index, plane in _planes(views, view, mask, z0, s, borders, models[0]):
+            img, _, _ = views.window(view, key, index, plane, models[0])
+            fine = float(cv2.matchTemplate(img, models[0].front_template[0], cv2.TM_CCORR).max())
+            coarse = views.coarse_score(key, index, models[0])
+            if fine >= front_view.MIN_MATCH:
+                best.append((fine, coarse))
+                assert views.promising(key, index, models[0])
+    # the EPAL face in each slice: coarsened it scores within 0.1 of its full-resolution score
+    assert len(best) >= 3 and all(c is not None and abs(f - c) < 0.1 for f, c in best)

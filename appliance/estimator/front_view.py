@@ -64,6 +64,12 @@ MAX_POINTS = 1500
 MAX_PEAKS = 3
 #: a rectified view larger than this (cells) is a wall, not a face
 MAX_CELLS = 100_000
+#: several types searched: a type's match on a plane is skipped where its template scores below this on the view
+#: coarsened to 2 × 2 cells (:meth:`FaceViews.promising`). Tuning seeds 101-102 (bench scenes and ``mixed``, 3 and
+#: 5 types): of 692 matches scoring 0.6 or more at ``GRID_MM`` none scored more than 0.084 less coarsened, and no
+#: face (``MIN_MATCH`` or more, 75) less than 0.707, so 0.6 leaves ~0.1 beyond the largest drop seen; it skips
+#: ~88 % of the empty scene's matches
+PRESCREEN_MATCH = 0.6
 #: the search stops when less than this is left of the frame budget: a face found then still needs its
 #: registration and quality gate (rough pose to gate ~7 ms median, ~12 ms p90 at 848×480 on front-view frames),
 #: which are never skipped; what the search found before it stopped is kept
@@ -390,19 +396,56 @@ class FaceViews:
     type's region has no exact origin anyway, the 1st percentile of the plane's points sets it). With one type
     the image is that type's region exactly, as its own rectification was. Several types: three rectifications
     of a plane become one of about the widest type's region (the empty-aisle frame, where every type searches
-    every solid: docs/tuning.md, "Several pallet types at once")."""
+    every solid: docs/tuning.md, "Several pallet types at once"), and each type's match there is first screened
+    on the view coarsened to 2 × 2 cells (:meth:`promising`), which lets ~88 % of them go without a full match.
+    With one type nothing is screened: every match runs as it always did."""
 
     def __init__(self, models: Sequence[PalletModel],
                  planes: dict[SolidKey, list[Plane]] | None = None) -> None:
         self.models = tuple(models)
         #: each solid's face planes by (z0, box); may be the frame's, kept across searches of one frame
         self.planes: dict[SolidKey, list[Plane]] = {} if planes is None else planes
-        #: (z0, box, plane index) → (class image, its origin a0, b0 mm, each type's window: j, k, nx, ny cells)
-        self._images: dict[tuple, tuple[np.ndarray, float, float, dict[str, tuple[int, int, int, int]]]] = {}
+        #: (z0, box, plane index) → (class image, its origin a0, b0 mm, each type's window: j, k, nx, ny cells[,
+        #: the image coarsened: :meth:`coarse_score`])
+        self._images: dict[tuple, tuple] = {}
         #: each slice's solids that may hold a face of any of ``models``, by z0 (:func:`solids`)
         self._solids: dict[float, list[Solid]] = {}
         #: each solid's pixel count, by (z0, box)
         self._counts: dict[SolidKey, int] = {}
+        #: several types: each type's template coarsened to 2 × 2 cells, by name (:meth:`promising`)
+        self._coarse: dict[str, np.ndarray] = {}
+
+    @property
+    def screens(self) -> bool:
+        """Whether a type's match on a plane is first screened on the coarsened view (:meth:`promising`): where
+        several types are searched (one type: every match runs as it always did)."""
+        return len(self.models) > 1
+
+    def coarse_score(self, key: SolidKey, index: int, model: PalletModel) -> float | None:
+        """The best score of ``model``'s template on its window of the solid's ``index``-th plane (:meth:`window`,
+        asked for first), both coarsened to 2 × 2 cells (block means, the template's ×4 so that a perfect match
+        is still ~1; ~1/4 of the cells, ~1/5 of a match's cost); None where the coarse window is smaller than
+        the template. Several types search every solid of a frame without whole pockets, each with its own
+        template: this keeps the matches that cannot find a face from costing a full match (:meth:`promising`)."""
+        tmpl = self._coarse.get(model.pallet.name)
+        if tmpl is None:
+            tmpl = _coarsened(model.front_template[0]) * np.float32(4.0)
+            self._coarse[model.pallet.name] = tmpl
+        entry = self._images[(*key, index)]
+        if len(entry) == 4:
+            entry = (*entry, _coarsened(entry[0]))
+            self._images[(*key, index)] = entry
+        j, k, nx, ny = entry[3][model.pallet.name]
+        img = entry[4][k // 2:(k + ny) // 2, j // 2:(j + nx) // 2]
+        if img.shape[0] < tmpl.shape[0] or img.shape[1] < tmpl.shape[1]:
+            return None
+        return float(cv2.matchTemplate(img, tmpl, cv2.TM_CCORR).max())
+
+    def promising(self, key: SolidKey, index: int, model: PalletModel) -> bool:
+        """Whether ``model``'s face may be on the plane (:meth:`coarse_score` at least ``PRESCREEN_MATCH``, or
+        too small a view to screen)."""
+        score = self.coarse_score(key, index, model)
+        return score is None or score >= PRESCREEN_MATCH
 
     def face_boxes(self, borders: Borders, view: LevelView, z0: float, model: PalletModel,
                    settings: EstimatorSettings) -> list[tuple[int, int, int, int]]:
@@ -442,7 +485,7 @@ class FaceViews:
         if entry is None:
             entry = self._rectify(view, plane)
             self._images[(*key, index)] = entry
-        img, a0, b0, cells = entry
+        img, a0, b0, cells = entry[:4]
         if model.pallet.name not in cells:
             raise ValueError(f"front view: no window of {model.pallet.name!r} on this plane (searched for "
                              f"{', '.join(m.pallet.name for m in self.models)}; its face must fit the view)")
@@ -507,6 +550,8 @@ def find_pallets(view: LevelView, mask: np.ndarray, z0: float, model: PalletMode
                 deadline.cut_short(STEP)
                 return out
             img, a0_img, b0_img = views.window(view, key, index, plane, model)
+            if views.screens and not views.promising(key, index, model):
+                continue
             out += match_plane(view, math.radians(yaw_deg), off, a0_img, b0_img, nx, ny, model, z0, img=img)
     return out
 
@@ -543,6 +588,12 @@ def match_plane(view: LevelView, yaw: float, off: float, a0: float, b0: float, n
         rk = math.ceil(pallet.height_mm / GRID_MM)
         score[max(k - rk, 0):k + rk + 1, max(j - rj, 0):j + rj + 1] = -1.0
     return out
+
+
+def _coarsened(img: np.ndarray) -> np.ndarray:
+    """The means of ``img``'s 2 × 2 blocks (an odd last row or column dropped)."""
+    ny, nx = img.shape[0] // 2, img.shape[1] // 2
+    return cv2.resize(img[:2 * ny, :2 * nx], (nx, ny), interpolation=cv2.INTER_AREA)    # whole 2 × 2: block means
 
 
 def _parabola(score: np.ndarray, k: int, j: int, axis: int) -> float:

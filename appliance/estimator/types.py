@@ -14,7 +14,8 @@ type and filtering before the costly steps:
   were, for the types that paired none only if the frame's answer is no target (``Estimator._with_skipped``),
   and then on the face-sized solids no pair found explains (:func:`explained`); a slice's face-sized solids, the
   solids' face planes and each plane's rectified class image are found once for every type
-  (:class:`~appliance.estimator.front_view.FaceViews`), each type's template matched on its window of that image;
+  (:class:`~appliance.estimator.front_view.FaceViews`), each type's template matched on its window of that image
+  where the window coarsened to 2 × 2 cells shows it may hold the face (``front_view.PRESCREEN_MATCH``);
 - hypotheses of several types at one place are all registered; the merge of duplicates keeps the accepted one
   with the best Q, which is the type reported (:func:`type_fits` ranks them, :func:`close_fit` says when the two
   best fit within ``TYPE_MARGIN``: an EPAL's 800 mm side and an EUR 6's 800 mm side are nearly one face), and so
