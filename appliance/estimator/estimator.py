@@ -293,7 +293,9 @@ class Estimator:
         by default, a yawed face's depth spread), and each slice costs ~1 ms here; the others only when those
         found nothing. Several types: ``models``, the types that paired no whole holes, each slice matched with
         each one's face template in turn, on the solids no pair of another type (``known``) explains
-        (:func:`~appliance.estimator.types.explained`); a type is searched until it found a face.
+        (:func:`~appliance.estimator.types.explained`); a type is searched until it found a face. What no type
+        changes (a slice's solids, their face planes, a plane's rectified class image) is found once for all
+        (:class:`~appliance.estimator.front_view.FaceViews`).
 
         This is the one step of a frame whose cost the image does not bound (every face-sized solid of every
         slice: ~40 ms in an empty aisle), so it runs within the frame's time budget: before each slice (and
@@ -308,6 +310,7 @@ class Estimator:
         deadline = ctx.deadline
         with ctx.stage("Front view match"):
             seen: dict[str, list] = {m.pallet.name: [] for m in models}
+            views = front_view.FaceViews(models, ctx.front_planes)     # planes and class images, once for all
             todo = list(models)
             for half in (ctx.slices[::2], ctx.slices[1::2]):
                 for sl in half:
@@ -315,12 +318,12 @@ class Estimator:
                         deadline.cut_short(front_view.STEP)
                         break
                     for m in todo:
-                        boxes = front_view.face_boxes(sl.borders, ctx.view, sl.z0, m, self.settings)
+                        boxes = views.face_boxes(sl.borders, ctx.view, sl.z0, m, self.settings)
                         if known:
                             boxes = [b for b in boxes if not types.explained(b, known)]
                         pairs += [(m, p) for p in front_view.find_pallets(
                             ctx.view, sl.mask, sl.z0, m, self.settings, boxes, seen[m.pallet.name], deadline,
-                            ctx.front_planes)]
+                            views)]
                 todo = [m for m in todo if all(pm is not m for pm, _ in pairs)]
                 if not todo or deadline.cut:
                     break
