@@ -35,8 +35,8 @@ import numpy as np
 
 from appliance import target_rule
 from appliance.estimator import face_plane
-from appliance.estimator.level import LevelView
-from appliance.geometry import PalletPose
+from appliance.estimator.level import LevelView, level_points
+from appliance.geometry import PalletPose, project_uv
 from appliance.pallet_types import PalletType
 from appliance.settings import TargetSettings
 
@@ -167,16 +167,17 @@ def _offsets(view: LevelView, pts: np.ndarray, centres: np.ndarray,
              normal: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(offset along ``normal`` from each probe's centre, has depth, in the image) of what the camera sees on the
     rays through level-frame points ``pts`` (probes, points, 3) of probes centred at ``centres`` (probes, 3)."""
-    intr, to_cam = view.intrinsics, view.level_from_camera
-    cam = pts @ to_cam                                                           # level → camera (row vectors)
-    z = np.maximum(cam[..., 2], 1.0)
-    u, v = cam[..., 0] / z * intr.fx + intr.cx, cam[..., 1] / z * intr.fy + intr.cy
-    in_image = (cam[..., 2] > 1.0) & (u >= 0) & (u <= intr.width - 1) & (v >= 0) & (v <= intr.height - 1)
+    intr = view.intrinsics
+    cam = pts.reshape(-1, 3) @ view.level_from_camera                            # level → camera (row vectors)
+    in_front = cam[:, 2] > 1.0
+    u, v = project_uv(intr, np.column_stack([cam[:, :2], np.maximum(cam[:, 2], 1.0)]))
+    in_image = in_front & (u >= 0) & (u <= intr.width - 1) & (v >= 0) & (v <= intr.height - 1)
     ui = np.clip(np.round(u), 0, intr.width - 1).astype(np.int64)
     vi = np.clip(np.round(v), 0, intr.height - 1).astype(np.int64)
     d = view.depth[vi, ui].astype(np.float64)
-    seen = np.stack([(ui - intr.cx) / intr.fx * d, (vi - intr.cy) / intr.fy * d, d], axis=-1) @ to_cam.T
-    return (seen - centres[:, None, :]) @ normal, (d > 0) & in_image, in_image
+    seen = level_points(view, np.column_stack([ui, vi]), d).reshape(pts.shape)
+    shape = pts.shape[:-1]
+    return ((seen - centres[:, None, :]) @ normal, ((d > 0) & in_image).reshape(shape), in_image.reshape(shape))
 
 
 #: the probe under a chosen pallet (:func:`pallet_under`): the share of its pocket band's points that must be in
