@@ -19,6 +19,15 @@ def real_tof_recording() -> Path:
     return path
 
 
+def untimed_estimator(**overrides):
+    """Estimator settings without the frame time budget: for tests that assert what the estimator finds, which
+    must not depend on how fast (or how loaded) the machine running them is (a loaded 2-core CI machine cut a
+    type-gma frame's optional steps and failed it). The budget itself is tested in test_frame_budget.py."""
+    from appliance.settings import EstimatorSettings
+
+    return EstimatorSettings(frame_budget_ms=0.0, **overrides)
+
+
 def untimed(settings):
     """``settings`` without the frame time budget (``frame_budget_ms`` 0): for tests that compare a replay with
     a committed golden, whose frames must not depend on how fast (or how loaded) the machine running them is."""

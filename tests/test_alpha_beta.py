@@ -11,11 +11,12 @@ from appliance.pipeline import Pipeline
 from appliance.settings import Settings
 from appliance.vehicle import misalignment
 from drivers.simulator import SimulatedD415
+from tests.conftest import untimed
 
 
 @pytest.mark.parametrize("seed", [2, 3, 4, 5])
 def test_noise_free_alpha_beta_distance_match_the_truth(seed: int) -> None:
-    pipeline = Pipeline(Settings(), epal())
+    pipeline = Pipeline(untimed(Settings()), epal())
     src = SimulatedD415(scenario="still", seed=seed, n_frames=10, noise=False)
     src.open()
     checked = 0

@@ -6,6 +6,7 @@ from appliance.appliance import Appliance
 from appliance.service import ServiceNotifier
 from appliance.settings import Settings
 from drivers.simulator import SimulatedD415
+from tests.conftest import untimed
 
 
 def test_commands_take_effect_and_the_sequence_only_grows() -> None:
@@ -39,7 +40,7 @@ def test_the_plc_selects_a_catalogue_type_by_its_index_and_tracks_it() -> None:
     ``BUILTIN``'s order): the pipeline switches to it and finds that pallet in type-gma-notched shots."""
     src = SimulatedD415(scenario="type-gma-notched", seed=8, n_frames=6)
     src.open()
-    app = Appliance(Settings(), src, notifier=ServiceNotifier(environ={}))
+    app = Appliance(untimed(Settings()), src, notifier=ServiceNotifier(environ={}))
     index = app.types.index("gma-notched")
     assert app.types[:2] == ["epal", "epal-long"] and index == 13
     app.commands.apply("modbus", {"pallet_type": index})

@@ -16,6 +16,7 @@ from appliance.estimator.model import PalletModel
 from appliance.geometry import CameraPose, Mount, PalletPose, d415_intrinsics
 from appliance.pallet_types import custom, epal
 from drivers.base import Frame
+from tests.conftest import untimed_estimator
 
 ROOT = Path(__file__).resolve().parents[1]
 TOF = ROOT.parent / "shared" / "data" / "real-tof-plastic-pallet"
@@ -68,7 +69,7 @@ def test_simulated_frames_are_found_accurately(scenario, ptype):
     """Seeds not used for tuning; loose bounds so the test checks the chain, the evaluation checks targets."""
     from appliance.pallet_types import builtin
     src = simulator.SimulatedD415(scenario, seed=913, n_frames=6)
-    est = Estimator(pallet=builtin(ptype))
+    est = Estimator(untimed_estimator(), pallet=builtin(ptype))
     accepted = 0
     with src:
         for f in src:
@@ -82,7 +83,7 @@ def test_simulated_frames_are_found_accurately(scenario, ptype):
 
 
 def test_empty_scenes_are_never_accepted():
-    est = Estimator()
+    est = Estimator(untimed_estimator())
     with simulator.SimulatedD415("empty", seed=77, n_frames=6) as src:
         assert not any(est.estimate(f, f.mount).accepted for f in src)
 
@@ -108,7 +109,7 @@ def test_real_tof_plastic_pallet_does_not_crash_and_pockets_are_plausible():
     """Plastic 1000 mm face, three runners, openings 340 wide, deck underside at 125 (README geometry)."""
     from drivers.folder import FolderSource
     pallet = custom("plastic-1000", 1000.0, 150.0, 1200.0, [(0, 100), (440, 560), (900, 1000)], 125.0)
-    est = Estimator(pallet=pallet)
+    est = Estimator(untimed_estimator(), pallet=pallet)
     with FolderSource(TOF) as src:
         results = [est.estimate(f, f.mount) for f in src]
     assert len(results) == 59
@@ -200,7 +201,7 @@ def test_noise_free_renders_give_the_height_within_a_millimetre(scenario, seeds)
     """Without sensor noise the height (level y) of every accepted pallet is within 1 mm of the truth (the
     per-run height bias of the ICP-only chain was ±6 mm); lateral position within 2 mm."""
     from appliance.pallet_types import builtin
-    est = Estimator(pallet=builtin("epal-long" if scenario == "long" else "epal"))
+    est = Estimator(untimed_estimator(), pallet=builtin("epal-long" if scenario == "long" else "epal"))
     checked = 0
     for seed in seeds:
         with simulator.SimulatedD415(scenario, seed=seed, n_frames=3, noise=False) as src:
@@ -217,8 +218,7 @@ def test_noise_free_renders_give_the_height_within_a_millimetre(scenario, seeds)
 
 def test_noise_free_height_without_the_floor_prior_is_within_a_millimetre():
     """The edges alone (floor snap off, as in a rack) put a floor pallet within 1 mm of its true height."""
-    from appliance.settings import EstimatorSettings
-    est = Estimator(EstimatorSettings(floor_snap_mm=0.0))
+    est = Estimator(untimed_estimator(floor_snap_mm=0.0))
     checked = 0
     with simulator.SimulatedD415("floor", seed=21, n_frames=4, noise=False) as src:
         for f in src:
@@ -361,7 +361,7 @@ def _rack_frames_with_neighbours(est: Estimator):
 def test_focus_finishes_the_tracked_pallet_instead_of_the_rule_choice():
     """Rack scenes with neighbours: given a focus at a neighbour (what the pipeline passes for a tracked
     target), that neighbour becomes the finished, accepted target; without one the forward rule chooses."""
-    est = Estimator()
+    est = Estimator(untimed_estimator())
     switched = 0
     for f, m, others in _rack_frames_with_neighbours(est):
         other = others[0].pose
@@ -383,7 +383,7 @@ def test_a_seeded_frame_registers_from_the_seed_and_never_accepts_where_no_palle
     20 mm and 1° off the truth the pose comes back to within the full search's accuracy, a seed in an empty
     scene or 400 mm beside the pallet is not accepted, and a seed out of view says so."""
     from appliance.geometry import camera_to_level_pose
-    est = Estimator()
+    est = Estimator(untimed_estimator())
     searched = []
     orig = est._pockets
 
@@ -422,7 +422,7 @@ def test_a_seeded_frame_registers_from_the_seed_and_never_accepts_where_no_palle
 def test_a_tracking_frame_measures_the_tracked_target_or_nothing():
     """In a rack, a tracking frame whose target seed fails but whose neighbour's passes must not hand the
     neighbour over as the target (the pipeline searches in full when a tracking frame is not accepted)."""
-    est = Estimator()
+    est = Estimator(untimed_estimator())
     checked = 0
     for f, m, others in _rack_frames_with_neighbours(est):
         both = est.estimate(f, f.mount, focus=m.target.pose, seeds=[others[0].pose, m.target.pose])
@@ -439,7 +439,7 @@ def test_every_reported_candidate_has_been_through_the_quality_gate():
     """The likely target of several candidates is gated only after its finishing steps; every candidate a
     measurement reports — the target, the neighbours, one that was the likely target but not chosen — has been
     judged, and an accepted one passed the gate (Q above τ), in a pocket-search and in a tracking frame."""
-    est = Estimator()
+    est = Estimator(untimed_estimator())
     tau = est.settings.quality_threshold
     checked = 0
     for f, m, others in _rack_frames_with_neighbours(est):
@@ -486,7 +486,7 @@ def test_a_stack_is_forked_by_its_bottom_pallet():
     one merged pallet, and the accepted target is the bottom pallet (the ground truth's target), the top one still
     reported as seen."""
     from appliance.geometry import camera_to_level_pose
-    est = Estimator()
+    est = Estimator(untimed_estimator())
     both = 0
     with simulator.SimulatedD415("stacked", seed=500, n_frames=4) as src:
         for f in src:

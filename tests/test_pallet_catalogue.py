@@ -15,6 +15,7 @@ from appliance.pallet_types import BUILTIN, builtin
 from appliance.settings import TYPE_SCENARIOS
 from drivers.simulator import SimulatedD415
 from drivers.simulator.scenarios import TYPE_OF_SCENARIO
+from tests.conftest import untimed_estimator
 
 #: a seed no tuning used (tuning uses 100-199, the accuracy table 4242 and 777)
 SEED = 913
@@ -46,7 +47,7 @@ def test_a_type_scenario_shows_that_type_alone_and_in_view(scenario: str) -> Non
 def test_every_type_is_found_where_it_stands(name: str) -> None:
     """Two noisy frames of the type alone: both accepted, each within the false-accept bounds (50 mm, 3°) of the
     truth. Loose on purpose: the chain works for every type; the accuracy table holds the targets."""
-    est = Estimator(pallet=builtin(name))
+    est = Estimator(untimed_estimator(), pallet=builtin(name))
     with SimulatedD415(f"type-{name}", seed=SEED, n_frames=2, noise="d415") as src:
         for frame in src:
             m = est.estimate(frame, frame.mount)

@@ -9,10 +9,11 @@ from appliance.pallet_types import epal
 from appliance.pipeline import Pipeline
 from appliance.settings import Settings
 from drivers.simulator import SimulatedD415
+from tests.conftest import untimed
 
 
 def _run(scenario: str, n: int, seed: int) -> list:
-    p = Pipeline(Settings(), epal())
+    p = Pipeline(untimed(Settings()), epal())
     src = SimulatedD415(scenario=scenario, seed=seed, n_frames=n)
     src.open()
     out = [(f, p.process(f)) for f in src]
@@ -64,7 +65,7 @@ def test_tracking_frames_between_full_searches_keep_every_measurement() -> None:
     import dataclasses
 
     def run(every: int, frames: list) -> tuple[list, list[int]]:
-        st = Settings()
+        st = untimed(Settings())
         p = Pipeline(dataclasses.replace(st, tracking=dataclasses.replace(st.tracking, full_search_every=every)),
                      epal())
         searched: list[int] = []
@@ -106,9 +107,9 @@ def test_a_frame_error_advances_nothing_and_its_line_has_the_keys_of_a_frame_lin
     processed frame's line, flags included, with the counters the PLC still reads."""
     from drivers.base import FrameError
     frames = [f for f, _ in _run("still", 6, seed=11)]
-    plain = Pipeline(Settings(), epal())
+    plain = Pipeline(untimed(Settings()), epal())
     want = [plain.process(f).record() for f in frames]
-    p = Pipeline(Settings(), epal())
+    p = Pipeline(untimed(Settings()), epal())
     got = [p.process(f).record() for f in frames[:4]]
     err = p.frame_error(FrameError(99, "a corrupt frame")).record()
     got += [p.process(f).record() for f in frames[4:]]
@@ -129,7 +130,7 @@ def test_tracked_valid_needs_a_recent_measurement_of_the_target() -> None:
     import dataclasses
 
     import numpy as np
-    p = Pipeline(Settings(), epal())
+    p = Pipeline(untimed(Settings()), epal())
     with SimulatedD415(scenario="still", seed=13, n_frames=15) as src:
         frames = list(src)
     assert p.process(frames[0]).snapshot is not None
@@ -153,7 +154,7 @@ def test_a_rack_approach_never_reports_the_neighbour_seen_before_the_pallet_in_f
     reports it, measured or tracked."""
     from appliance.metrics import FALSE_ACCEPT_DEG, FALSE_ACCEPT_MM, pose_error, target_of
 
-    s = Settings()
+    s = untimed(Settings())
     pipe = Pipeline(s, resolve_pallet_type(s.pallet), mount_from_frames=True)
     unclear = 0
     with SimulatedD415("rack-approach", seed=101, n_frames=14, noise="d415-real") as src:
