@@ -179,6 +179,16 @@ def resolve_named_type(pallet: PalletSettings, name: str) -> PalletType:
     return pallet_types.builtin(name)
 
 
+def running_settings(settings: Settings) -> Settings:
+    """The settings as the estimator runs with them: the slice depth deepened for the configured types where the
+    file left it short (:func:`slicing.fitted_depth_mm`). ``check-config --print`` writes these, so that a
+    printed config passes its own slice-overlap check when read back (where the depth is then written)."""
+    depth = slicing.fitted_depth_mm(settings.estimator, *resolve_pallet_types(settings.pallet))
+    if depth == settings.estimator.slice_depth_mm:
+        return settings
+    return dataclasses.replace(settings, estimator=dataclasses.replace(settings.estimator, slice_depth_mm=depth))
+
+
 def settings_to_dict(settings: Settings) -> dict[str, Any]:
     """Settings as nested plain dicts, section by section, as a TOML file would hold them."""
     return dataclasses.asdict(settings)

@@ -131,7 +131,10 @@ class EstimatorSettings:
     pocket_tolerance_mm: float = setting(50.0, 1.0, 200.0, doc="pocket width/height acceptance")
     pocket_y_diff_max_mm: float = setting(10.0, 1.0, 100.0)
     floor_closing_px: int = setting(5, 1, 50)
-    max_yaw_deg: float = setting(15.0, 1.0, 45.0)
+    max_yaw_deg: float = setting(25.0, 1.0, 45.0,
+                                 doc="a face turned further is rejected (yaw_limit); the PLC reads alpha and decides "
+                                     "what it picks (Table A.1's 15 deg was the thesis' case company's pick limit; "
+                                     "pallets a person put down stand at up to ~26 deg in the real ToF recording)")
     quality_threshold: float = setting(0.5, 0.0, 100.0, doc="accept when Q = 10 r / rmse > this")
     icp_voxel_mm: float = setting(40.0, 1.0, 500.0, doc="kiss-icp voxel size = its capture range: a rough pose "
                                   "about this far off is pulled in (one size, no coarse-to-fine schedule)")

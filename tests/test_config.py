@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from appliance import cli
+from appliance import cli, pallet_types
 from appliance.config import (
     ConfigError,
     default_settings,
@@ -23,6 +23,7 @@ from appliance.config import (
     load_config,
     parse_config,
     resolve_pallet_type,
+    running_settings,
     settings_to_dict,
 )
 from appliance.estimator import slicing
@@ -108,7 +109,9 @@ def test_custom_pallet_type_good() -> None:
 @pytest.mark.parametrize("text", ["", GOOD_CUSTOM, (ROOT / "configs" / "palletd.toml").read_text()],
                          ids=["defaults", "custom", "production"])
 def test_dump_toml_reads_back_to_the_same_settings(text: str) -> None:
-    settings = parse_config(text, "x.toml")
+    """As the estimator runs them (running_settings: the slice depth fitted to the configured types, so that the
+    written depth passes the overlap check)."""
+    settings = running_settings(parse_config(text, "x.toml"))
     assert parse_config(dump_toml(settings), "dump.toml") == settings
     assert settings_to_dict(settings)["modbus"]["port"] == settings.modbus.port
 
@@ -211,14 +214,20 @@ def test_slice_overlap_must_cover_the_yawed_face() -> None:
 
 
 def test_slice_overlap_uses_the_selected_pallet() -> None:
-    # 300 mm of overlap suits EPAL from the 800 mm side but not from the 1200 mm side (311 mm): a depth written in
-    # the file is refused for epal-long; left at its default, the estimator deepens it (slicing.fitted_depth_mm).
-    msg = one_error('[pallet]\ntype = "epal-long"\n[estimator]\nslice_depth_mm = 400\n')
-    assert msg.startswith("x.toml:4: estimator.slice_depth_mm - estimator.slice_step_mm") and "= 311 mm" in msg
-    parse_config('[pallet]\ntype = "epal-long"\n[estimator]\nslice_depth_mm = 450\n', "x.toml")
+    # At the default 25° an EPAL's 800 mm face spans 338 mm of depth and epal-long's 1200 mm face 507 mm: a depth
+    # written in the file is refused where its overlap falls short; left at its default (Table A.1's 400 mm), the
+    # estimator deepens it (slicing.fitted_depth_mm): 440 mm for epal, 610 mm for epal-long.
+    msg = one_error('[pallet]\ntype = "epal-long"\n[estimator]\nslice_depth_mm = 600\n')
+    assert msg.startswith("x.toml:4: estimator.slice_depth_mm - estimator.slice_step_mm") and "= 507 mm" in msg
+    parse_config('[pallet]\ntype = "epal-long"\n[estimator]\nslice_depth_mm = 620\n', "x.toml")
     s = parse_config('[pallet]\ntype = "epal-long"\n', "x.toml")
     assert s.estimator.slice_depth_mm == 400.0
-    assert slicing.fitted_depth_mm(s.estimator, resolve_pallet_type(s.pallet)) == 420.0
+    assert slicing.fitted_depth_mm(s.estimator, resolve_pallet_type(s.pallet)) == 610.0
+    assert slicing.fitted_depth_mm(s.estimator, resolve_pallet_type(parse_config("", "x.toml").pallet)) == 440.0
+    # the thesis' 15° fits an EPAL in Table A.1's slices as they are, epal-long in 420 mm ones
+    s15 = parse_config('[pallet]\ntype = "epal-long"\n[estimator]\nmax_yaw_deg = 15\n', "x.toml")
+    assert slicing.fitted_depth_mm(s15.estimator, resolve_pallet_type(s15.pallet)) == 420.0
+    assert slicing.fitted_depth_mm(s15.estimator, pallet_types.epal()) == 400.0
 
 
 def test_path_required_for_recordings() -> None:
@@ -360,7 +369,22 @@ def test_check_config_print_shows_effective_settings(capsys: pytest.CaptureFixtu
     assert cli.main(["check-config", str(SHIPPED[1]), "--print"]) == 0
     out, _ = capsys.readouterr()
     assert "[estimator]" in out and "slice_step_mm = 100.0" in out
-    assert parse_config(out, "printed.toml") == load_config(SHIPPED[1])
+    # the slice depth as the estimator runs it: Table A.1's 400 mm deepened for an EPAL face at 25 deg
+    assert "slice_depth_mm = 440.0" in out
+    assert parse_config(out, "printed.toml") == running_settings(load_config(SHIPPED[1]))
+
+
+def test_a_printed_default_config_passes_its_own_check(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """An empty file's effective settings, printed and read back, are a valid config (the slice depth written
+    then is one the overlap check accepts) that runs as the defaults do."""
+    empty = tmp_path / "empty.toml"
+    empty.write_text("")
+    assert cli.main(["check-config", str(empty), "--print"]) == 0
+    out, _ = capsys.readouterr()
+    printed = tmp_path / "printed.toml"
+    printed.write_text(out)
+    assert cli.main(["check-config", str(printed)]) == 0
+    assert load_config(printed) == running_settings(load_config(empty))
 
 
 def test_check_config_print_shows_a_custom_pallet_table(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
@@ -376,7 +400,7 @@ def test_check_config_print_shows_a_custom_pallet_table(tmp_path: Path, capsys: 
     out, _ = capsys.readouterr()
     assert "[pallet.custom.cpx]\nface_width_mm = 1000.0  # width of the face the camera sees\n" in out
     assert "block_x_mm = [[0.0, 100.0], [450.0, 550.0], [900.0, 1000.0]]  # blocks" in out
-    assert parse_config(out, "printed.toml") == load_config(cfg)
+    assert parse_config(out, "printed.toml") == running_settings(load_config(cfg))
 
 
 def test_check_config_bad_prints_startup_lines(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

@@ -126,8 +126,9 @@ def test_real_tof_plastic_pallet_is_accepted_by_the_sensor_aware_gate():
     the thesis' Q stays at 0.2-0.5 on all of it (its template's top deck and pocket walls are seen at grazing
     incidence by a 176 x 132 sensor), the sensor-aware gate accepts every frame whose pallet is within the
     working yaw range, and a group of 8 frames taken at one place repeats to a few mm. Regression numbers of the
-    commit that introduced the gate: 39 of 59 accepted (0 before); the rejections are 10 frames with no pocket pair
-    and 10 whose pallet stands at 17-23 deg, beyond max_yaw_deg = 15 (+ the gate's 2 deg)."""
+    commit that introduced the gate: 39 of 59 accepted (0 before); the rejections were 10 frames with no pocket
+    pair and 10 whose pallet stands at 17-23 deg, beyond the then max_yaw_deg = 15 (at today's 25: 50 accepted,
+    the 9 others without a pocket pair)."""
     from appliance.settings import EstimatorSettings
     from drivers.folder import FolderSource
     pallet = custom("plastic-1000", 1000.0, 150.0, 1200.0, [(0, 100), (440, 560), (900, 1000)], 125.0)
@@ -137,14 +138,18 @@ def test_real_tof_plastic_pallet_is_accepted_by_the_sensor_aware_gate():
     with FolderSource(TOF) as src:
         results = [est.estimate(f, None) for f in src]
     accepted = [m for m in results if m.accepted]
-    assert len(accepted) >= 39
-    assert all(m.quality.q < 0.5 < m.quality.sensor_q for m in accepted)
+    assert len(accepted) >= 50
+    assert all(m.quality.sensor_q > 0.5 for m in accepted)
+    # the thesis' Q would have accepted one of them: frame 54, at 26 deg the template is seen least edge-on (0.51)
+    assert sum(m.quality.q >= 0.5 for m in accepted) <= 1
     assert {m.reason for m in results if not m.accepted} <= {"no_pockets", "yaw_limit"}
     still = np.array([[m.pallet.x_mm, m.pallet.y_mm, m.pallet.z_mm, m.pallet.yaw_deg]
                       for m in results[20:28] if m.accepted])
     assert len(still) == 8
     spread = still.max(axis=0) - still.min(axis=0)
-    assert (spread[:3] <= 5.0).all() and spread[3] <= 0.3
+    # yaw: 0.23 deg with 400 mm slices, 0.31 with the 530 mm ones max_yaw_deg = 25 gives this type; each frame
+    # levelled by its own floor fit here (the replay's median of 15 fits, the product's path, spreads 0.18 deg)
+    assert (spread[:3] <= 5.0).all() and spread[3] <= 0.35
 
 
 def test_ground_truth_target_follows_the_forward_rule_the_estimator_uses():
@@ -510,7 +515,9 @@ def test_the_upper_pallet_of_a_stack_is_not_the_target_while_its_bottom_pallet_i
     from appliance.estimator.level import level_frame, sanitize_depth
     from appliance.geometry import camera_to_level_pose
     from appliance.settings import EstimatorSettings
-    est = Estimator(EstimatorSettings(frame_budget_ms=0.0))
+    # at max_yaw_deg = 15 (Table A.1's slices, 400 mm): the 440 mm ones of the default 25 find frame 27's bottom
+    # pallet's pockets, and the frame is what this test needs, a stack whose bottom no slice finds
+    est = Estimator(EstimatorSettings(frame_budget_ms=0.0, max_yaw_deg=15.0))
     src = simulator.SimulatedD415("stacked", seed=2718, noise="d415-real")
     for i in (0, 27):
         f = src.frame(i)

@@ -69,10 +69,12 @@ def test_slices_cover_the_range_and_are_deep_enough_for_the_pallet_type():
     assert starts[0] <= s.min_range_mm and starts[-1] + s.slice_depth_mm >= s.max_range_mm
     assert np.allclose(np.diff(starts), s.slice_step_mm)
     # EPAL's 800 mm face spans 207 mm at 15 deg: Table A.1's 400/100 mm slices hold it; epal-long's 311 mm do not
-    assert slicing.fitted_depth_mm(s, epal()) == 400.0
-    assert slicing.fitted_depth_mm(s, epal_long()) == 420.0
-    assert Estimator(s, epal_long()).settings.slice_depth_mm == 420.0
-    assert Estimator(s, epal()).settings.slice_depth_mm == 400.0
+    thesis = EstimatorSettings(max_yaw_deg=15.0)
+    assert slicing.fitted_depth_mm(thesis, epal()) == 400.0
+    assert slicing.fitted_depth_mm(thesis, epal_long()) == 420.0
+    # at the default 25 deg: 338 mm and 507 mm of depth
+    assert Estimator(s, epal_long()).settings.slice_depth_mm == 610.0
+    assert Estimator(s, epal()).settings.slice_depth_mm == 440.0
     shallow = EstimatorSettings(slice_depth_mm=200.0, slice_step_mm=100.0)
     depth = slicing.fitted_depth_mm(shallow, epal())
     assert depth - shallow.slice_step_mm > epal().face_width_mm * math.sin(math.radians(shallow.max_yaw_deg))

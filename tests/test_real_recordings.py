@@ -14,11 +14,14 @@ The recordings live in ``../shared`` and never ship with the product: without it
 Today's numbers (docs/accuracy-real.md has the table and how they were measured):
 
 real-tof-plastic-pallet (ifm O3D303, 59 frames, config tests/data/real/real-tof-plastic-pallet.toml):
-found 48, accepted 38 (no_pockets 11, yaw_limit 10, ok 38); still segments detected: frames 10-15 and 20-27
-(the README's two groups; nothing else holds 5 poses in the 25 mm / 1° box);
-spread max − min / std, x y z mm, yaw °:
-10-15 (6 accepted): 1.23 / 0.458, 8.15 / 3.596, 3.55 / 1.348, 0.15 / 0.051;
-20-27 (8 accepted): 0.71 / 0.257, 1.26 / 0.483, 2.26 / 0.771, 0.20 / 0.077.
+found 51, accepted 51 (no_pockets 8, ok 51: with the default max_yaw_deg = 25 the 10 frames at 17-23° that
+max_yaw_deg = 15 rejected as yaw_limit are accepted); still segments detected: frames 10-15 and 20-27 (the README's
+two groups; nothing else holds 5 poses in the 25 mm / 1° box); spread max − min / std, x y z mm, yaw °:
+10-15 (6 accepted): 12.33 / 4.727, 8.33 / 3.673, 3.35 / 1.216, 0.19 / 0.064;
+20-27 (8 accepted): 1.01 / 0.305, 1.37 / 0.434, 2.34 / 0.780, 0.18 / 0.069.
+10-15's x range was 1.23 mm with 400 mm slices: frame 15 now starts its face alignment from a pose 1.5 mm
+away and the lateral search's minimum (one pixel fewer misses than a plateau 18 mm wide, at 16 mm a pixel) lies
+11 mm from the others' (docs/tuning.md, "max_yaw_deg = 25 as the default").
 """
 
 from __future__ import annotations
@@ -45,12 +48,12 @@ RANGE_MARGIN_DEG, STD_MARGIN_DEG = 0.1, 0.05
 #: name with their spread per axis as (max − min, std) (ceilings, + the margins above)
 EXPECTED: dict[str, dict[str, Any]] = {
     "real-tof-plastic-pallet": {
-        "frames": 59, "found": 48, "accepted": 38,
+        "frames": 59, "found": 51, "accepted": 51,
         "segments": {
-            "still 10-15": {"frames": 6, "accepted": 6, "x_mm": (1.23, 0.458), "y_mm": (8.15, 3.596),
-                            "z_mm": (3.55, 1.348), "yaw_deg": (0.15, 0.051)},
-            "still 20-27": {"frames": 8, "accepted": 8, "x_mm": (0.71, 0.257), "y_mm": (1.26, 0.483),
-                            "z_mm": (2.26, 0.771), "yaw_deg": (0.2, 0.077)},
+            "still 10-15": {"frames": 6, "accepted": 6, "x_mm": (12.33, 4.727), "y_mm": (8.33, 3.673),
+                            "z_mm": (3.35, 1.216), "yaw_deg": (0.19, 0.064)},
+            "still 20-27": {"frames": 8, "accepted": 8, "x_mm": (1.01, 0.305), "y_mm": (1.37, 0.434),
+                            "z_mm": (2.34, 0.78), "yaw_deg": (0.18, 0.069)},
         },
     },
 }

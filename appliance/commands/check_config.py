@@ -11,7 +11,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from appliance.config import ConfigError, dump_toml, load_config
+from appliance.config import ConfigError, dump_toml, load_config, running_settings
 
 EXIT_OK = 0
 EXIT_BAD_CONFIG = 2
@@ -22,7 +22,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
                               description="Check a palletd TOML config file; exit 2 listing every problem.")
     p.add_argument("file", metavar="FILE", help="TOML config file")
     p.add_argument("--print", dest="print_settings", action="store_true",
-                   help="print the effective settings (file merged over defaults) as TOML on stdout")
+                   help="print the effective settings (file merged over defaults, the slice depth as the estimator "
+                        "deepens it for the configured types) as TOML on stdout")
     return p
 
 
@@ -33,7 +34,7 @@ def run(args: argparse.Namespace) -> int:
         print(exc, file=sys.stderr)
         return EXIT_BAD_CONFIG
     if args.print_settings:
-        sys.stdout.write(dump_toml(settings))
+        sys.stdout.write(dump_toml(running_settings(settings)))
         sys.stdout.flush()
     print(f"{args.file}: ok", file=sys.stderr)
     return EXIT_OK
