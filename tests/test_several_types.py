@@ -57,9 +57,10 @@ def test_types_problems_are_named_with_their_line() -> None:
 
 
 def test_the_slice_overlap_is_checked_for_the_widest_configured_face() -> None:
-    msg = one_error('[pallet]\ntypes = ["epal", "epal-long"]\n[estimator]\nslice_depth_mm = 400\n')
+    # at 25 deg an 800 mm face needs 338 mm of overlap, a 1200 mm one 507 mm: 450 mm slices hold the first only
+    msg = one_error('[pallet]\ntypes = ["epal", "epal-long"]\n[estimator]\nslice_depth_mm = 450\n')
     assert msg.startswith("x.toml:4: estimator.slice_depth_mm - estimator.slice_step_mm") and "'epal-long'" in msg
-    parse_config('[pallet]\ntypes = ["epal", "eur6-long"]\n[estimator]\nslice_depth_mm = 400\n', "x.toml")
+    parse_config('[pallet]\ntypes = ["epal", "eur6-long"]\n[estimator]\nslice_depth_mm = 450\n', "x.toml")
 
 
 # --- the estimator ---------------------------------------------------------------------------------------------------
@@ -67,9 +68,9 @@ def test_the_slice_overlap_is_checked_for_the_widest_configured_face() -> None:
 
 def test_one_set_of_slices_is_deep_enough_for_the_widest_face() -> None:
     s = EstimatorSettings()
-    assert slicing.fitted_depth_mm(s, epal(), epal_long()) == slicing.fitted_depth_mm(s, epal_long()) == 420.0
-    assert Estimator(s, pallets=[epal(), epal_long()]).settings.slice_depth_mm == 420.0
-    assert Estimator(s, pallets=[epal(), builtin("eur6-long")]).settings.slice_depth_mm == 400.0
+    assert slicing.fitted_depth_mm(s, epal(), epal_long()) == slicing.fitted_depth_mm(s, epal_long()) == 610.0
+    assert Estimator(s, pallets=[epal(), epal_long()]).settings.slice_depth_mm == 610.0
+    assert Estimator(s, pallets=[epal(), builtin("eur6-long")]).settings.slice_depth_mm == 440.0
     with pytest.raises(ValueError):
         slicing.widest_face_mm([])
 
