@@ -493,6 +493,15 @@ class Estimator:
         only_focus = tracking and focus is not None
         target = None
         while target is None and (k := self._pick(ctx, cands, focus, only_focus)) is not None:
+            margin = self.focus_margin_mm if _near_focus(cands[k].pose, focus) else select.MERGE_MM
+            if self._beside(ctx, cands[k], cands, margin) is not None:
+                # A face the rule prefers stands beside the choice: the probe below decides the target (the pallet
+                # there, or none), so the choice is not finished first (~5 ms, what kept rack frames' probes out
+                # of the frame budget); it is judged as registered, as a neighbour is.
+                cands[k] = cands[k] if cands[k].judged else self._gated(ctx, cands[k])
+                if cands[k].accepted:
+                    target = cands[k]
+                    continue
             cands[k] = self._finish(ctx, cands[k])
             target = cands[k] if cands[k].accepted else None
         # Accepted first, each part best first (the order of the merge, which ran before the target was judged).
@@ -511,9 +520,7 @@ class Estimator:
             # A face beside the target that the rule prefers and no candidate holds: the pallet there, when its face
             # alone finds it (then again from it, up to PROBED_FACES times), else the target is unclear.
             for _ in range(PROBED_FACES + 1):
-                with ctx.stage("Target choice"):
-                    beside = select.face_beside(ctx.view, target.pose, self.model_of(target).pallet, self.target,
-                                                [p for c in cands for p in (c.pose, c.rough)], margin)
+                beside = self._beside(ctx, target, cands, margin)
                 if beside is None:
                     break
                 probed = self._face_at(ctx, beside, cands, self.model_of(target))
@@ -538,6 +545,14 @@ class Estimator:
                                    found=not tracking or bool(accepted))
         return ctx.measurement("ok", target, cands, found=True, accepted=True,
                                type_fits=_type_fits(target, judged))
+
+    def _beside(self, ctx: FrameContext, target: Candidate, cands: Sequence[Candidate],
+                margin_mm: float) -> PalletPose | None:
+        """The face the probe sees beside ``target`` where the rule prefers a pallet by more than ``margin_mm``
+        that no candidate holds (:func:`~appliance.estimator.select.face_beside`), or None."""
+        with ctx.stage("Target choice"):
+            return select.face_beside(ctx.view, target.pose, self.model_of(target).pallet, self.target,
+                                      [p for c in cands for p in (c.pose, c.rough)], margin_mm)
 
     def _face_at(self, ctx: FrameContext, probe: PalletPose, cands: list[Candidate],
                  model: PalletModel) -> Candidate | None:
