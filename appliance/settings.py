@@ -159,6 +159,10 @@ class TargetSettings:
     expected_distance_mm: float = setting(2000.0, 0.0, 10000.0, doc="rule 'expected': distance ahead")
     tolerance_mm: float = setting(300.0, 1.0, 5000.0)
     index: int = setting(0, 0, 9)
+    tie_mm: float = setting(25.0, 0.0, 1000.0,
+                            doc="two pallets the rule prefers within this of each other (forward: their "
+                                "distances from the axis) are a tie: neither is the target, the frame says "
+                                "target_unclear, until one is tracked; 0 = the rule picks one")
 
 
 @dataclass

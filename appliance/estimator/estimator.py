@@ -16,6 +16,7 @@ from collections.abc import Sequence
 import cv2
 import numpy as np
 
+from appliance import target_rule
 from appliance.estimator import (
     crop,
     face,
@@ -493,7 +494,7 @@ class Estimator:
         only_focus = tracking and focus is not None
         target = None
         while target is None and (k := self._pick(ctx, cands, focus, only_focus)) is not None:
-            margin = self.focus_margin_mm if _near_focus(cands[k].pose, focus) else select.MERGE_MM
+            margin = self.focus_margin_mm if _near_focus(cands[k].pose, focus) else -self.target.tie_mm
             if self._beside(ctx, cands[k], cands, margin) is not None:
                 # A face the rule prefers stands beside the choice: the probe below decides the target (the pallet
                 # there, or none), so the choice is not finished first (~5 ms, what kept rack frames' probes out
@@ -509,9 +510,10 @@ class Estimator:
                        key=lambda c: (not c.accepted, -c.quality.q))
         partly = [c for c in cands if select.partly_found(c.reason)]
         accepted = [c for c in cands if c.accepted]
-        # The tracked target (at the focus) keeps its place within the tracker's switch margin, no further.
+        # The tracked target (at the focus) keeps its place within the tracker's switch margin, no further; any
+        # other is not the target while a pallet the rule prefers, or ties with it, is only partly found or seen.
         at_focus = target is not None and _near_focus(target.pose, focus)
-        margin = self.focus_margin_mm if at_focus else select.MERGE_MM
+        margin = self.focus_margin_mm if at_focus else -self.target.tie_mm
         if target is not None and partly and select.unclear(
                 target.pose, [c.rough for c in partly], self.target, self.pallet,
                 [c.pose for c in accepted if c is not target], margin):
@@ -526,12 +528,21 @@ class Estimator:
                 probed = self._face_at(ctx, beside, cands, self.model_of(target))
                 if probed is None:
                     return ctx.measurement("target_unclear", None, cands, found=True)
-                target, cands, margin = probed, [probed, *cands], select.MERGE_MM
+                # the probe looks where the rule prefers a pallet or ties with it: the probed one is the target
+                # where the rule prefers it (a tie of the two is unclear, below), the chosen one stays otherwise
+                keys = target_rule.preference([(p.z_mm, -p.x_mm) for p in (target.pose, probed.pose)], self.target)
+                if keys is None or keys[1] < keys[0]:
+                    target = probed
+                cands, margin = [probed, *cands], -self.target.tie_mm
             else:
                 return ctx.measurement("target_unclear", None, cands, found=True)
-            # the upper pallet of a stack whose bottom pallet no slice found is not the target either
+            # the upper pallet of a stack whose bottom pallet no slice found is not the target either, nor one the
+            # rule prefers to another by less than the tie margin (the tracked target keeps its place)
             with ctx.stage("Target choice"):
-                if select.pallet_under(ctx.view, target.pose, self.model_of(target).pallet):
+                if select.pallet_under(ctx.view, target.pose, self.model_of(target).pallet) or (
+                        not _near_focus(target.pose, focus) and select.tied(
+                            target.pose, [c.pose for c in cands if c.accepted and c is not target], self.target,
+                            self.model_of(target).pallet)):
                     return ctx.measurement("target_unclear", None, cands, found=True)
         if target is None:
             best = max(cands, key=lambda c: c.quality.q)

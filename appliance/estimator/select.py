@@ -66,6 +66,11 @@ def same_pallet(a: PalletPose, b: PalletPose) -> bool:
     return math.hypot(a.x_mm - b.x_mm, a.z_mm - b.z_mm) < MERGE_MM and abs(a.y_mm - b.y_mm) < MERGE_HEIGHT_MM
 
 
+def same_column(a: PalletPose, b: PalletPose) -> bool:
+    """Whether two level-frame poses stand at one place, at any height (closer than ``MERGE_MM`` in x, z)."""
+    return math.hypot(a.x_mm - b.x_mm, a.z_mm - b.z_mm) < MERGE_MM
+
+
 def _fla(p: PalletPose) -> tuple[float, float, float]:
     """(forward, left, up) of a level-frame pose (y points down)."""
     return p.z_mm, -p.x_mm, -p.y_mm
@@ -105,9 +110,26 @@ def unclear(target: PalletPose, partly: Sequence[PalletPose], rule: TargetSettin
         return False
     if stacked([target], pallet, partly)[0]:
         return True
+    # one standing where the target stands (another height of its column: a ghost of its own face) is no rival
+    partly = [p for p in partly if not same_column(p, target)]
     free = [p for p, up in zip(partly, stacked(partly, pallet, [*accepted, target]), strict=True) if not up]
     keys = target_rule.preference([(p.z_mm, -p.x_mm) for p in (target, *free)], rule)
     return keys is not None and any(k < keys[0] - margin_mm for k in keys[1:])
+
+
+def tied(target: PalletPose, others: Sequence[PalletPose], rule: TargetSettings, pallet: PalletType) -> bool:
+    """Whether another accepted pallet (of ``others``, not standing on one of them or on the target, not the
+    target's own pallet) is preferred by the rule within ``rule.tie_mm`` of ``target``: a vehicle between two
+    pallets has no pallet straight ahead, and which of the two the rule picks is decided by the poses' errors
+    (a few mm each), not by where they stand. ``index`` counts pallets: never a tie."""
+    if rule.tie_mm <= 0.0:
+        return False
+    rest = [p for p in others if not same_column(p, target)]
+    if not rest:
+        return False
+    free = [p for p, up in zip(rest, stacked(rest, pallet, [target]), strict=True) if not up]
+    keys = target_rule.preference([(p.z_mm, -p.x_mm) for p in (target, *free)], rule)
+    return keys is not None and any(k < keys[0] + rule.tie_mm for k in keys[1:])
 
 
 #: the face probe beside a neighbour (:func:`face_beside`): gaps between the faces tried (mm), how far the probed
@@ -118,6 +140,8 @@ PROBE_GAPS_MM = tuple(range(30, 531, 50))
 PROBE_DEPTH_MM = 150.0
 PROBE_INLIER_MM = 30.0
 PROBE_FACE_FRACTION = 0.5
+#: a probed face centred nearer a known pallet than this share of the face width overlaps that pallet's face
+PROBE_OVERLAP = 0.9
 
 
 def _face_points(pallet: PalletType) -> np.ndarray:
@@ -147,8 +171,10 @@ def face_beside(view: LevelView, pose: PalletPose, pallet: PalletType, rule: Tar
     keys = target_rule.preference([(pose.z_mm, -pose.x_mm), *((c[2], -c[0]) for c in centres)], rule)
     if keys is None:
         return None
+    # where a known pallet's face overlaps the probed one, no other pallet can stand
     want = [k for k, c in enumerate(centres) if keys[k + 1] < keys[0] - margin_mm
-            and not any(same_pallet(PalletPose(float(c[0]), float(c[1]), float(c[2]), 0.0), o) for o in known)]
+            and not any(math.hypot(c[0] - o.x_mm, c[2] - o.z_mm) < PROBE_OVERLAP * pallet.face_width_mm
+                        and abs(c[1] - o.y_mm) < pallet.height_mm for o in known)]
     if not want:
         return None
     off, valid, in_image = _offsets(view, base[None, :, :] + centres[want][:, None, :], centres[want], normal)
