@@ -146,6 +146,11 @@ class EstimatorSettings:
     floor_snap_mm: float = setting(30.0, 0.0, 200.0,
                                    doc="a pallet underside this close to the floor stands on it (height from the "
                                        "mount); 0 = off, e.g. for an uncalibrated mount height")
+    tie_mm: float = setting(25.0, 0.0, 1000.0,
+                            doc="two pallets the target rule prefers within this of each other (forward: their "
+                                "distances from the axis) are a tie: neither is the target, the frame says "
+                                "target_unclear, until one is tracked; 0 = the rule picks one (a site setting, "
+                                "not a PLC command: [target] is what the PLC may set)")
     frame_budget_ms: float = setting(33.0, 0.0, 1000.0,
                                      doc="CPU ms a frame may cost (one period at 30 fps): the front-view "
                                          "fallback stops when it is spent and the frame says budget_exhausted; "
@@ -159,10 +164,6 @@ class TargetSettings:
     expected_distance_mm: float = setting(2000.0, 0.0, 10000.0, doc="rule 'expected': distance ahead")
     tolerance_mm: float = setting(300.0, 1.0, 5000.0)
     index: int = setting(0, 0, 9)
-    tie_mm: float = setting(25.0, 0.0, 1000.0,
-                            doc="two pallets the rule prefers within this of each other (forward: their "
-                                "distances from the axis) are a tie: neither is the target, the frame says "
-                                "target_unclear, until one is tracked; 0 = the rule picks one")
 
 
 @dataclass

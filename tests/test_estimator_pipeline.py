@@ -581,12 +581,11 @@ def test_two_pallets_equally_near_the_axis_are_a_tie_not_a_target():
     """Close seed 4242 (d415-real), frame 52: the truth's target stands 412 mm right of the axis, its neighbour
     413 mm left; both are found and accepted. Before the tie rule the estimator reported the left one (its pose
     2-3 mm nearer the axis), a wrong pallet by the truth; now the frame is target_unclear with both candidates,
-    and with [target] tie_mm = 0 the rule picks one of the two again."""
-    from appliance.settings import EstimatorSettings, TargetSettings
+    and with [estimator] tie_mm = 0 the rule picks one of the two again."""
+    from appliance.settings import EstimatorSettings
     f = simulator.SimulatedD415("close", seed=4242, noise="d415-real").frame(52)
     m = Estimator(EstimatorSettings(frame_budget_ms=0.0)).estimate(f, f.mount)
     assert (m.found, m.accepted, m.reason) == (True, False, "target_unclear")
     assert {-4, 4} <= {round(c.pose.x_mm / 100) for c in m.candidates if c.accepted}
-    picked = Estimator(EstimatorSettings(frame_budget_ms=0.0), target=TargetSettings(tie_mm=0.0)).estimate(
-        f, f.mount)
+    picked = Estimator(EstimatorSettings(frame_budget_ms=0.0, tie_mm=0.0)).estimate(f, f.mount)
     assert picked.accepted and abs(abs(picked.target.pose.x_mm) - 415.0) < 30.0

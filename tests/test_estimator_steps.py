@@ -362,7 +362,7 @@ def test_target_unclear_when_the_pallet_the_rule_prefers_is_only_partly_found():
 
 
 def test_a_rule_tie_is_no_target():
-    """Two accepted pallets the rule prefers within [target] tie_mm (25) of each other: a vehicle between them has
+    """Two accepted pallets the rule prefers within [estimator] tie_mm (25) of each other: a vehicle between them has
     neither straight ahead, so the frame says target_unclear with both still candidates; 40 mm apart the rule
     picks; the tracker's target (the focus) keeps its place; tie_mm = 0 lets the rule pick; a pallet of the
     target's own column (another height) or standing on it is no rival."""
@@ -375,12 +375,14 @@ def test_a_rule_tie_is_no_target():
     m = _conclude([tied, _cand(-430.0)], focus=tied.pose)
     assert m.accepted and m.target is tied
     a, b = PalletPose(420, 0, 2000, 0), PalletPose(-430, 0, 2000, 0)
-    assert select.tied(a, [b], rule, pt) and not select.tied(a, [b], TargetSettings(tie_mm=0.0), pt)
-    assert not select.tied(a, [PalletPose(-460, 0, 2000, 0)], rule, pt)
-    assert not select.tied(a, [PalletPose(440, -144, 2000, 0)], rule, pt)          # on it: a stack's top
-    assert not select.tied(a, [PalletPose(430, -400, 2010, 0)], rule, pt)          # its column, higher
-    assert not select.tied(a, [b], TargetSettings(rule="index"), pt)               # counts, no distances
-    assert select.tied(a, [PalletPose(-400, 0, 2000, 0)], rule, pt)                # preferred, within the tie
+    tie = EstimatorSettings().tie_mm
+    assert tie == 25.0
+    assert select.tied(a, [b], rule, pt, tie) and not select.tied(a, [b], rule, pt, 0.0)
+    assert not select.tied(a, [PalletPose(-460, 0, 2000, 0)], rule, pt, tie)
+    assert not select.tied(a, [PalletPose(440, -144, 2000, 0)], rule, pt, tie)     # on it: a stack's top
+    assert not select.tied(a, [PalletPose(430, -400, 2010, 0)], rule, pt, tie)     # its column, higher
+    assert not select.tied(a, [b], TargetSettings(rule="index"), pt, tie)          # counts, no distances
+    assert select.tied(a, [PalletPose(-400, 0, 2000, 0)], rule, pt, tie)           # preferred, within the tie
 
 
 def test_face_plane_fit_recovers_yaw_and_distance_from_face_points():

@@ -494,7 +494,7 @@ class Estimator:
         only_focus = tracking and focus is not None
         target = None
         while target is None and (k := self._pick(ctx, cands, focus, only_focus)) is not None:
-            margin = self.focus_margin_mm if _near_focus(cands[k].pose, focus) else -self.target.tie_mm
+            margin = self.focus_margin_mm if _near_focus(cands[k].pose, focus) else -self.settings.tie_mm
             if self._beside(ctx, cands[k], cands, margin) is not None:
                 # A face the rule prefers stands beside the choice: the probe below decides the target (the pallet
                 # there, or none), so the choice is not finished first (~5 ms, what kept rack frames' probes out
@@ -513,7 +513,7 @@ class Estimator:
         # The tracked target (at the focus) keeps its place within the tracker's switch margin, no further; any
         # other is not the target while a pallet the rule prefers, or ties with it, is only partly found or seen.
         at_focus = target is not None and _near_focus(target.pose, focus)
-        margin = self.focus_margin_mm if at_focus else -self.target.tie_mm
+        margin = self.focus_margin_mm if at_focus else -self.settings.tie_mm
         if target is not None and partly and select.unclear(
                 target.pose, [c.rough for c in partly], self.target, self.pallet,
                 [c.pose for c in accepted if c is not target], margin):
@@ -533,7 +533,7 @@ class Estimator:
                 keys = target_rule.preference([(p.z_mm, -p.x_mm) for p in (target.pose, probed.pose)], self.target)
                 if keys is None or keys[1] < keys[0]:
                     target = probed
-                cands, margin = [probed, *cands], -self.target.tie_mm
+                cands, margin = [probed, *cands], -self.settings.tie_mm
             else:
                 return ctx.measurement("target_unclear", None, cands, found=True)
             # the upper pallet of a stack whose bottom pallet no slice found is not the target either, nor one the
@@ -542,7 +542,7 @@ class Estimator:
                 if select.pallet_under(ctx.view, target.pose, self.model_of(target).pallet) or (
                         not _near_focus(target.pose, focus) and select.tied(
                             target.pose, [c.pose for c in cands if c.accepted and c is not target], self.target,
-                            self.model_of(target).pallet)):
+                            self.model_of(target).pallet, self.settings.tie_mm)):
                     return ctx.measurement("target_unclear", None, cands, found=True)
         if target is None:
             best = max(cands, key=lambda c: c.quality.q)

@@ -117,19 +117,20 @@ def unclear(target: PalletPose, partly: Sequence[PalletPose], rule: TargetSettin
     return keys is not None and any(k < keys[0] - margin_mm for k in keys[1:])
 
 
-def tied(target: PalletPose, others: Sequence[PalletPose], rule: TargetSettings, pallet: PalletType) -> bool:
+def tied(target: PalletPose, others: Sequence[PalletPose], rule: TargetSettings, pallet: PalletType,
+         tie_mm: float) -> bool:
     """Whether another accepted pallet (of ``others``, not standing on one of them or on the target, not the
-    target's own pallet) is preferred by the rule within ``rule.tie_mm`` of ``target``: a vehicle between two
+    target's own pallet) is preferred by the rule within ``tie_mm`` of ``target``: a vehicle between two
     pallets has no pallet straight ahead, and which of the two the rule picks is decided by the poses' errors
     (a few mm each), not by where they stand. ``index`` counts pallets: never a tie."""
-    if rule.tie_mm <= 0.0:
+    if tie_mm <= 0.0:
         return False
     rest = [p for p in others if not same_column(p, target)]
     if not rest:
         return False
     free = [p for p, up in zip(rest, stacked(rest, pallet, [target]), strict=True) if not up]
     keys = target_rule.preference([(p.z_mm, -p.x_mm) for p in (target, *free)], rule)
-    return keys is not None and any(k < keys[0] + rule.tie_mm for k in keys[1:])
+    return keys is not None and any(k < keys[0] + tie_mm for k in keys[1:])
 
 
 #: the face probe beside a neighbour (:func:`face_beside`): gaps between the faces tried (mm), how far the probed
