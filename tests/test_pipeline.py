@@ -151,19 +151,28 @@ def test_a_rack_approach_never_reports_the_neighbour_seen_before_the_pallet_in_f
     left neighbour while the pallet in front shows only as a face without found pockets. Before the tracker took
     its target from the estimator's choice, 7 of the first 10 frames reported the neighbour (the tracker had
     confirmed it from the accepted candidates of ``target_unclear`` frames and made it the focus); now no frame
-    reports it, measured or tracked."""
+    reports it, measured or tracked. With the small holes filled for the search ([estimator] fill_holes, the
+    default) the pallet in front is found in most of them; without, the frames say the target is unclear."""
+    import dataclasses
+
     from appliance.metrics import FALSE_ACCEPT_DEG, FALSE_ACCEPT_MM, pose_error, target_of
 
-    s = untimed(Settings())
-    pipe = Pipeline(s, resolve_pallet_type(s.pallet), mount_from_frames=True)
-    unclear = 0
-    with SimulatedD415("rack-approach", seed=101, n_frames=14, noise="d415-real") as src:
-        for f in src:
-            r = pipe.process(f).record()
-            truth = target_of(f.ground_truth)
-            unclear += r["reason"] == "target_unclear"
-            for pose in (r["pallet"] if r["accepted"] else None, r["tracked"]):
-                if pose is not None:
-                    e, dy = pose_error(pose, truth)
-                    assert e <= FALSE_ACCEPT_MM and dy <= FALSE_ACCEPT_DEG, (f.frame_number, r["reason"])
-    assert unclear >= 7          # the neighbour was there to be reported: the frames say the target is unclear
+    base = untimed(Settings())
+    for fill in (False, True):
+        s = dataclasses.replace(base, estimator=dataclasses.replace(base.estimator, fill_holes=fill))
+        pipe = Pipeline(s, resolve_pallet_type(s.pallet), mount_from_frames=True)
+        unclear = accepted = 0
+        with SimulatedD415("rack-approach", seed=101, n_frames=14, noise="d415-real") as src:
+            for f in src:
+                r = pipe.process(f).record()
+                truth = target_of(f.ground_truth)
+                unclear += r["reason"] == "target_unclear"
+                accepted += bool(r["accepted"])
+                for pose in (r["pallet"] if r["accepted"] else None, r["tracked"]):
+                    if pose is not None:
+                        e, dy = pose_error(pose, truth)
+                        assert e <= FALSE_ACCEPT_MM and dy <= FALSE_ACCEPT_DEG, (fill, f.frame_number, r["reason"])
+        if fill:
+            assert accepted >= 10, accepted      # the pallet in front found, its speckled pockets filled
+        else:
+            assert unclear >= 7      # the neighbour was there to be reported: the frames say the target is unclear

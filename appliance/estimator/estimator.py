@@ -36,6 +36,7 @@ from appliance.estimator import (
 )
 from appliance.estimator.context import FrameContext, Slice, SliceRecord
 from appliance.estimator.deadline import CLOCK, Deadline
+from appliance.estimator.hole_filling import HoleFilling
 from appliance.estimator.hypothesis import Budget, Hypothesis
 from appliance.estimator.level import (
     FLOOR_MARGIN_MM,
@@ -107,6 +108,9 @@ class Estimator:
                      "the %.0f mm face of %r spans at %.0f deg yaw", self.settings.slice_depth_mm, depth,
                      self.settings.slice_step_mm, widest.face_width_mm, widest.name, self.settings.max_yaw_deg)
             self.settings = dataclasses.replace(self.settings, slice_depth_mm=depth)
+        #: the depth the estimator searches, its small holes filled (``fill_holes``; a software device per
+        #: frame geometry, so it lives with the estimator)
+        self.holes = HoleFilling() if self.settings.fill_holes else None
         self.target = target or TargetSettings()
         #: everything each pallet type derives (templates, face pattern, wall geometry), built once, and the one
         #: type the search is restricted to, if any (:meth:`restrict`)
@@ -204,8 +208,15 @@ class Estimator:
                 mount = estimate_floor(depth, frame.intrinsics)
                 if mount is not None:
                     ctx.mount = mount
-            ctx.view = level_frame(depth, frame.intrinsics, ctx.mount, floor_known=mount is not None,
-                                   factors=self.factors)
+            ctx.view = ctx.measured = level_frame(depth, frame.intrinsics, ctx.mount, floor_known=mount is not None,
+                                                  factors=self.factors)
+        if self.holes is not None:
+            with ctx.stage("Hole filling"):
+                filled = self.holes.fill(frame)
+                if filled is not frame:
+                    # what the search looks in: the depth slices, rectangles, front views and face probes
+                    ctx.view = level_frame(sanitize_depth(filled.depth, frame.depth_scale_m), frame.intrinsics,
+                                           ctx.mount, floor_known=mount is not None, factors=self.factors)
         return True
 
     def _slice(self, ctx: FrameContext) -> None:
@@ -392,7 +403,7 @@ class Estimator:
         """Crop, face-plane fit, kiss-icp, face-plane fit, floor prior — a pose good to a few mm, enough to
         track a neighbour and to choose the target; not yet judged (it counts as accepted until
         :meth:`_gated`)."""
-        s, view, rough, model = self.settings, ctx.view, hyp.rough, hyp.model or self.model
+        s, view, rough, model = self.settings, ctx.measured, hyp.rough, hyp.model or self.model
         with ctx.stage("PCD conversion"):
             cloud = crop.crop_cloud(view, hyp.roi, rough, model)
         if len(cloud) < MIN_CLOUD_POINTS:
@@ -426,15 +437,15 @@ class Estimator:
         model = self.model_of(cand)
         with ctx.stage("Quality"):
             points, normals = quality.visible_surface(model.template, cand.pose)
-            q = quality.measure_quality(points, ctx.view, self.settings.inlier_distance_mm, normals)
-            reason = quality.gate(cand.pose, cand.rough, q, ctx.view, model, self.settings)
+            q = quality.measure_quality(points, ctx.measured, self.settings.inlier_distance_mm, normals)
+            reason = quality.gate(cand.pose, cand.rough, q, ctx.measured, model, self.settings)
             # A pose no pocket search produced must show its pockets; so must every pose of a type whose face
             # pattern a wall or the face shifted by a pocket pitch matches (front_view.blind: what was found of it
             # is no evidence of where its pockets are).
             if reason is None and (cand.pair is None or model.pockets_must_show):
                 # A pocket-search candidate of such a type is judged on the face samples that have depth: its
                 # thin boards drop out on a D4xx, and no data is no evidence of a missing part.
-                reason = pocket_check.check(ctx.view, cand.pose, model, cand.face_sigma_mm,
+                reason = pocket_check.check(ctx.measured, cand.pose, model, cand.face_sigma_mm,
                                             measured_only=cand.pair is not None)
                 if reason == "pockets_missing" and cand.pair is not None:
                     # Found by its face alone, a face that proves nothing, and no pockets where it says: no pallet
@@ -452,21 +463,21 @@ class Estimator:
             if s.face_alignment:
                 # A stereo matcher's correlation window both smooths the depth noise and fattens the face into
                 # the pockets: where the face's noise is smooth, the height comes from the off-face pixels alone.
-                view = ctx.view
+                view = ctx.measured
                 smooth = side_face.smoothness(face_plane.smooth_noise_share(
                     model, pose, face_plane.face_cloud(view, pose, model), pose.z_mm / view.intrinsics.fx,
                     cand.face_sigma_mm, view.intrinsics.width))
                 pose, _ = face_align.align(view, pose, model, cand.face_sigma_mm,
                                            smooth >= face_align.FATTENED_FROM)
-            pose = face_align.floor_prior(ctx.view, pose, model, s.floor_snap_mm)
+            pose = face_align.floor_prior(ctx.measured, pose, model, s.floor_snap_mm)
         with ctx.stage("Side face yaw"):
             if s.side_face_yaw:
-                pose = side_face.combine(ctx.view, pose, model, cand.face_points, cand.face_sigma_mm)
+                pose = side_face.combine(ctx.measured, pose, model, cand.face_points, cand.face_sigma_mm)
         judged = self._gated(ctx, dataclasses.replace(cand, pose=pose))
         if judged.accepted:
             # A face plane on one side of the face only (face_plane.one_sided) is no pose to put the forks by.
             with ctx.stage("Face plane fit"):
-                view = ctx.view
+                view = ctx.measured
                 if face_plane.one_sided(view, model, pose, face_plane.face_cloud(view, pose, model),
                                         pose.z_mm / view.intrinsics.fx, cand.face_sigma_mm):
                     judged = dataclasses.replace(judged, reason="one_sided_face")
