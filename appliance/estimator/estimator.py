@@ -108,8 +108,8 @@ class Estimator:
                      "the %.0f mm face of %r spans at %.0f deg yaw", self.settings.slice_depth_mm, depth,
                      self.settings.slice_step_mm, widest.face_width_mm, widest.name, self.settings.max_yaw_deg)
             self.settings = dataclasses.replace(self.settings, slice_depth_mm=depth)
-        #: the depth the estimator searches, its small holes filled (``fill_holes``; a software device per
-        #: frame geometry, so it lives with the estimator)
+        #: the depth the estimator searches, its small holes filled (``fill_holes``; its structuring element
+        #: kept for the frame width)
         self.holes = HoleFilling() if self.settings.fill_holes else None
         self.target = target or TargetSettings()
         #: everything each pallet type derives (templates, face pattern, wall geometry), built once, and the one
@@ -503,16 +503,17 @@ class Estimator:
             cands = types.merge_faces(cands, lambda c: c.pose, lambda c: self.model_of(c).pallet.face_width_mm,
                                       lambda c: (not c.accepted, -c.quality.q))
         only_focus = tracking and focus is not None
-        target = None
+        target = unfinished = None
         while target is None and (k := self._pick(ctx, cands, focus, only_focus)) is not None:
             margin = self.focus_margin_mm if _near_focus(cands[k].pose, focus) else -self.settings.tie_mm
             if self._beside(ctx, cands[k], cands, margin) is not None:
-                # A face the rule prefers stands beside the choice: the probe below decides the target (the pallet
-                # there, or none), so the choice is not finished first (~5 ms, what kept rack frames' probes out
-                # of the frame budget); it is judged as registered, as a neighbour is.
+                # A face the rule prefers (or ties with) stands beside the choice: the probe below decides first
+                # (the pallet there, or none), so the choice is not finished before it (~5 ms, what kept rack
+                # frames' probes out of the frame budget); it is judged as registered, as a neighbour is, and
+                # finished only if it is still the target after the probe.
                 cands[k] = cands[k] if cands[k].judged else self._gated(ctx, cands[k])
                 if cands[k].accepted:
-                    target = cands[k]
+                    target = unfinished = cands[k]
                     continue
             cands[k] = self._finish(ctx, cands[k])
             target = cands[k] if cands[k].accepted else None
@@ -547,6 +548,13 @@ class Estimator:
                 cands, margin = [probed, *cands], -self.settings.tie_mm
             else:
                 return ctx.measurement("target_unclear", None, cands, found=True)
+            if target is unfinished:
+                # the probed pallet beside it is not preferred to it: the choice stays, finished now
+                finished = self._finish(ctx, target)
+                cands = [finished if c is target else c for c in cands]
+                if not finished.accepted:
+                    return ctx.measurement(finished.reason or "no_target", finished, cands, found=True)
+                target = finished
             # the upper pallet of a stack whose bottom pallet no slice found is not the target either, nor one the
             # rule prefers to another by less than the tie margin (the tracked target keeps its place)
             with ctx.stage("Target choice"):
