@@ -146,9 +146,9 @@ class EstimatorSettings:
     floor_snap_mm: float = setting(30.0, 0.0, 200.0,
                                    doc="a pallet underside this close to the floor stands on it (height from the "
                                        "mount); 0 = off, e.g. for an uncalibrated mount height")
-    fill_holes: bool = setting(True, doc="the estimator sees the depth with librealsense's hole_filling_filter "
-                                         "(invalid pixels take their farthest neighbour's depth: dark faces); "
-                                         "the put-away volume check sees the camera's")
+    fill_holes: bool = setting(True, doc="the pallet search sees the depth with its small holes (no 15 px square "
+                                         "at 848 px) filled by the farthest depth around them (dark faces); "
+                                         "poses, the quality gate and the put-away volume check see the camera's")
     tie_mm: float = setting(25.0, 0.0, 1000.0,
                             doc="two pallets the target rule prefers within this of each other (forward: their "
                                 "distances from the axis) are a tie: neither is the target, the frame says "

@@ -8,7 +8,7 @@ import dataclasses
 import numpy as np
 
 from appliance.estimator import Estimator
-from appliance.estimator.hole_filling import HOLE_PX, HoleFilling, kernel_px
+from appliance.estimator.hole_filling import HOLE_PX, fill_small_holes, kernel_px
 from appliance.geometry import Mount, d415_intrinsics
 from appliance.settings import EstimatorSettings
 from drivers.base import Frame
@@ -31,7 +31,7 @@ def test_small_holes_take_the_depth_around_them_and_large_ones_stay_unseen() -> 
     depth[400:480, 700:704] = 0                            # a band 4 px wide (a stereo camera's at a jump)
     assert 10 < HOLE_PX == kernel_px(848) < 40 and kernel_px(424) == 9 and kernel_px(176) == 3
     raw = depth.copy()
-    filled = HoleFilling().fill(_frame(depth)).depth
+    filled = fill_small_holes(_frame(depth)).depth
     assert np.array_equal(depth, raw)                      # the camera's frame is not touched
     assert (filled[100:104, 100:105] == 2000).all() and (filled[200:210, 300:310] == 2000).all()
     assert (filled[300:340, 100:160] == 0).all()           # left unseen: no surface is made up there
@@ -41,11 +41,10 @@ def test_small_holes_take_the_depth_around_them_and_large_ones_stay_unseen() -> 
 
 
 def test_a_frame_the_estimator_refuses_passes_unchanged() -> None:
-    holes = HoleFilling()
     bad = _frame(np.zeros((240, 424), np.uint16))
-    assert holes.fill(bad) is bad
+    assert fill_small_holes(bad) is bad
     wrong = dataclasses.replace(bad, depth=np.zeros((480, 848), np.float32))
-    assert holes.fill(wrong) is wrong
+    assert fill_small_holes(wrong) is wrong
 
 
 def test_the_estimator_fills_its_own_copy_and_can_be_told_not_to() -> None:
@@ -69,4 +68,4 @@ def test_a_coarse_sensor_is_left_as_it_is() -> None:
     depth[60, 80] = 0
     f = dataclasses.replace(_frame(np.full((480, 848), 1, np.uint16)), depth=depth, intrinsics=intr)
     assert kernel_px(176) < MIN_KERNEL_PX <= kernel_px(424)
-    assert HoleFilling().fill(f) is f
+    assert fill_small_holes(f) is f

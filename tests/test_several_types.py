@@ -16,9 +16,9 @@ from appliance.settings import MIXED_TYPES, EstimatorSettings, Settings, Trackin
 from appliance.tracking import Observation, Tracker
 from appliance.vehicle import VehiclePose
 from drivers.simulator import SimulatedD415
-from tests.conftest import untimed
+from tests.conftest import untimed, untimed_estimator
 
-UNTIMED = EstimatorSettings(frame_budget_ms=0.0)
+UNTIMED = untimed_estimator()
 
 
 def one_error(text: str) -> str:

@@ -36,7 +36,7 @@ from appliance.estimator import (
 )
 from appliance.estimator.context import FrameContext, Slice, SliceRecord
 from appliance.estimator.deadline import CLOCK, Deadline
-from appliance.estimator.hole_filling import HoleFilling
+from appliance.estimator.hole_filling import fill_small_holes
 from appliance.estimator.hypothesis import Budget, Hypothesis
 from appliance.estimator.level import (
     FLOOR_MARGIN_MM,
@@ -108,9 +108,6 @@ class Estimator:
                      "the %.0f mm face of %r spans at %.0f deg yaw", self.settings.slice_depth_mm, depth,
                      self.settings.slice_step_mm, widest.face_width_mm, widest.name, self.settings.max_yaw_deg)
             self.settings = dataclasses.replace(self.settings, slice_depth_mm=depth)
-        #: the depth the estimator searches, its small holes filled (``fill_holes``; its structuring element
-        #: kept for the frame width)
-        self.holes = HoleFilling() if self.settings.fill_holes else None
         self.target = target or TargetSettings()
         #: everything each pallet type derives (templates, face pattern, wall geometry), built once, and the one
         #: type the search is restricted to, if any (:meth:`restrict`)
@@ -208,15 +205,17 @@ class Estimator:
                 mount = estimate_floor(depth, frame.intrinsics)
                 if mount is not None:
                     ctx.mount = mount
-            ctx.view = ctx.measured = level_frame(depth, frame.intrinsics, ctx.mount, floor_known=mount is not None,
-                                                  factors=self.factors)
-        if self.holes is not None:
+            known = mount is not None
+
+            def level(d: np.ndarray) -> LevelView:
+                return level_frame(d, frame.intrinsics, ctx.mount, floor_known=known, factors=self.factors)
+            ctx.view = ctx.measured = level(depth)
+        if self.settings.fill_holes:
             with ctx.stage("Hole filling"):
-                filled = self.holes.fill(frame)
+                filled = fill_small_holes(frame)
                 if filled is not frame:
                     # what the search looks in: the depth slices, rectangles, front views and face probes
-                    ctx.view = level_frame(sanitize_depth(filled.depth, frame.depth_scale_m), frame.intrinsics,
-                                           ctx.mount, floor_known=mount is not None, factors=self.factors)
+                    ctx.view = level(sanitize_depth(filled.depth, frame.depth_scale_m))
         return True
 
     def _slice(self, ctx: FrameContext) -> None:
@@ -505,8 +504,7 @@ class Estimator:
         only_focus = tracking and focus is not None
         target = unfinished = None
         while target is None and (k := self._pick(ctx, cands, focus, only_focus)) is not None:
-            margin = self.focus_margin_mm if _near_focus(cands[k].pose, focus) else -self.settings.tie_mm
-            if self._beside(ctx, cands[k], cands, margin) is not None:
+            if self._beside(ctx, cands[k], cands, self._margin(cands[k].pose, focus)) is not None:
                 # A face the rule prefers (or ties with) stands beside the choice: the probe below decides first
                 # (the pallet there, or none), so the choice is not finished before it (~5 ms, what kept rack
                 # frames' probes out of the frame budget); it is judged as registered, as a neighbour is, and
@@ -522,10 +520,7 @@ class Estimator:
                        key=lambda c: (not c.accepted, -c.quality.q))
         partly = [c for c in cands if select.partly_found(c.reason)]
         accepted = [c for c in cands if c.accepted]
-        # The tracked target (at the focus) keeps its place within the tracker's switch margin, no further; any
-        # other is not the target while a pallet the rule prefers, or ties with it, is only partly found or seen.
-        at_focus = target is not None and _near_focus(target.pose, focus)
-        margin = self.focus_margin_mm if at_focus else -self.settings.tie_mm
+        margin = self._margin(target.pose, focus) if target is not None else -self.settings.tie_mm
         if target is not None and partly and select.unclear(
                 target.pose, [c.rough for c in partly], self.target, self.pallet,
                 [c.pose for c in accepted if c is not target], margin):
@@ -575,6 +570,12 @@ class Estimator:
                                    found=not tracking or bool(accepted))
         return ctx.measurement("ok", target, cands, found=True, accepted=True,
                                type_fits=_type_fits(target, judged))
+
+    def _margin(self, pose: PalletPose, focus: PalletPose | None) -> float:
+        """How much more the rule must prefer another pallet before ``pose`` is not the target: the tracked target
+        (at the focus) keeps its place within the tracker's switch margin, no further; any other gives way to a
+        pallet the rule prefers or ties with it (``-tie_mm``)."""
+        return self.focus_margin_mm if _near_focus(pose, focus) else -self.settings.tie_mm
 
     def _beside(self, ctx: FrameContext, target: Candidate, cands: Sequence[Candidate],
                 margin_mm: float) -> PalletPose | None:

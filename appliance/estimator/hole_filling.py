@@ -43,30 +43,21 @@ def kernel_px(width: int) -> int:
     return k if k % 2 else k + 1
 
 
-class HoleFilling:
-    """Fills the small holes of frames' depth (module docstring); keeps the structuring element of the last
-    frame width (a source keeps its resolution)."""
-
-    def __init__(self) -> None:
-        self._width = 0
-        self._kernel: np.ndarray | None = None
-
-    def fill(self, frame: Frame) -> Frame:
-        """``frame`` with its small holes filled; a frame the estimator will refuse (:func:`frame_problem`)
-        unchanged (the estimator says why)."""
-        if frame_problem(frame) is not None:
-            return frame
-        depth = frame.depth
-        if kernel_px(depth.shape[1]) < MIN_KERNEL_PX:
-            return frame
-        if depth.shape[1] != self._width:
-            k = kernel_px(depth.shape[1])
-            self._width, self._kernel = depth.shape[1], cv2.getStructuringElement(cv2.MORPH_RECT, (k, k))
-        invalid = (depth == 0).view(np.uint8)
-        # the holes that hold a whole kernel square (an opening of the invalid mask) are large: the rest is small
-        large = cv2.dilate(cv2.erode(invalid, self._kernel, borderValue=0), self._kernel)
-        small = invalid > large
-        if not small.any():
-            return frame
-        farthest = cv2.dilate(depth, self._kernel)                 # the farthest valid depth in the window
-        return dataclasses.replace(frame, depth=np.where(small, farthest, depth))
+def fill_small_holes(frame: Frame) -> Frame:
+    """``frame`` with its small holes filled (module docstring); a frame the estimator will refuse
+    (:func:`frame_problem`), one from a coarse sensor (``MIN_KERNEL_PX``) or one without small holes unchanged."""
+    if frame_problem(frame) is not None:
+        return frame
+    depth = frame.depth
+    k = kernel_px(depth.shape[1])
+    if k < MIN_KERNEL_PX:
+        return frame
+    kernel = cv2.getStructuringElement(cv2.MORPH_RECT, (k, k))
+    invalid = (depth == 0).view(np.uint8)
+    # the holes that hold a whole kernel square (an opening of the invalid mask) are large: the rest is small
+    large = cv2.dilate(cv2.erode(invalid, kernel, borderValue=0), kernel)
+    small = invalid > large
+    if not small.any():
+        return frame
+    farthest = cv2.dilate(depth, kernel)                       # the farthest valid depth in the window
+    return dataclasses.replace(frame, depth=np.where(small, farthest, depth))

@@ -110,9 +110,16 @@ def unclear(target: PalletPose, partly: Sequence[PalletPose], rule: TargetSettin
         return False
     if stacked([target], pallet, partly)[0]:
         return True
-    # one standing where the target stands (another height of its column: a ghost of its own face) is no rival
-    partly = [p for p in partly if not same_column(p, target)]
-    free = [p for p, up in zip(partly, stacked(partly, pallet, [*accepted, target]), strict=True) if not up]
+    return _rival(target, partly, rule, pallet, [*accepted, target], margin_mm)
+
+
+def _rival(target: PalletPose, others: Sequence[PalletPose], rule: TargetSettings, pallet: PalletType,
+           supports: Sequence[PalletPose], margin_mm: float) -> bool:
+    """Whether one of ``others`` — not in the target's column (another height of it: a ghost of its own face), not
+    standing on another of them or on ``supports`` — is preferred by the rule by more than ``margin_mm`` (a
+    negative margin: or within it, a tie). ``index`` counts pallets, not distances: never."""
+    rest = [p for p in others if not same_column(p, target)]
+    free = [p for p, up in zip(rest, stacked(rest, pallet, supports), strict=True) if not up]
     keys = target_rule.preference([(p.z_mm, -p.x_mm) for p in (target, *free)], rule)
     return keys is not None and any(k < keys[0] - margin_mm for k in keys[1:])
 
@@ -123,14 +130,7 @@ def tied(target: PalletPose, others: Sequence[PalletPose], rule: TargetSettings,
     target's own pallet) is preferred by the rule within ``tie_mm`` of ``target``: a vehicle between two
     pallets has no pallet straight ahead, and which of the two the rule picks is decided by the poses' errors
     (a few mm each), not by where they stand. ``index`` counts pallets: never a tie."""
-    if tie_mm <= 0.0:
-        return False
-    rest = [p for p in others if not same_column(p, target)]
-    if not rest:
-        return False
-    free = [p for p, up in zip(rest, stacked(rest, pallet, [target]), strict=True) if not up]
-    keys = target_rule.preference([(p.z_mm, -p.x_mm) for p in (target, *free)], rule)
-    return keys is not None and any(k < keys[0] + tie_mm for k in keys[1:])
+    return tie_mm > 0.0 and _rival(target, others, rule, pallet, [target], -tie_mm)
 
 
 #: the face probe beside a neighbour (:func:`face_beside`): gaps between the faces tried (mm), how far the probed
