@@ -577,6 +577,33 @@ def test_a_neighbour_is_not_the_target_while_a_face_nearer_the_axis_is_unconfirm
             select.face_beside = probe
 
 
+def test_a_dark_target_beside_a_lit_neighbour_is_found_by_the_probe(monkeypatch):
+    """Dark seed 777 (d415-real), frame 0: the target, black plastic on the forward axis, has depth on part of
+    its face only, and no slice finds its pockets; its wooden neighbour ~900 mm to the side is found. The face
+    probe beside the neighbour sees the target's face in the measured depth (of the points with depth, those
+    on one plane) and the front view finds the pallet there: accepted on the truth's target. Counting the
+    unmeasured points against the face (``PROBE_SEEN_FRACTION`` 1), or probing the view whose holes the search
+    filled from the farthest depth around them, sees no face and reported the neighbour."""
+    from appliance.estimator import select
+    from appliance.geometry import camera_to_level_pose
+    f = simulator.SimulatedD415("dark", seed=777, noise="d415-real").frame(0)
+    truth = camera_to_level_pose(CameraPose(**{k: _truth(f.ground_truth)[k] for k in
+                                               ("x_mm", "y_mm", "z_mm", "yaw_deg")}), f.mount)
+
+    def lateral_error(m) -> float:
+        assert m.accepted
+        return abs(m.target.pose.x_mm - truth.x_mm)
+
+    assert lateral_error(Estimator(untimed_estimator()).estimate(f, f.mount)) < 30.0
+    filled = Estimator(untimed_estimator())
+    monkeypatch.setattr(filled, "_beside", lambda ctx, target, cands, margin: select.face_beside(
+        ctx.view, target.pose, filled.model_of(target).pallet, filled.target,
+        [p for c in cands for p in (c.pose, c.rough)], margin))
+    assert lateral_error(filled.estimate(f, f.mount)) > 500.0
+    monkeypatch.setattr(select, "PROBE_SEEN_FRACTION", 1.0)
+    assert lateral_error(Estimator(untimed_estimator()).estimate(f, f.mount)) > 500.0
+
+
 def test_two_pallets_equally_near_the_axis_are_a_tie_not_a_target():
     """Close seed 4242 (d415-real), frame 52: the truth's target stands 412 mm right of the axis, its neighbour
     413 mm left; both are found and accepted. Before the tie rule the estimator reported the left one (its pose

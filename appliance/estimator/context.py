@@ -54,8 +54,8 @@ class FrameContext:
     mount: Mount | None = None
     view: LevelView | None = None
     #: the frame as the camera measured it, where ``view`` (what the search looks in) has its small holes filled
-    #: (:mod:`~appliance.estimator.hole_filling`): registration, face alignment and the quality gate measure
-    #: here, on no made-up depth; ``view`` itself where nothing was filled
+    #: (:mod:`~appliance.estimator.hole_filling`): registration, face alignment, the quality gate and the face
+    #: probe beside a choice measure here, on no made-up depth; ``view`` itself where nothing was filled
     measured: LevelView | None = None
     slices: list[Slice] = field(default_factory=list)
     #: the side points the pocket search measured so far in this frame (:func:`~appliance.estimator.pockets.side_point`)

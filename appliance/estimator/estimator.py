@@ -214,7 +214,8 @@ class Estimator:
             with ctx.stage("Hole filling"):
                 filled = fill_small_holes(frame)
                 if filled is not frame:
-                    # what the search looks in: the depth slices, rectangles, front views and face probes
+                    # what the search looks in: the depth slices, rectangles and front views (the face probe
+                    # beside a choice looks at the measured depth: Estimator._beside)
                     ctx.view = level(sanitize_depth(filled.depth, frame.depth_scale_m))
         return True
 
@@ -580,9 +581,11 @@ class Estimator:
     def _beside(self, ctx: FrameContext, target: Candidate, cands: Sequence[Candidate],
                 margin_mm: float) -> PalletPose | None:
         """The face the probe sees beside ``target`` where the rule prefers a pallet by more than ``margin_mm``
-        that no candidate holds (:func:`~appliance.estimator.select.face_beside`), or None."""
+        that no candidate holds (:func:`~appliance.estimator.select.face_beside`), or None. It looks at the depth
+        as measured: a dark target's holes, filled for the search from the farthest depth around them, hid its
+        face, and its lit neighbour was reported instead (docs/tuning.md)."""
         with ctx.stage("Target choice"):
-            return select.face_beside(ctx.view, target.pose, self.model_of(target).pallet, self.target,
+            return select.face_beside(ctx.measured, target.pose, self.model_of(target).pallet, self.target,
                                       [p for c in cands for p in (c.pose, c.rough)], margin_mm)
 
     def _face_at(self, ctx: FrameContext, probe: PalletPose, cands: list[Candidate],

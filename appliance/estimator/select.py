@@ -135,12 +135,14 @@ def tied(target: PalletPose, others: Sequence[PalletPose], rule: TargetSettings,
 
 #: the face probe beside a neighbour (:func:`face_beside`): gaps between the faces tried (mm), how far the probed
 #: face may stand nearer or farther than the neighbour's plane (mm), how far from its own plane a point may lie
-#: (mm), and the fraction of the face rectangle's points on that plane that makes it a face (a whole EPAL face,
-#: pockets open, holds ~0.7)
+#: (mm), and the fraction of the face rectangle's measured points on that plane that makes it a face (a whole
+#: EPAL face, pockets open, holds ~0.7), of at least PROBE_SEEN_FRACTION of its points (a black plastic face
+#: under a D4xx has depth on ~40 % of it: fill loss, drivers/simulator/d4xx.py)
 PROBE_GAPS_MM = tuple(range(30, 531, 50))
 PROBE_DEPTH_MM = 150.0
 PROBE_INLIER_MM = 30.0
 PROBE_FACE_FRACTION = 0.5
+PROBE_SEEN_FRACTION = 0.25
 #: a probed face centred nearer a known pallet than this share of the face width overlaps that pallet's face
 PROBE_OVERLAP = 0.9
 
@@ -163,7 +165,9 @@ def face_beside(view: LevelView, pose: PalletPose, pallet: PalletType, rule: Tar
     placed beside ``pose`` in its own direction, ``PROBE_GAPS_MM`` apart, wholly in the image and where none
     of ``known`` is; the depth under its points read back into the level frame; their offsets along the face
     normal within ``PROBE_DEPTH_MM``, the median one the probed face's plane; a face when ``PROBE_FACE_FRACTION`` of the
-    rectangle's points lie within ``PROBE_INLIER_MM`` of that plane. ``index`` (no distances): never."""
+    rectangle's measured points (and at least of ``PROBE_SEEN_FRACTION`` of all) lie within ``PROBE_INLIER_MM`` of
+    that plane. ``view`` is the camera's depth, holes unfilled: a dark face's holes filled from behind it would
+    read as a pocket's depth. ``index`` (no distances): never."""
     rot = pose.rotation()
     across, normal = rot[:, 0], rot[:, 2]
     base = _face_points(pallet) @ rot.T
@@ -181,10 +185,11 @@ def face_beside(view: LevelView, pose: PalletPose, pallet: PalletType, rule: Tar
     off, valid, in_image = _offsets(view, base[None, :, :] + centres[want][:, None, :], centres[want], normal)
     inside = np.all(in_image, axis=1)                                            # the whole face in the image
     near = valid & (np.abs(off) <= PROBE_DEPTH_MM + PROBE_INLIER_MM)
-    need = PROBE_FACE_FRACTION * base.shape[0]
+    # of the points the camera measured: a dark face has depth on a part of it only, all of that on its plane
+    need = PROBE_FACE_FRACTION * np.maximum(valid.sum(axis=1), PROBE_SEEN_FRACTION * base.shape[0])
     for j in np.flatnonzero(inside & (near.sum(axis=1) >= need)):
         plane = float(np.median(off[j][near[j]]))
-        if np.count_nonzero(near[j] & (np.abs(off[j] - plane) <= PROBE_INLIER_MM)) >= need:
+        if np.count_nonzero(near[j] & (np.abs(off[j] - plane) <= PROBE_INLIER_MM)) >= need[j]:
             t = centres[want[j]] + plane * normal
             return PalletPose(float(t[0]), float(t[1]), float(t[2]), pose.yaw_deg)
     return None
