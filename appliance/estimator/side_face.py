@@ -27,11 +27,11 @@ from appliance.geometry import PalletPose
 if TYPE_CHECKING:
     from appliance.estimator.model import PalletModel
 
-#: a sensor must agree with the others within this many combined σ; no correction beyond MAX_DIFF_DEG (the
-#: false-accept limit) is believed, unless the face's own σ allows it (AGREE_SIGMAS of it: a face 3.4° off at
-#: 2.8 m with σ 1-2.5°, dark 501 under ``d415-real``, kept its yaw against walls 0.65° off)
-AGREE_SIGMAS = 3.0
-MAX_DIFF_DEG = 3.0
+#: a sensor must agree with the others within this many combined σ. Only a gross disagreement drops one: the
+#: sensors' σ come out ~1.4× too small under ``d415-real`` (the median |error| / σ of the combined yaw is 0.94,
+#: a normal's 0.67), and at 3 σ, with a 3° cap on any correction, the consensus dropped the walls and deck edges
+#: that were right where the face was 3-4° off (docs/tuning.md "Yaw sensors: only gross disagreement drops one")
+AGREE_SIGMAS = 5.0
 #: of two sensors that disagree, the second replaces the first (the face) only when its σ is this many times smaller
 OVERRIDE_RATIO = 4.0
 #: the walls are measured only when the face plane's yaw σ exceeds this (°)
@@ -87,6 +87,7 @@ def combine(view: LevelView, pose: PalletPose, model: PalletModel, face_n: int, 
     noisiest of them (σ ≈ 0.7°), and a gate around it threw the better sensors away exactly where the face was
     worst. While three or more are left, the one furthest from the mean of the others, beyond AGREE_SIGMAS of
     their combined σ, is dropped; of two that disagree the face is kept unless the other is far more precise.
+    No correction is capped: a 3° cap kept faces 3-4° off against walls and deck edges that agreed on the truth.
     """
     box = face_plane.face_box(view, pose, model)
     if box is None or face_n <= 0 or not math.isfinite(face_sigma_mm):
@@ -104,8 +105,7 @@ def combine(view: LevelView, pose: PalletPose, model: PalletModel, face_n: int, 
     sensors = [(0.0, s_face)] + [e for e in (None if wall is None else wall[:2],
                                              deck_edges.deck_yaw(view, pose, model),
                                              pocket_tops.pocket_top_yaw(view, pose, model, smooth))
-                                 if e is not None and e[1] > 0 and abs(e[0]) <= max(MAX_DIFF_DEG,
-                                                                                      AGREE_SIGMAS * s_face)]
+                                 if e is not None and e[1] > 0]
     shift = consensus(sensors)
     return PalletPose(pose.x_mm, pose.y_mm, pose.z_mm, pose.yaw_deg + shift)
 
