@@ -70,7 +70,8 @@ class FrameContext:
         return Stage(self.timings, self.totals, name)
 
     def measurement(self, reason: str, target: Candidate | None = None, cands: list[Candidate] | None = None,
-                    found: bool = False, accepted: bool = False, type_fits: tuple[TypeFit, ...] = ()) -> Measurement:
+                    found: bool = False, accepted: bool = False, type_fits: tuple[TypeFit, ...] = (),
+                    type_by_shape: bool = False) -> Measurement:
         """The frame's result: accepted candidates first, the frame's numbers read defensively (a bad frame may
         not be a :class:`~drivers.base.Frame` at all)."""
         ordered = tuple(sorted(cands or [], key=lambda c: not c.accepted))
@@ -80,7 +81,7 @@ class FrameContext:
             timestamp_ms=_float_or(getattr(self.frame, "timestamp_ms", 0.0), 0.0), found=found, accepted=accepted,
             reason=reason, latency_ms=(time.perf_counter() - self.t0) * 1000.0, mount=self.mount, target=target,
             candidates=ordered, timings_ms=dict(self.timings), cut_short=tuple(self.deadline.cut),
-            type_fits=type_fits)
+            type_fits=type_fits, type_by_shape=type_by_shape)
 
 
 class Stage:

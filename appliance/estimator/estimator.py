@@ -23,6 +23,7 @@ from appliance.estimator import (
     face_align,
     face_plane,
     front_view,
+    pallet_shape,
     pocket_check,
     pockets,
     quality,
@@ -569,8 +570,35 @@ class Estimator:
             reason = best.reason if not accepted else lost
             return ctx.measurement(reason or "no_target", best, cands,
                                    found=not tracking or bool(accepted))
-        return ctx.measurement("ok", target, cands, found=True, accepted=True,
-                               type_fits=_type_fits(target, judged))
+        fits, by_shape = _type_fits(target, judged), False
+        if several and types.close_fit(fits):
+            with ctx.stage("Type by shape"):
+                shaped = self._type_by_shape(ctx, target, fits)
+            if shaped is not None:
+                cands = [shaped[0] if c is target else c for c in cands]
+                target, fits, by_shape = *shaped, True
+        return ctx.measurement("ok", target, cands, found=True, accepted=True, type_fits=fits,
+                               type_by_shape=by_shape)
+
+    def _type_by_shape(self, ctx: FrameContext, target: Candidate,
+                       fits: tuple[TypeFit, ...]) -> tuple[Candidate, tuple[TypeFit, ...]] | None:
+        """Of the two types that fit the target's face alike, the one whose whole shape the camera sees
+        (:mod:`~appliance.estimator.pallet_shape`): the target as that type (its pose kept: the faces are
+        alike) and the fits with it first; None where the camera cannot tell."""
+        models = {m.pallet.name: m for m in self.types.active}
+        pair = [models.get(fit.name) for fit in fits[:2]]
+        if None in pair:
+            return None
+        # the target's own shape at its finished pose, at both lengths: the other type's registered pose is a
+        # step less aligned, which biased the vote towards the target's own type (docs/tuning.md)
+        won = pallet_shape.decide(ctx.measured, target.pose, self.model_of(target).pallet,
+                                  (pair[0].pallet.length_mm, pair[1].pallet.length_mm))
+        if won is None:
+            return None
+        model = pair[won]
+        ordered = (fits[won], *(f for f in fits if f is not fits[won]))
+        return (target if model.pallet.name == target.pallet_type
+                else dataclasses.replace(target, model=model)), ordered
 
     def _margin(self, pose: PalletPose, focus: PalletPose | None) -> float:
         """How much more the rule must prefer another pallet before ``pose`` is not the target: the tracked target
