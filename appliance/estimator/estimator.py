@@ -582,7 +582,7 @@ class Estimator:
 
     def _type_by_shape(self, ctx: FrameContext, target: Candidate,
                        fits: tuple[TypeFit, ...]) -> tuple[Candidate, tuple[TypeFit, ...]] | None:
-        """Of the two types that fit the target's face alike, the one whose whole shape the camera sees
+        """Of the two types that fit the target's face alike, the one whose length the camera sees
         (:mod:`~appliance.estimator.pallet_shape`): the target as that type (its pose kept: the faces are
         alike) and the fits with it first; None where the camera cannot tell."""
         models = {m.pallet.name: m for m in self.types.active}
