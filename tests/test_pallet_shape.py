@@ -44,6 +44,7 @@ def test_twin_faces_are_told_apart_by_their_length(truth, monkeypatch):
         m = Estimator(untimed_estimator(), pallets=pallets).estimate(f, f.mount)
         assert m.accepted and (m.pallet_type == truth or m.type_unclear)
         assert not m.type_by_shape or (m.pallet_type == truth and not m.type_unclear)
+        assert m.to_dict()["type_by_shape"] is m.type_by_shape            # in the replay JSON
         shaped += m.type_by_shape
     assert shaped >= 3
     monkeypatch.setattr(pallet_shape, "MIN_VOTES", 10**9)

@@ -132,6 +132,7 @@ class Measurement:
             "reason": self.reason,
             "pallet_type": self.pallet_type,
             "type_unclear": self.type_unclear,
+            "type_by_shape": self.type_by_shape,
             "budget_exhausted": self.budget_exhausted,
             "latency_ms": round(self.latency_ms, 3),
         }
