@@ -117,11 +117,12 @@ def blind(pallet: PalletType, template: np.ndarray) -> bool:
     return shifted >= MIN_MATCH
 
 
-def _band_mm(z_mm: float) -> float:
+def band_mm(z_mm: float | np.ndarray) -> float | np.ndarray:
+    """The "on the plane" band (mm) at depth ``z_mm``: BAND_MM + BAND_PER_M2 · z² (z in m)."""
     return BAND_MM + BAND_PER_M2 * (z_mm / 1000.0) ** 2
 
 
-def _work_rays(view: LevelView, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+def work_rays(view: LevelView, u: np.ndarray, v: np.ndarray) -> np.ndarray:
     """Level-frame ray directions (camera depth 1) of working pixels, N×3."""
     intr = view.intrinsics
     s = view.step
@@ -220,7 +221,7 @@ def rectified(view: LevelView, yaw: float, off: float, a0: float, b0: float, nx:
     ii = np.arange(ny, dtype=np.float32)[:, None]
     t = np.float32(h[2, 0]) * jj + np.float32(h[2, 1]) * ii + np.float32(h[2, 2])
     behind = d * (np.float32(off) / np.maximum(t, np.float32(1.0))) - np.float32(off)
-    band = np.float32(_band_mm(off))
+    band = np.float32(band_mm(off))
     cls = (behind > band).astype(np.float32)
     cls *= np.float32(-1.0)
     cls[np.abs(behind) <= band] = 1.0
@@ -345,14 +346,14 @@ def box_planes(view: LevelView, mask: np.ndarray, box: tuple[int, int, int, int]
     ok = d > 0
     if ok.sum() < 50:
         return []
-    pts = _work_rays(view, uu[ok].astype(np.float64), vv[ok].astype(np.float64)) * d[ok, None]
+    pts = work_rays(view, uu[ok].astype(np.float64), vv[ok].astype(np.float64)) * d[ok, None]
     out = []
     for yaw_deg, off in plane_hypotheses(pts[:, 0], pts[:, 2], settings.max_yaw_deg):
         yaw = math.radians(yaw_deg)
         c, s = math.cos(yaw), math.sin(yaw)
         a = c * pts[:, 0] - s * pts[:, 2]
         nrm = s * pts[:, 0] + c * pts[:, 2]
-        on = np.abs(nrm - off) < _band_mm(off)
+        on = np.abs(nrm - off) < band_mm(off)
         if on.sum() < 30:
             continue
         a_on, b_on = a[on], pts[on, 1]

@@ -82,8 +82,8 @@ class Measurement:
     #: the target's place as each configured type fits it (accepted candidates only), best first: the first is
     #: the type reported (:mod:`~appliance.estimator.types`)
     type_fits: tuple[TypeFit, ...] = ()
-    #: the first of ``type_fits`` was told from the second by the pallet's whole shape, where their faces fit
-    #: alike (:mod:`~appliance.estimator.pallet_shape`)
+    #: the first of ``type_fits`` was told from the second by the pallet's length, where their faces fit alike
+    #: (:mod:`~appliance.estimator.pallet_shape`)
     type_by_shape: bool = False
 
     @property
@@ -93,7 +93,7 @@ class Measurement:
 
     @property
     def type_unclear(self) -> bool:
-        """Whether the two best types fit the target within ``types.TYPE_MARGIN`` of each other and its shape
+        """Whether the two best types fit the target within ``types.TYPE_MARGIN`` of each other and its length
         did not tell them apart."""
         return close_fit(self.type_fits) and not self.type_by_shape
 

@@ -19,14 +19,11 @@ import math
 
 import numpy as np
 
+from appliance.estimator import front_view, walls
 from appliance.estimator.level import LevelView
 from appliance.geometry import PalletPose
 from appliance.pallet_types import Box, PalletType
 
-#: the measured depth agrees with a prediction within BAND_MM + BAND_PER_M2 · z² (mm, z in m): the depth noise
-#: grows with z², the edges of a stereo camera's surfaces fatten by a few pixels (the front view's band)
-BAND_MM = 30.0
-BAND_PER_M2 = 4.0
 #: a type is the pallet's when at least MIN_VOTES working pixels vote for it and RATIO times more than for the
 #: other (a side seen at 5° over 200 mm of length at 2.5 m is ~25 working pixels wide)
 MIN_VOTES = 30
@@ -44,13 +41,8 @@ LENGTH_MARGIN_MM = 50.0
 
 def _rays(view: LevelView, rows: slice, cols: slice) -> np.ndarray:
     """Level-frame rays (camera depth 1) of the working pixels ``rows`` × ``cols``, (N, 3) row-major."""
-    intr, step = view.intrinsics, view.step
-    i = np.arange(rows.start, rows.stop, dtype=np.float64) * step
-    j = np.arange(cols.start, cols.stop, dtype=np.float64) * step
-    rx = np.broadcast_to(((j - intr.cx) / intr.fx)[None, :], (len(i), len(j)))
-    ry = np.broadcast_to(((i - intr.cy) / intr.fy)[:, None], (len(i), len(j)))
-    cam = np.stack([rx.ravel(), ry.ravel(), np.ones(rx.size)], axis=1)
-    return cam @ view.level_from_camera.T
+    v, u = np.mgrid[rows, cols]
+    return front_view.work_rays(view, u.ravel().astype(np.float64), v.ravel().astype(np.float64))
 
 
 def stretched(pallet: PalletType, length_mm: float) -> tuple[Box, ...]:
@@ -66,22 +58,8 @@ def predicted_depth(rays: np.ndarray, pose: PalletPose, boxes: tuple[Box, ...], 
     one of ``boxes`` (pallet frame) at ``pose``, else the floor (level y ``floor_y_mm``, None: no floor), else inf."""
     rot = pose.rotation()
     origin = -rot.T @ pose.translation()                    # the camera in the pallet frame
-    d = rays @ rot                                          # the rays in the pallet frame (rows: Rᵀ r)
-    # float32 (mm to a few hundredths at 10 m) halves the (rays, boxes) arrays' cost; a ray parallel to a slab
-    # gets a tiny component instead of 0 · inf
-    d = np.where(np.abs(d) < 1e-9, 1e-9, d).astype(np.float32)
-    lo = (np.array([b.lo for b in boxes]) - origin).astype(np.float32)     # (boxes, 3)
-    hi = (np.array([b.hi for b in boxes]) - origin).astype(np.float32)
-    near = far = None
-    with np.errstate(over="ignore"):
-        # the slab test, one axis at a time on (rays, boxes) arrays (a reduction over a length-3 axis is slow)
-        for k in range(3):
-            inv = (np.float32(1.0) / d[:, k])[:, None]
-            t1, t2 = lo[None, :, k] * inv, hi[None, :, k] * inv
-            enter, leave = np.minimum(t1, t2), np.maximum(t1, t2)
-            near = enter if near is None else np.maximum(near, enter)
-            far = leave if far is None else np.minimum(far, leave)
-        best = np.where((near <= far) & (far > 0.0), np.maximum(near, 0.0), np.inf).min(axis=1).astype(np.float64)
+    t_in, t_out = walls.slabs(origin, rays @ rot, np.array([b.lo for b in boxes]), np.array([b.hi for b in boxes]))
+    best = np.where((t_in <= t_out) & (t_out > 0.0), np.maximum(t_in, 0.0), np.inf).min(axis=0).astype(np.float64)
     if floor_y_mm is not None:
         with np.errstate(divide="ignore"):
             t = floor_y_mm / rays[:, 1]
@@ -128,7 +106,7 @@ def votes(view: LevelView, pose: PalletPose, pallet: PalletType, lengths_mm: tup
     zb = predicted_depth(rays, pose, b, view.floor_y_mm)
     d = view.depth_work[win].astype(np.float64).ravel()
     near = np.minimum(za, zb)
-    band = BAND_MM + BAND_PER_M2 * (np.where(np.isfinite(near), near, 0.0) / 1000.0) ** 2
+    band = front_view.band_mm(np.where(np.isfinite(near), near, 0.0))     # the front view's "on the plane" band
     with np.errstate(invalid="ignore"):
         differ = ~(np.abs(za - zb) <= band)                 # inf against finite (or inf - inf: nan) differs ...
         differ &= np.isfinite(near)                         # ... where one of them meets something

@@ -63,7 +63,7 @@ def merge(items: Sequence[T], pose_of: Callable[[T], PalletPose], better: Callab
 
 def same_pallet(a: PalletPose, b: PalletPose) -> bool:
     """Whether two level-frame poses are one pallet (closer than ``MERGE_MM`` in x, z and ``MERGE_HEIGHT_MM`` in y)."""
-    return math.hypot(a.x_mm - b.x_mm, a.z_mm - b.z_mm) < MERGE_MM and abs(a.y_mm - b.y_mm) < MERGE_HEIGHT_MM
+    return same_column(a, b) and abs(a.y_mm - b.y_mm) < MERGE_HEIGHT_MM
 
 
 def same_column(a: PalletPose, b: PalletPose) -> bool:

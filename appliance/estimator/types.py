@@ -19,7 +19,7 @@ type and filtering before the costly steps:
 - hypotheses of several types at one place are all registered; the merge of duplicates keeps the accepted one
   with the best Q, which is the type reported (:func:`type_fits` ranks them, :func:`close_fit` says when the two
   best fit within ``TYPE_MARGIN``: an EPAL's 800 mm side and an EUR 6's 800 mm side are nearly one face; where
-  their lengths differ, the target's whole shape decides, :mod:`~appliance.estimator.pallet_shape`), and so
+  their lengths differ, the length the camera sees decides, :mod:`~appliance.estimator.pallet_shape`), and so
   does the merge of candidates whose faces overlap (:func:`faces_overlap`: two types' faces of different widths
   are one pallet even where their reference points lie further apart than ``select.MERGE_MM``: an EPAL
   registered across an EUR 6 and the gap beside it).

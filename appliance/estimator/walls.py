@@ -125,9 +125,10 @@ def _pixels(view: LevelView, pose: PalletPose, model: PalletModel) -> tuple[np.n
     return uu * stride + u0, vv * stride + v0, sub[vv, uu].astype(np.float64)
 
 
-def occluded(origin: np.ndarray, rays: np.ndarray, t_hit: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-    """Whether each ray o + t·r meets one of the boxes before ``t_hit`` (by more than half a millimetre): the slab
-    test for all rays against all boxes at once, in float32 (a few hundred rays × the pallet's boxes)."""
+def slabs(origin: np.ndarray, rays: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The slab test of the rays o + t·r (N × 3) against the boxes ``lo``–``hi`` (B × 3) at once, in float32:
+    (t where each ray enters each box, t where it leaves), both (B, N); it meets the box where it leaves after
+    it enters and after t = 0."""
     r = rays.astype(np.float32)
     inv = np.float32(1.0) / np.where(np.abs(r) < 1e-9, np.float32(1e-9), r)
     o = origin.astype(np.float32)
@@ -136,8 +137,13 @@ def occluded(origin: np.ndarray, rays: np.ndarray, t_hit: np.ndarray, lo: np.nda
     inv = np.ascontiguousarray(inv.T)
     t1 = (lo32 - o)[:, :, None] * inv
     t2 = (hi32 - o)[:, :, None] * inv
-    t_in = np.minimum(t1, t2).max(axis=1)
-    t_out = np.maximum(t1, t2).min(axis=1)
+    return np.minimum(t1, t2).max(axis=1), np.maximum(t1, t2).min(axis=1)
+
+
+def occluded(origin: np.ndarray, rays: np.ndarray, t_hit: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """Whether each ray o + t·r meets one of the boxes before ``t_hit`` (by more than half a millimetre)
+    (:func:`slabs`: a few hundred rays × the pallet's boxes)."""
+    t_in, t_out = slabs(origin, rays, lo, hi)
     before = (t_in < (t_hit - 0.5).astype(np.float32)) & (t_out >= t_in) & (t_out > 0)
     return before.any(axis=0)
 
