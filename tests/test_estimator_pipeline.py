@@ -140,8 +140,9 @@ def test_real_tof_plastic_pallet_is_accepted_by_the_sensor_aware_gate():
     accepted = [m for m in results if m.accepted]
     assert len(accepted) >= 50
     assert all(m.quality.sensor_q > 0.5 for m in accepted)
-    # the thesis' Q would have accepted one of them: frame 54, at 26 deg the template is seen least edge-on (0.51)
-    assert sum(m.quality.q >= 0.5 for m in accepted) <= 1
+    # the thesis' Q would have accepted three of them: frames 4 and 32 (0.51) and 54 (0.52: at 26 deg the template
+    # is seen least edge-on)
+    assert sum(m.quality.q >= 0.5 for m in accepted) <= 3
     assert {m.reason for m in results if not m.accepted} <= {"no_pockets", "yaw_limit"}
     still = np.array([[m.pallet.x_mm, m.pallet.y_mm, m.pallet.z_mm, m.pallet.yaw_deg]
                       for m in results[20:28] if m.accepted])

@@ -806,3 +806,18 @@ def test_face_alignment_lattice_is_the_staggered_stride_pattern():
     for stride in (1, 2, 3, 7):
         assert np.array_equal(_lattice(stride, 48, 85), (rows + cols) % stride == 0)
         assert not _lattice(stride, 48, 85).flags.writeable
+
+
+def test_face_alignment_moves_only_as_far_as_its_count_tells_shifts_apart():
+    """A shift within TIE_MISSES of the fewest misses fits as well: the nearest of them to the current pose is
+    taken (the real ToF's frame 15, whose lateral count, one miss under a plateau 18 mm wide, had moved it 8 mm)."""
+    from appliance.estimator.face_align import TIE_MISSES, _best_shift
+    frame15 = np.array([24, 25, 26, 26, 25, 23, 23, 20, 20, 19, 20, 19, 19, 19, 19, 19, 19, 19, 19, 19, 18, 21, 24,
+                        27, 31])
+    assert TIE_MISSES >= 1
+    assert _best_shift(frame15, 12.0) == 12                     # the current pose is within one miss: kept
+    assert _best_shift(frame15, 12.0, tie=0) == 20              # the plain minimum, 8 shifts away
+    # a clear minimum is taken from anywhere; outside the tie band the pose moves to the band's nearest edge
+    clear = np.array([90, 80, 60, 40, 21, 20, 22, 41, 60, 80, 90])
+    assert _best_shift(clear, 5.0) == 5 and _best_shift(clear, 0.0) == 4 and _best_shift(clear, 10.0) == 6
+    assert _best_shift(np.array([50, 40, 30, 20, 10, 30]), 0.0) == 4

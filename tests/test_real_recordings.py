@@ -17,11 +17,11 @@ real-tof-plastic-pallet (ifm O3D303, 59 frames, config tests/data/real/real-tof-
 found 51, accepted 51 (no_pockets 8, ok 51: with the default max_yaw_deg = 25 the 10 frames at 17-23° that
 max_yaw_deg = 15 rejected as yaw_limit are accepted); still segments detected: frames 10-15 and 20-27 (the README's
 two groups; nothing else holds 5 poses in the 25 mm / 1° box); spread max − min / std, x y z mm, yaw °:
-10-15 (6 accepted): 12.33 / 4.727, 8.33 / 3.673, 3.35 / 1.216, 0.19 / 0.064;
-20-27 (8 accepted): 1.01 / 0.305, 1.37 / 0.434, 2.34 / 0.780, 0.18 / 0.069.
-10-15's x range was 1.23 mm with 400 mm slices: frame 15 now starts its face alignment from a pose 1.5 mm
-away and the lateral search's minimum (one pixel fewer misses than a plateau 18 mm wide, at 16 mm a pixel) lies
-11 mm from the others' (docs/tuning.md, "max_yaw_deg = 25 as the default").
+10-15 (6 accepted): 2.51 / 0.908, 1.78 / 0.630, 2.64 / 1.019, 0.19 / 0.064;
+20-27 (8 accepted): 0.88 / 0.328, 1.78 / 0.684, 2.51 / 0.807, 0.18 / 0.069.
+10-15 spread 12.33 mm sideways and 8.33 mm in height while the face alignment took the plain minimum of its miss
+count (at 16 mm a pixel, one pixel fewer misses than a plateau 18 mm wide); it now moves the pose only as far as
+the nearest shift within two misses of the fewest (docs/tuning.md, "Face alignment: ties go to the pose it had").
 """
 
 from __future__ import annotations
@@ -50,10 +50,10 @@ EXPECTED: dict[str, dict[str, Any]] = {
     "real-tof-plastic-pallet": {
         "frames": 59, "found": 51, "accepted": 51,
         "segments": {
-            "still 10-15": {"frames": 6, "accepted": 6, "x_mm": (12.33, 4.727), "y_mm": (8.33, 3.673),
-                            "z_mm": (3.35, 1.216), "yaw_deg": (0.19, 0.064)},
-            "still 20-27": {"frames": 8, "accepted": 8, "x_mm": (1.01, 0.305), "y_mm": (1.37, 0.434),
-                            "z_mm": (2.34, 0.78), "yaw_deg": (0.18, 0.069)},
+            "still 10-15": {"frames": 6, "accepted": 6, "x_mm": (2.51, 0.908), "y_mm": (1.78, 0.63),
+                            "z_mm": (2.64, 1.019), "yaw_deg": (0.19, 0.064)},
+            "still 20-27": {"frames": 8, "accepted": 8, "x_mm": (0.88, 0.328), "y_mm": (1.78, 0.684),
+                            "z_mm": (2.51, 0.807), "yaw_deg": (0.18, 0.069)},
         },
     },
 }

@@ -15,7 +15,9 @@ blocks, background) or unknown (no depth). For a shift (dx, dy) of the pose
 along the plane, the pallet type's face pattern predicts each label; the shift
 minimising the mismatches is, for a noise-free frame, the middle of the
 interval every edge allows — all the face's edges (pocket tops, block sides,
-deck gaps, the block bottoms) at once, each with its own sub-pixel phase.
+deck gaps, the block bottoms) at once, each with its own sub-pixel phase. Where
+other shifts come within a pixel or two of the fewest mismatches the count has not
+told them apart, and the pose moves only to the nearest of them (``TIE_MISSES``).
 
 Outside the face's bounding box a pixel at the face's depth may be goods on the
 deck or a neighbour standing flush, so there only *not face* counts.
@@ -271,10 +273,20 @@ def _min_run(costs: np.ndarray) -> tuple[int, int]:
     return first, last
 
 
-def _best_shift(costs: np.ndarray) -> float:
-    """The middle of the run of minimal cost (in cells from the first shift; the first run when several)."""
-    first, last = _min_run(costs)
-    return (first + last) / 2.0
+#: shifts whose miss count is within this many of the fewest fit as well as the fewest: the search moves the pose
+#: only as far as the nearest of them. At a coarse resolution the count is a sum of few pixels' steps and a
+#: pixel or two flipping with noise decide the minimum: the real ToF's still frames (16 mm a pixel at 2.6 m)
+#: scattered 12 mm sideways and 8 mm in height by the plain minimum, 2.5 / 1.8 mm with this; on the D415
+#: model (hundreds of misses at the minimum) a pose's error changed by 0.2 mm (median, p95 1.1 mm) either way
+#: (docs/tuning.md, "Face alignment: ties go to the pose it had").
+TIE_MISSES = 2
+
+
+def _best_shift(costs: np.ndarray, current: float, tie: int = TIE_MISSES) -> int:
+    """Of the shifts whose cost is within ``tie`` of the fewest, the one nearest ``current`` (indices in
+    cells from the first shift; the lower one where two are as near)."""
+    near = np.flatnonzero(costs <= costs.min() + tie)
+    return int(near[np.argmin(np.abs(near - current))])
 
 
 def align(view: LevelView, pose: PalletPose, model: PalletModel, sigma_mm: float,
@@ -288,7 +300,8 @@ def align(view: LevelView, pose: PalletPose, model: PalletModel, sigma_mm: float
     yaw, the deck's underside from below): the pattern is looked up at the
     crossing point, half-way along the band and at its end. The searches
     alternate between height and lateral position, coarse (whole range, 1 mm)
-    then fine (±FINE_MM, CELL_MM). ``one_sided_height``: the height from the off-face pixels alone (see
+    then fine (±FINE_MM, CELL_MM); each moves the pose to the nearest shift
+    within TIE_MISSES of the fewest misses. ``one_sided_height``: the height from the off-face pixels alone (see
     ONE_SIDED_HEIGHT).
     """
     cast = _cast(view, pose, model, sigma_mm)
@@ -342,7 +355,7 @@ def align(view: LevelView, pose: PalletPose, model: PalletModel, sigma_mm: float
         np.bitwise_and(np.invert(on_face, out=on_face), reader.read(box, dr, dc, count=reader.n_on), out=on_face)
         m = len(range((2 * n) % step, 2 * n + 1, step))
         costs = _bit_counts(miss, m)[::-1]               # index m ↔ shift k = m·step − n
-        best = round(_best_shift(costs) * step) - n
+        best = _best_shift(costs, n / step) * step - n
         if axis == 1 and one_sided_height:
             # The height from the face predicted where a pixel is off it alone (see ONE_SIDED_HEIGHT), where the
             # shifts that keep those misses lowest are bounded on both sides within the search.
