@@ -164,7 +164,7 @@ class Pipeline:
         vf = self.vehicle_frame(mount)
         accepted = [c for c in meas.candidates if c.accepted]
         obs = [Observation(vf.pose_from_level(c.pose), c.quality.q, c.pallet_type,
-                           c is meas.target and meas.type_unclear) for c in accepted]
+                           c is meas.target and meas.type_unclear, c.yaw_sigma_deg) for c in accepted]
         # The tracker starts a target only where the estimator chose one, and lets it go where the estimator says
         # the target is unclear: every accepted pallet is tracked, but a neighbour never becomes the target behind
         # the estimator's back (a rack approach that sees the neighbour before the pallet in front).

@@ -52,6 +52,14 @@ _NOISE_DEPTH_MM = (0.3, 0.4)      # along the camera's view (vehicle x)
 _NOISE_LATERAL_MM = (0.2, 0.12)   # vehicle y
 _NOISE_HEIGHT_MM = (0.5, 0.2)     # vehicle z (racks: no floor to rest on)
 _NOISE_YAW_DEG = (0.05, 0.09)
+#: a pose that says how sure its yaw is (the side-face fusion's σ, Observation.yaw_sigma_deg) is weighed by that
+#: instead, times MEASURED_YAW_SCALE: the fusion's σ are too small by about this much (its median |error| / σ is
+#: 0.94 where a normal's is 0.67, docs/tuning.md "Yaw sensors: only gross disagreement drops one") ...
+MEASURED_YAW_SCALE = 1.4
+#: ... but never as more than 1 / MEASURED_YAW_TRUST times surer than the distance model: where the tracker took
+#: the fusion's σ in full, its tails (a frame 0.8° off that claimed 0.15°) failed the gate and still scenes lost
+#: valid frames (docs/tuning.md "The tracker weighs each frame's yaw by its own σ")
+MEASURED_YAW_TRUST = 0.5
 # Relative motion between vehicle and still pallet: white-noise acceleration.
 # x, y: vehicle accelerating and turning (~0.3 m/s²); z: the floor is flat, a
 # pallet's height changes only by the vehicle's pitching on an uneven floor.
@@ -78,19 +86,25 @@ class Observation:
     #: the pallet type that fit it best (None: not said), and whether the two best types fit it alike
     pallet_type: str | None = None
     type_unclear: bool = False
+    #: the estimator's σ of this pose's yaw (°; nan: it did not say, the distance model weighs it)
+    yaw_sigma_deg: float = math.nan
 
     def vector(self) -> np.ndarray:
         return np.array([self.pose.x_mm, self.pose.y_mm, self.pose.z_mm, self.pose.yaw_deg])
 
 
 def measurement_noise(m: Observation, quality_ref: float = 1.0) -> np.ndarray:
-    """R for one measurement: grows with distance² and shrinks with quality Q."""
+    """R for one measurement: grows with distance² and shrinks with quality Q; the yaw's from the pose's own σ
+    where the estimator gave one (MEASURED_YAW_SCALE, MEASURED_YAW_TRUST): a face seen alone at 3 m (σ ~2°) then
+    moves the track less than one whose walls and deck edges agree (σ ~0.15°)."""
     d_m = math.hypot(m.pose.x_mm, m.pose.y_mm) / 1000.0
     scale = float(np.clip(quality_ref / max(m.quality, 1e-3), 1.0, 10.0))
     sig = np.array([_NOISE_DEPTH_MM[0] + _NOISE_DEPTH_MM[1] * d_m**2,
                     _NOISE_LATERAL_MM[0] + _NOISE_LATERAL_MM[1] * d_m**2,
                     _NOISE_HEIGHT_MM[0] + _NOISE_HEIGHT_MM[1] * d_m**2,
                     _NOISE_YAW_DEG[0] + _NOISE_YAW_DEG[1] * d_m**2]) * scale
+    if math.isfinite(m.yaw_sigma_deg):
+        sig[3] = max(MEASURED_YAW_TRUST * sig[3], MEASURED_YAW_SCALE * m.yaw_sigma_deg)
     return np.diag(sig**2)
 
 

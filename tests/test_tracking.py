@@ -259,3 +259,29 @@ def test_the_target_starts_from_the_frames_choice_and_an_unclear_frame_lets_it_g
         assert st.target is None or abs(st.target.pose().y_mm - 20.0) < 30.0
     st = tr.step(20 * DT_MS, [_noisy(rng, *neighbour, 61.0, 0.0)], chosen=0, unclear=True)
     assert st.target is None and tr.target() is None
+
+
+def test_each_frames_yaw_is_weighed_by_the_sigma_the_estimator_gives_it() -> None:
+    """A still pallet at 3 m whose frames alternate between a precise yaw (walls and deck edges agree: σ 0.15°)
+    and a face seen alone (σ 2°, here 2° off): weighed by their own σ the track stays with the precise frames;
+    weighed by the distance model alone it averages the two. Neither σ is taken as surer than the distance
+    model allows (MEASURED_YAW_TRUST) and the fusion's σ is scaled up (MEASURED_YAW_SCALE)."""
+    from appliance.tracking import MEASURED_YAW_SCALE, MEASURED_YAW_TRUST
+    rng = np.random.default_rng(7)
+    model = math.sqrt(measurement_noise(Observation(VehiclePose(3000.0, 0.0, 61.0, 0.0)))[3, 3])
+    loose = measurement_noise(Observation(VehiclePose(3000.0, 0.0, 61.0, 0.0), yaw_sigma_deg=2.0))
+    tight = measurement_noise(Observation(VehiclePose(3000.0, 0.0, 61.0, 0.0), yaw_sigma_deg=0.01))
+    assert math.sqrt(loose[3, 3]) == pytest.approx(MEASURED_YAW_SCALE * 2.0)
+    assert math.sqrt(tight[3, 3]) == pytest.approx(MEASURED_YAW_TRUST * model)
+    errs: dict[bool, list[float]] = {True: [], False: []}
+    for weighed in (True, False):
+        tr = Tracker(TrackingSettings(), TargetSettings())
+        for k in range(120):
+            face_only = k % 2 == 1
+            yaw = 2.0 if face_only else float(rng.normal(0.0, 0.1))
+            sigma = (2.0 if face_only else 0.15) if weighed else math.nan
+            st = tr.step(k * DT_MS, [Observation(VehiclePose(3000.0, 0.0, 61.0, yaw), 1.0, yaw_sigma_deg=sigma)])
+            if k >= 30:
+                errs[weighed].append(abs(st.target.pose().yaw_deg))
+    assert np.percentile(errs[True], 95) < 0.25
+    assert np.percentile(errs[False], 95) > 0.6

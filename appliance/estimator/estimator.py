@@ -471,10 +471,11 @@ class Estimator:
                 pose, _ = face_align.align(view, pose, model, cand.face_sigma_mm,
                                            smooth >= face_align.FATTENED_FROM)
             pose = face_align.floor_prior(ctx.measured, pose, model, s.floor_snap_mm)
+        yaw_sigma = math.nan
         with ctx.stage("Side face yaw"):
             if s.side_face_yaw:
-                pose = side_face.combine(ctx.measured, pose, model, cand.face_points, cand.face_sigma_mm)
-        judged = self._gated(ctx, dataclasses.replace(cand, pose=pose))
+                pose, yaw_sigma = side_face.combine(ctx.measured, pose, model, cand.face_points, cand.face_sigma_mm)
+        judged = self._gated(ctx, dataclasses.replace(cand, pose=pose, yaw_sigma_deg=yaw_sigma))
         if judged.accepted:
             # A face plane on one side of the face only (face_plane.one_sided) is no pose to put the forks by.
             with ctx.stage("Face plane fit"):

@@ -43,6 +43,10 @@ class Candidate:
     judged: bool = False
     #: the pallet type it was registered and judged as (None: the estimator's default type)
     model: PalletModel | None = None
+    #: the σ (°) of the finished target's yaw, from the yaw sensors the side-face fusion kept
+    #: (:func:`~appliance.estimator.side_face.combine`); nan where it did not run (neighbours, tracking seeds
+    #: without a face σ): the tracker then weighs the yaw by its distance model
+    yaw_sigma_deg: float = math.nan
 
     @property
     def accepted(self) -> bool:
@@ -98,6 +102,14 @@ class Measurement:
         return close_fit(self.type_fits) and not self.type_by_shape
 
     @property
+    def yaw_sigma_deg(self) -> float | None:
+        """The target's yaw σ (°) from the side-face fusion (:attr:`Candidate.yaw_sigma_deg`), 3 decimals; None
+        without a target or where it was not fused."""
+        if self.target is None or not math.isfinite(self.target.yaw_sigma_deg):
+            return None
+        return round(self.target.yaw_sigma_deg, 3)
+
+    @property
     def pallet(self) -> CameraPose | None:
         if self.target is None or self.mount is None:
             return None
@@ -133,6 +145,7 @@ class Measurement:
             "pallet_type": self.pallet_type,
             "type_unclear": self.type_unclear,
             "type_by_shape": self.type_by_shape,
+            "yaw_sigma_deg": self.yaw_sigma_deg,
             "budget_exhausted": self.budget_exhausted,
             "latency_ms": round(self.latency_ms, 3),
         }

@@ -78,10 +78,13 @@ def face_yaw_sigma_deg(n: int, sigma_mm: float, model: PalletModel, stride_px: i
     return math.degrees(math.sqrt(var) / spread)
 
 
-def combine(view: LevelView, pose: PalletPose, model: PalletModel, face_n: int, face_sigma_mm: float) -> PalletPose:
+def combine(view: LevelView, pose: PalletPose, model: PalletModel, face_n: int,
+            face_sigma_mm: float) -> tuple[PalletPose, float]:
     """The pose with its yaw the variance-weighted mean of the face's and of the other yaw sensors that see the
     pallet (the walls along its depth axis, the top deck's long edges, the pockets' top edges), turned about the
-    reference point.
+    reference point; and that mean's σ (°) from the sensors it kept (nan where the face gave no σ and the pose is
+    returned as it was). The tracker weighs the frame's yaw by it: one pose's yaw is 0.14° sure where walls agree
+    with the face and 2° where the face alone sees it at 3 m.
 
     The sensors are checked against each other, not against the face alone: at 3 m the face plane is the
     noisiest of them (σ ≈ 0.7°), and a gate around it threw the better sensors away exactly where the face was
@@ -91,7 +94,7 @@ def combine(view: LevelView, pose: PalletPose, model: PalletModel, face_n: int, 
     """
     box = face_plane.face_box(view, pose, model)
     if box is None or face_n <= 0 or not math.isfinite(face_sigma_mm):
-        return pose
+        return pose, math.nan
     # How smooth the depth noise is, from the face's own residuals: it sets how many independent cells the face
     # and the walls hold, and whether the pocket tops' edges jitter (a D4xx stereo matcher's both).
     smooth = smoothness(face_plane.smooth_noise_share(model, pose, face_plane.face_cloud(view, pose, model),
@@ -99,20 +102,30 @@ def combine(view: LevelView, pose: PalletPose, model: PalletModel, face_n: int, 
                                                       view.intrinsics.width))
     s_face = face_yaw_sigma_deg(face_n, face_sigma_mm, model, box[4], view.intrinsics.width, smooth)
     if not math.isfinite(s_face):
-        return pose
+        return pose, math.nan
     # The walls cost ~1.4 ms; where the face alone is this precise (nearer than ~1.7 m) they add little.
     wall = walls.wall_yaw(view, pose, model, smooth) if s_face > WALLS_FROM_DEG else None
     sensors = [(0.0, s_face)] + [e for e in (None if wall is None else wall[:2],
                                              deck_edges.deck_yaw(view, pose, model),
                                              pocket_tops.pocket_top_yaw(view, pose, model, smooth))
                                  if e is not None and e[1] > 0]
-    shift = consensus(sensors)
-    return PalletPose(pose.x_mm, pose.y_mm, pose.z_mm, pose.yaw_deg + shift)
+    kept = agreeing(sensors)
+    w = sum(1.0 / s**2 for _, s in kept)
+    shift = sum(d / s**2 for d, s in kept) / w
+    return PalletPose(pose.x_mm, pose.y_mm, pose.z_mm, pose.yaw_deg + shift), 1.0 / math.sqrt(w)
 
 
 def consensus(sensors: list[tuple[float, float]]) -> float:
     """The variance-weighted mean of (value, σ) estimates after dropping those that disagree with the rest; when
     only two are left and they disagree, the first, unless the other's σ is OVERRIDE_RATIO times smaller."""
+    kept = agreeing(sensors)
+    w = sum(1.0 / s**2 for _, s in kept)
+    return sum(d / s**2 for d, s in kept) / w
+
+
+def agreeing(sensors: list[tuple[float, float]]) -> list[tuple[float, float]]:
+    """The (value, σ) estimates :func:`consensus` averages: while three or more are left, the one furthest from
+    the others' mean beyond AGREE_SIGMAS of their combined σ is dropped; of two that disagree, one is kept."""
     live = list(sensors)
     while len(live) >= 2:
         worst, worst_z = -1, AGREE_SIGMAS
@@ -133,5 +146,4 @@ def consensus(sensors: list[tuple[float, float]]) -> float:
             live = live[1:] if live[1][1] * OVERRIDE_RATIO < live[0][1] else live[:1]
             break
         del live[worst]
-    w = sum(1.0 / s**2 for _, s in live)
-    return sum(d / s**2 for d, s in live) / w
+    return live
