@@ -301,9 +301,9 @@ PUBLISHED: tuple[Published, ...] = (
               "another type fitted best in [tracking] type_switch_frames consecutive frames"),
     Published("type_unclear", "type_unclear", "", 1, "uint16", (48,),
               _sig("pallet_type", "pallet_type_unclear", 24, 1, False, 1),
-              "1 = the two best types fit the target alike (within 5 % of Q: an EPAL's and an EUR 6's 800 mm "
-              "sides) and its length did not tell them apart, or its last frame fitted another type best; the "
-              "type is then the one kept"),
+              "1 = the two best types fit the target alike (within 5 % of Q, 10 % where half its template is "
+              "matched: an EPAL's and an EUR 6's 800 mm sides) and its length did not tell them apart, or its "
+              "last frame fitted another type best; the type is then the one kept"),
 )
 PUBLISHED_BY_NAME: dict[str, Published] = {p.name: p for p in PUBLISHED}
 

@@ -155,6 +155,18 @@ def test_two_alike_fits_are_unclear() -> None:
     assert not close_fit((TypeFit("epal", 1.0),))
 
 
+def test_fits_of_half_matched_templates_are_unclear_within_their_noise() -> None:
+    """Q counts matched template points: where half of them are matched (a D415 beyond ~2 m) two alike faces' Q
+    differ by more than TYPE_MARGIN with the wrong one ahead (type-eur2-long seed 4242 frame 5: EPAL long side
+    0.856 at fitness 0.51 against EUR 2's 0.747); well matched, the same gap tells them apart."""
+    from appliance.estimator.types import TYPE_MARGIN, fit_margin
+    assert fit_margin(1.0) == TYPE_MARGIN and fit_margin(0.9) == TYPE_MARGIN
+    assert fit_margin(0.5) == pytest.approx(types.TYPE_NOISE) and fit_margin(0.3) > fit_margin(0.5)
+    far = (TypeFit("epal-long", 1.0, 0.5), TypeFit("eur2-long", 0.92, 0.47))
+    near = (TypeFit("epal-long", 1.0, 0.92), TypeFit("eur2-long", 0.92, 0.9))
+    assert close_fit(far) and not close_fit(near)
+
+
 # --- the tracker's type hysteresis -----------------------------------------------------------------------------------
 
 

@@ -738,10 +738,10 @@ def _type_fits(target: Candidate, judged: Sequence[Candidate]) -> tuple[TypeFit,
     """How each type fits the target's place, best first: the accepted candidates judged there before the merge
     (one a type, as registered: comparable efforts), the target's own type at its final Q where it was not
     judged before (no other type there)."""
-    fits = [TypeFit(c.pallet_type or "", c.quality.q) for c in judged
+    fits = [TypeFit(c.pallet_type or "", c.quality.q, c.quality.fitness) for c in judged
             if c.judged and c.accepted and select.same_pallet(c.pose, target.pose)]
     if not any(f.name == target.pallet_type for f in fits):
-        fits.append(TypeFit(target.pallet_type or "", target.quality.q))
+        fits.append(TypeFit(target.pallet_type or "", target.quality.q, target.quality.fitness))
     return types.type_fits(fits)
 
 

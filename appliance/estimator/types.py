@@ -48,8 +48,15 @@ from appliance.pallet_types import PalletType
 Limits = tuple[float, float, float, float]
 
 #: two types whose Q at one place differ by less than this fraction of the better one fit alike: the type is
-#: reported, and flagged unclear (the tracker keeps a track's type through such frames)
+#: reported, and flagged unclear (the tracker keeps a track's type through such frames) ...
 TYPE_MARGIN = 0.05
+#: ... and by less than TYPE_NOISE·√((1 − r) / r) where the better fit matched a share r of its template's points
+#: (its fitness): Q is a count of matched points, and where half the template is matched (r ≈ 0.5, a D415 beyond
+#: ~2 m) two alike faces' Q differed by up to 13 % with the wrong type ahead. Of the catalogue frames two types
+#: fit (767), the confidently wrong went 5 → 1 (seeds 4242 / 777, where it was chosen) and 6 → 0 (500 / 501, to
+#: check it), the right ones flagged 14 → 34 and 11 → 38 (docs/tuning.md, "Twin types at range: unclear, not
+#: wrong")
+TYPE_NOISE = 0.10
 #: two faces are one pallet where they overlap along the face by more than this share of the narrower one
 #: (within ``select.MERGE_MM`` of each other's plane and ``select.MERGE_HEIGHT_MM`` in height)
 FACE_OVERLAP = 0.5
@@ -152,10 +159,12 @@ def union_limits(limits: Sequence[Limits]) -> Limits:
 
 @dataclass(frozen=True)
 class TypeFit:
-    """How well one type fits a pallet: its name and the Q of that type's accepted candidate there."""
+    """How well one type fits a pallet: its name and the Q of that type's accepted candidate there, and that
+    candidate's fitness r (the share of its template's visible points matched: how noisy the Q is)."""
 
     name: str
     q: float
+    fitness: float = 1.0
 
 
 def type_fits(fits: Sequence[TypeFit]) -> tuple[TypeFit, ...]:
@@ -167,6 +176,14 @@ def type_fits(fits: Sequence[TypeFit]) -> tuple[TypeFit, ...]:
     return tuple(sorted(best.values(), key=lambda f: -f.q))
 
 
+def fit_margin(fitness: float, margin: float = TYPE_MARGIN) -> float:
+    """The share of the better Q within which two types fit alike, for the better fit's ``fitness``
+    (TYPE_MARGIN, TYPE_NOISE)."""
+    r = min(max(fitness, 1e-3), 1.0)
+    return max(margin, TYPE_NOISE * math.sqrt((1.0 - r) / r))
+
+
 def close_fit(fits: Sequence[TypeFit], margin: float = TYPE_MARGIN) -> bool:
-    """Whether the two best types of one place (``fits`` best first) fit within ``margin`` of the better Q."""
-    return len(fits) >= 2 and fits[0].q - fits[1].q <= margin * max(fits[0].q, 1e-9)
+    """Whether the two best types of one place (``fits`` best first) fit within :func:`fit_margin` of the better
+    Q."""
+    return len(fits) >= 2 and fits[0].q - fits[1].q <= fit_margin(fits[0].fitness, margin) * max(fits[0].q, 1e-9)
