@@ -57,8 +57,8 @@ _NOISE_YAW_DEG = (0.05, 0.09)
 #: 0.94 where a normal's is 0.67, docs/tuning.md "Yaw sensors: only gross disagreement drops one") ...
 MEASURED_YAW_SCALE = 1.4
 #: ... but never as more than 1 / MEASURED_YAW_TRUST times surer than the distance model: where the tracker took
-#: the fusion's σ in full, its tails (a frame 0.8° off that claimed 0.15°) failed the gate and still scenes lost
-#: valid frames (docs/tuning.md "The tracker weighs each frame's yaw by its own σ")
+#: the fusion's σ in full, its tails failed the gate (still 777: 23 of 300 frames 0.4–0.7° off the track claimed
+#: 0.03–0.09°) and still scenes lost valid frames (docs/tuning.md "The tracker weighs each frame's yaw by its own σ")
 MEASURED_YAW_TRUST = 0.5
 # Relative motion between vehicle and still pallet: white-noise acceleration.
 # x, y: vehicle accelerating and turning (~0.3 m/s²); z: the floor is flat, a
