@@ -18,7 +18,8 @@ found 51, accepted 51 (no_pockets 8, ok 51: with the default max_yaw_deg = 25 th
 max_yaw_deg = 15 rejected as yaw_limit are accepted); still segments detected: frames 10-15 and 20-27 (the README's
 two groups; nothing else holds 5 poses in the 25 mm / 1° box); spread max − min / std, x y z mm, yaw °:
 10-15 (6 accepted): 2.51 / 0.908, 1.78 / 0.630, 2.64 / 1.019, 0.19 / 0.064;
-20-27 (8 accepted): 0.88 / 0.328, 1.78 / 0.684, 2.51 / 0.807, 0.18 / 0.069.
+20-27 (8 accepted): 0.88 / 0.301, 1.78 / 0.654, 2.51 / 0.813, 0.20 / 0.073 (0.88 / 0.328, 1.78 / 0.684,
+2.51 / 0.807, 0.18 / 0.069 before the tracker weighed each frame's yaw by its σ: the tracked seeds move the replay).
 10-15 spread 12.33 mm sideways and 8.33 mm in height while the face alignment took the plain minimum of its miss
 count (at 16 mm a pixel, one pixel fewer misses than a plateau 18 mm wide); it now moves the pose only as far as
 the nearest shift within two misses of the fewest (docs/tuning.md, "Face alignment: ties go to the pose it had").
@@ -52,8 +53,8 @@ EXPECTED: dict[str, dict[str, Any]] = {
         "segments": {
             "still 10-15": {"frames": 6, "accepted": 6, "x_mm": (2.51, 0.908), "y_mm": (1.78, 0.63),
                             "z_mm": (2.64, 1.019), "yaw_deg": (0.19, 0.064)},
-            "still 20-27": {"frames": 8, "accepted": 8, "x_mm": (0.88, 0.328), "y_mm": (1.78, 0.684),
-                            "z_mm": (2.51, 0.807), "yaw_deg": (0.18, 0.069)},
+            "still 20-27": {"frames": 8, "accepted": 8, "x_mm": (0.88, 0.301), "y_mm": (1.78, 0.654),
+                            "z_mm": (2.51, 0.813), "yaw_deg": (0.2, 0.073)},
         },
     },
 }
