@@ -106,7 +106,9 @@ def test_replay_prints_only_json_lines(tmp_path):
 
 @pytest.mark.skipif(not TOF.is_dir(), reason=f"real ToF recording not present at {TOF}")
 def test_real_tof_plastic_pallet_does_not_crash_and_pockets_are_plausible():
-    """Plastic 1000 mm face, three runners, openings 340 wide, deck underside at 125 (README geometry)."""
+    """Plastic 1000 mm face, three runners, openings 340 wide, deck underside at 125 (README geometry). A pocket
+    that runs off the image (frame 45, its pallet at 33° at the image's right edge: found, rejected by the yaw
+    gate) shows only part of its width, and is not held to it."""
     from drivers.folder import FolderSource
     pallet = custom("plastic-1000", 1000.0, 150.0, 1200.0, [(0, 100), (440, 560), (900, 1000)], 125.0)
     est = Estimator(untimed_estimator(), pallet=pallet)
@@ -114,10 +116,16 @@ def test_real_tof_plastic_pallet_does_not_crash_and_pockets_are_plausible():
         results = [est.estimate(f, f.mount) for f in src]
     assert len(results) == 59
     assert all(m.reason != "internal_error" for m in results)
+    checked = 0
     for m in results:
         if m.found and m.target is not None:
             for pocket in (m.target.pair.left, m.target.pair.right):
+                u, v = pocket.rect.corners[:, 0], pocket.rect.corners[:, 1]
+                if u.min() < 0 or v.min() < 0 or u.max() > 176 or v.max() > 132:
+                    continue
                 assert abs(pocket.width_mm - 340.0) <= 50.0
+                checked += 1
+    assert checked >= 100                          # 105 of the 106 pockets of the 53 frames found
 
 
 @pytest.mark.skipif(not TOF.is_dir(), reason=f"real ToF recording not present at {TOF}")

@@ -570,6 +570,33 @@ def test_front_view_does_not_take_a_solid_face_for_a_pallet():
         assert boxes and not front_view.find_pallets(view, mask, z0, pt, s, boxes)
 
 
+def test_front_view_finds_the_face_under_a_load_that_holds_most_of_its_solid():
+    """A load wider and four times as tall as the pallet, square to the camera on a pallet turned 12° (the real
+    ToF recording's tub): the solid's planes are the load's and match no face; its foot's plane does."""
+    from appliance.estimator import front_view
+    s, pt = EstimatorSettings(), PalletModel.build(epal())
+    truth = PalletPose(0.0, 250.0, 2300.0, 12.0)
+    depth = yawed_face(truth)
+    on_face = depth < 6000.0
+    rows = np.flatnonzero(on_face.any(axis=1))
+    cols = np.flatnonzero(on_face.any(axis=0))
+    load_px = round(600.0 * INTR.fy / 2300.0)
+    # the load's front: a plane 2250 mm ahead, from the face's top row up 600 mm, 100 mm wider than the face
+    depth[rows[0] - load_px:rows[0], cols[0] - 20:cols[-1] + 20] = 2250.0
+    view = view_of(depth)
+    found = {False: [], True: []}
+    for feet in (False, True):
+        seen: list = []
+        for z0 in (1900.0, 2000.0, 2100.0):
+            mask = slicing.slice_mask(view.z, z0, s.slice_depth_mm)
+            boxes = front_view.face_boxes(rectangles.contours(mask), view, z0, pt, s)
+            found[feet] += front_view.find_pallets(view, mask, z0, pt, s, boxes, seen, feet=feet)
+    assert not found[False]
+    pose = rough_pose.rough_pose(min(found[True], key=lambda p: p.score))
+    assert math.dist((pose.x_mm, pose.y_mm, pose.z_mm), (truth.x_mm, truth.y_mm, truth.z_mm)) < 20.0
+    assert pose.yaw_deg == pytest.approx(12.0, abs=1.5)
+
+
 def test_floor_estimate_recovers_the_mount_of_a_camera_looking_at_a_floor():
     from appliance.estimator.level import estimate_floor
     truth = Mount(650.0, -4.0, 0.8)

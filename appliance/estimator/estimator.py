@@ -318,14 +318,20 @@ class Estimator:
         first; on the simulated and real frames where it finds a face, 123 of 133 first finds come in the
         first three slices searched, a median 2.3 ms into the search (docs/tuning.md, "Frame time budget"),
         while a complete search costs up to ~50 ms. A reordering would also change which of two overlapping
-        slices searches a face first (the ``seen`` list), and so frames that finish within the budget."""
+        slices searches a face first (the ``seen`` list), and so frames that finish within the budget.
+
+        Where both halves found no face of a type, every second slice once more with its solids' foot planes
+        (:meth:`~appliance.estimator.front_view.FaceViews.foot_planes`: a pallet under a load that holds most
+        of its solid); last, because only a frame that found nothing pays for it (the empty aisle ~+5 ms
+        median without a budget, docs/tuning.md), and every second slice suffices (the overlap above)."""
         pairs: list[tuple[PalletModel, pockets.PocketPair]] = []
         deadline = ctx.deadline
         with ctx.stage("Front view match"):
             seen: dict[str, list] = {m.pallet.name: [] for m in models}
             views = front_view.FaceViews(models, ctx.front_planes)     # planes and class images, once for all
             todo = list(models)
-            for half in (ctx.slices[::2], ctx.slices[1::2]):
+            feet: dict[str, list] = {m.pallet.name: [] for m in models}
+            for half, foot in ((ctx.slices[::2], False), (ctx.slices[1::2], False), (ctx.slices[::2], True)):
                 for sl in half:
                     if deadline.expired(front_view.RESERVE_MS):
                         deadline.cut_short(front_view.STEP)
@@ -335,8 +341,8 @@ class Estimator:
                         if known:
                             boxes = [b for b in boxes if not types.explained(b, known)]
                         pairs += [(m, p) for p in front_view.find_pallets(
-                            ctx.view, sl.mask, sl.z0, m, self.settings, boxes, seen[m.pallet.name], deadline,
-                            views)]
+                            ctx.view, sl.mask, sl.z0, m, self.settings, boxes,
+                            (feet if foot else seen)[m.pallet.name], deadline, views, foot)]
                 todo = [m for m in todo if all(pm is not m for pm, _ in pairs)]
                 if not todo or deadline.cut:
                     break

@@ -338,6 +338,41 @@ def box_planes(view: LevelView, mask: np.ndarray, box: tuple[int, int, int, int]
     """The face planes of one solid of a slice, nothing of a pallet type in them: its points (subsampled to
     ``MAX_POINTS``), each plane hypothesis holding at least 30 of them, and their extent in the plane. What
     :func:`find_pallets` of several types shares (``planes``): ~60 % of its cost a solid."""
+    pts = _solid_points(view, mask, box)
+    if pts is None:
+        return []
+    return _extents(pts, plane_hypotheses(pts[:, 0], pts[:, 2], settings.max_yaw_deg))
+
+
+#: the foot of a solid (:func:`foot_planes`): its points within this many of the tallest searched face's heights
+#: above its lowest ones
+FOOT_HEIGHTS = 1.3
+
+
+def foot_planes(view: LevelView, mask: np.ndarray, box: tuple[int, int, int, int], settings: EstimatorSettings,
+                face_height_mm: float, known: Sequence[Plane]) -> list[Plane]:
+    """The face planes of a solid's foot (its points within ``FOOT_HEIGHTS`` · ``face_height_mm`` of its lowest)
+    that none of its ``known`` planes (:func:`box_planes`) is already (2°, 40 mm); none where the foot is about
+    the whole solid.
+
+    A pallet stands under its load, so its face is the solid's foot. A load larger than the pallet (the real
+    ToF recording's round tub on a 150 mm plastic pallet) holds most of the solid's points, and its sharpest
+    plane, 6° off the face's, matched the face at 0.66-0.71, under ``MIN_MATCH``; the foot's own plane matched
+    0.96-0.98 (docs/tuning.md)."""
+    pts = _solid_points(view, mask, box)
+    if pts is None:
+        return []
+    y = pts[:, 1]                                                       # level y: down
+    foot = y >= float(np.percentile(y, 99)) - FOOT_HEIGHTS * face_height_mm
+    if not 50 <= foot.sum() < 0.9 * len(y):
+        return []
+    hypotheses = [(yaw, off) for yaw, off in plane_hypotheses(pts[foot, 0], pts[foot, 2], settings.max_yaw_deg)
+                  if all(abs(yaw - p[0]) > 2.0 or abs(off - p[1]) > 40.0 for p in known)]
+    return _extents(pts, hypotheses)
+
+
+def _solid_points(view: LevelView, mask: np.ndarray, box: tuple[int, int, int, int]) -> np.ndarray | None:
+    """Level-frame points (N×3 mm) of a solid's pixels, subsampled to ``MAX_POINTS``; None under 50."""
     x0, y0, w, h = box
     vv, uu = nonzero(mask[y0:y0 + h, x0:x0 + w])
     step = max(1, math.ceil(len(vv) / MAX_POINTS))
@@ -345,10 +380,14 @@ def box_planes(view: LevelView, mask: np.ndarray, box: tuple[int, int, int, int]
     d = view.depth_work[vv, uu].astype(np.float64)
     ok = d > 0
     if ok.sum() < 50:
-        return []
-    pts = work_rays(view, uu[ok].astype(np.float64), vv[ok].astype(np.float64)) * d[ok, None]
+        return None
+    return work_rays(view, uu[ok].astype(np.float64), vv[ok].astype(np.float64)) * d[ok, None]
+
+
+def _extents(pts: np.ndarray, hypotheses: list[tuple[float, float]]) -> list[Plane]:
+    """Each plane hypothesis (yaw deg, offset mm) holding at least 30 of a solid's points, with their extent."""
     out = []
-    for yaw_deg, off in plane_hypotheses(pts[:, 0], pts[:, 2], settings.max_yaw_deg):
+    for yaw_deg, off in hypotheses:
         yaw = math.radians(yaw_deg)
         c, s = math.cos(yaw), math.sin(yaw)
         a = c * pts[:, 0] - s * pts[:, 2]
@@ -402,10 +441,11 @@ class FaceViews:
     With one type nothing is screened: every match runs as it always did."""
 
     def __init__(self, models: Sequence[PalletModel],
-                 planes: dict[SolidKey, list[Plane]] | None = None) -> None:
+                 planes: dict[tuple, list[Plane]] | None = None) -> None:
         self.models = tuple(models)
-        #: each solid's face planes by (z0, box); may be the frame's, kept across searches of one frame
-        self.planes: dict[SolidKey, list[Plane]] = {} if planes is None else planes
+        #: each solid's face planes by (z0, box), its foot's by (z0, box, "foot"); may be the frame's, kept across
+        #: searches of one frame
+        self.planes: dict[tuple, list[Plane]] = {} if planes is None else planes
         #: (z0, box, plane index) → (class image, its origin a0, b0 mm, each type's window: j, k, nx, ny cells[,
         #: the image coarsened: :meth:`coarse_score`])
         self._images: dict[tuple, tuple] = {}
@@ -477,6 +517,17 @@ class FaceViews:
             self.planes[key] = found
         return found
 
+    def foot_planes(self, view: LevelView, mask: np.ndarray, key: SolidKey,
+                    settings: EstimatorSettings) -> list[tuple[int, Plane]]:
+        """(index, plane) of the solid ``key``'s foot planes (:func:`foot_planes` for the tallest face of
+        ``models``), found once a frame, numbered on after the solid's own (:meth:`face_planes`)."""
+        feet = self.planes.get((*key, "foot"))
+        planes = self.face_planes(view, mask, key, settings)
+        if feet is None:
+            feet = foot_planes(view, mask, key[1], settings, max(m.pallet.height_mm for m in self.models), planes)
+            self.planes[(*key, "foot")] = feet
+        return list(enumerate(feet, start=len(planes)))
+
     def window(self, view: LevelView, key: SolidKey, index: int, plane: Plane,
                model: PalletModel) -> tuple[np.ndarray, float, float]:
         """(class image, a0, b0 mm) of ``model``'s region (:func:`region`) of the solid's ``index``-th plane, from
@@ -512,7 +563,7 @@ class FaceViews:
 def find_pallets(view: LevelView, mask: np.ndarray, z0: float, model: PalletModel,
                  settings: EstimatorSettings, boxes: list[tuple[int, int, int, int]],
                  seen: list | None = None, deadline: Deadline | None = None,
-                 views: FaceViews | None = None) -> list[PocketPair]:
+                 views: FaceViews | None = None, feet: bool = False) -> list[PocketPair]:
     """Pocket pairs of the pallet faces found by template matching in rectified front views of one slice.
 
     ``boxes`` are the slice's face-sized solids (:func:`face_boxes`). ``seen`` collects what was searched
@@ -521,7 +572,8 @@ def find_pallets(view: LevelView, mask: np.ndarray, z0: float, model: PalletMode
     (~0.5-1.5 ms apiece, the units a search can be cut into); when less than ``RESERVE_MS`` is left the search
     stops with what it found, and the deadline records the cut. Until then nothing differs from a search
     without one. ``views``: the frame's front views shared by the types searched (:class:`FaceViews`, of which
-    ``model`` is one: several types search one solid); None: this search's own.
+    ``model`` is one: several types search one solid); None: this search's own. ``feet``: the solids' foot
+    planes are matched (:meth:`FaceViews.foot_planes`) instead of their own.
     """
     seen = [] if seen is None else seen
     views = FaceViews((model,)) if views is None else views
@@ -536,7 +588,9 @@ def find_pallets(view: LevelView, mask: np.ndarray, z0: float, model: PalletMode
         if deadline is not None and deadline.expired(RESERVE_MS):
             deadline.cut_short(STEP)
             return out
-        for index, plane in enumerate(views.face_planes(view, mask, key, settings)):
+        planes = (views.foot_planes(view, mask, key, settings) if feet
+                  else enumerate(views.face_planes(view, mask, key, settings)))
+        for index, plane in planes:
             yaw_deg, off = plane[0], plane[1]
             a0, b0, nx, ny = region(plane, model.pallet)
             if not _fits(model, nx, ny):
