@@ -8,12 +8,13 @@ from __future__ import annotations
 
 import itertools
 import math
+from dataclasses import replace
 
 import cv2
 import numpy as np
 import pytest
 
-from appliance.estimator import Estimator, face, pockets, quality, rectangles, rough_pose, select, slicing, stats
+from appliance.estimator import Estimator, face, pockets, quality, rectangles, rough_pose, select, slicing, stats, types
 from appliance.estimator.level import contact_index, level_frame, sanitize_depth
 from appliance.estimator.model import PalletModel
 from appliance.estimator.quality import measure_quality
@@ -359,6 +360,28 @@ def test_target_unclear_when_the_pallet_the_rule_prefers_is_only_partly_found():
     # nothing partly found: the neighbour is all there is, and is the target
     m = _conclude([neighbour])
     assert m.accepted and m.target is neighbour
+
+
+def test_a_target_standing_in_another_accepted_pallet_is_unclear_unless_it_fits_clearly_better():
+    """Two accepted EPAL faces (800 mm) 700 mm apart overlap by 100 mm: one of them is not where it was found, so
+    the target is unclear, both still candidates; where the target's sensor Q is more than 1.5 times the other's
+    the other is the ghost and the target stands; 760 mm apart (40 mm, within two poses' errors), at another
+    height (a stack) or 200 mm deeper they do not collide."""
+    def cand(x: float, q: float, y: float = 0.0, z: float = 2000.0):
+        c = _cand(x, y=y, z=z)
+        return replace(c, quality=quality.Quality(0.8, 4.0, q, 0.8, 4.0, q))
+    m = _conclude([cand(0.0, 2.0), cand(700.0, 2.0)])
+    assert (m.found, m.accepted, m.reason, m.pallets_seen) == (True, False, "target_unclear", 2)
+    m = _conclude([cand(0.0, 1.2), cand(700.0, 2.0)])
+    assert (m.accepted, m.reason) == (False, "target_unclear")
+    m = _conclude([cand(0.0, 3.1), cand(700.0, 2.0)])
+    assert m.accepted and m.target.pose.x_mm == 0.0
+    for other in (cand(760.0, 2.0), cand(700.0, 2.0, y=-144.0), cand(700.0, 2.0, z=2200.0)):
+        m = _conclude([cand(0.0, 2.0), other])
+        assert m.accepted and m.target.pose.x_mm == 0.0
+    assert types.faces_collide(PalletPose(0, 0, 2000, 0), 800, PalletPose(700, 0, 2000, 0), 800)
+    assert not types.faces_collide(PalletPose(0, 0, 2000, 0), 800, PalletPose(760, 0, 2000, 0), 800)
+    assert types.faces_collide(PalletPose(0, 0, 2000, 0), 1200, PalletPose(900, 0, 2000, 0), 800)   # 100 mm
 
 
 def test_a_rule_tie_is_no_target():

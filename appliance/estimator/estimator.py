@@ -499,8 +499,8 @@ class Estimator:
 
         The upper pallets of a stack are never chosen (:func:`~appliance.estimator.select.stacked`), and a
         target the rule chose is not reported while a partly found pallet is preferred to it or holds it up
-        (:func:`~appliance.estimator.select.unclear`): ``target_unclear``, found but not accepted, every
-        candidate still reported."""
+        (:func:`~appliance.estimator.select.unclear`), or stands in another accepted pallet that fits nearly as
+        well (:meth:`_collides`): ``target_unclear``, found but not accepted, every candidate still reported."""
         # The unjudged likely target is judged before a merge weighs it against a duplicate.
         several = len(self.types.active) > 1
         cands = [self._gated(ctx, c) if not c.judged and (
@@ -560,8 +560,11 @@ class Estimator:
                     return ctx.measurement(finished.reason or "no_target", finished, cands, found=True)
                 target = finished
             # the upper pallet of a stack whose bottom pallet no slice found is not the target either, nor one the
-            # rule prefers to another by less than the tie margin (the tracked target keeps its place)
+            # rule prefers to another by less than the tie margin (the tracked target keeps its place), nor one
+            # standing in another accepted pallet that fits nearly as well
             with ctx.stage("Target choice"):
+                if self._collides(target, cands):
+                    return ctx.measurement("target_unclear", None, cands, found=True)
                 if select.pallet_under(ctx.view, target.pose, self.model_of(target).pallet) or (
                         not _near_focus(target.pose, focus) and select.tied(
                             target.pose, [c.pose for c in cands if c.accepted and c is not target], self.target,
@@ -709,6 +712,18 @@ class Estimator:
             return None
         k = select.choose([poses[k] for k in free], self.target)
         return None if k is None else free[k]
+
+    def _collides(self, target: Candidate, cands: list[Candidate]) -> bool:
+        """Whether the target's face stands in another accepted pallet's (:func:`types.faces_collide`) that fits
+        nearly as well: one of the two is not where it was found, and it may be the target (a type's face fitted
+        across a larger pallet's pocket and the gap beside it, its neighbour found right: mixed 4242 frames 32
+        and 40, 427-457 mm off). Where the target fits more than ``types.COLLIDE_Q_RATIO`` times better the
+        other is the ghost, and the target stands."""
+        width = self.model_of(target).pallet.face_width_mm
+        return any(c.accepted and c is not target
+                   and c.quality.sensor_q * types.COLLIDE_Q_RATIO > target.quality.sensor_q
+                   and types.faces_collide(target.pose, width, c.pose, self.model_of(c).pallet.face_width_mm)
+                   for c in cands)
 
     def _overlaps(self, cand: Candidate, cands: list[Candidate]) -> bool:
         """Whether another candidate's face overlaps this one's (several types: :func:`types.faces_overlap`)."""

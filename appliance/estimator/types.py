@@ -129,14 +129,45 @@ def faces_overlap(a: PalletPose, a_width_mm: float, b: PalletPose, b_width_mm: f
     ``FACE_OVERLAP`` of the narrower face."""
     if abs(a.y_mm - b.y_mm) >= MERGE_HEIGHT_MM:
         return False
-    yaw = math.radians(a.yaw_deg)
-    dx, dz = b.x_mm - a.x_mm, b.z_mm - a.z_mm
-    along = dx * math.cos(yaw) - dz * math.sin(yaw)          # a's face direction (PalletPose.rotation()[:, 0])
-    depth = dx * math.sin(yaw) + dz * math.cos(yaw)          # its normal (rotation()[:, 2])
+    along, depth = _offset(a, b)
     if abs(depth) >= MERGE_MM:
         return False
-    overlap = min(a_width_mm / 2.0, along + b_width_mm / 2.0) - max(-a_width_mm / 2.0, along - b_width_mm / 2.0)
-    return overlap > FACE_OVERLAP * min(a_width_mm, b_width_mm)
+    return _overlap_mm(along, a_width_mm, b_width_mm) > FACE_OVERLAP * min(a_width_mm, b_width_mm)
+
+
+def _offset(a: PalletPose, b: PalletPose) -> tuple[float, float]:
+    """``b``'s reference point from ``a``'s along ``a``'s face and along its normal (mm)."""
+    yaw = math.radians(a.yaw_deg)
+    dx, dz = b.x_mm - a.x_mm, b.z_mm - a.z_mm
+    return (dx * math.cos(yaw) - dz * math.sin(yaw),         # a's face direction (PalletPose.rotation()[:, 0])
+            dx * math.sin(yaw) + dz * math.cos(yaw))         # its normal (rotation()[:, 2])
+
+
+def _overlap_mm(along: float, a_width_mm: float, b_width_mm: float) -> float:
+    """How far two faces centred ``along`` apart on one line overlap (mm; negative: the gap between them)."""
+    return min(a_width_mm / 2.0, along + b_width_mm / 2.0) - max(-a_width_mm / 2.0, along - b_width_mm / 2.0)
+
+
+#: two faces in one plane at one height that overlap along it by more than this (mm), and are not one pallet
+#: (:func:`faces_overlap`), cannot both stand where they were found: the pose errors of two right neighbours 0 mm
+#: apart are ~10 mm (p95) each
+COLLIDE_MM = 60.0
+#: of two colliding faces (:func:`faces_collide`) the better one stands where it was found when its sensor Q is more
+#: than this many times the other's: the ghosts of a neighbour (a type's face fitted 300-500 mm along it) that
+#: collided with a right target had 0.43-0.47 of its Q on mixed 4242 (0.68 and 0.91 on the held-out 31337 / 777:
+#: those stay unclear), the right neighbours a wrong target ran into 1.54-2.87 times the target's (docs/tuning.md)
+COLLIDE_Q_RATIO = 1.5
+
+
+def faces_collide(a: PalletPose, a_width_mm: float, b: PalletPose, b_width_mm: float) -> bool:
+    """Whether two level-frame faces of these widths stand in one another: at one height, in one plane (as
+    :func:`faces_overlap` says) and overlapping along ``a``'s face by more than ``COLLIDE_MM``."""
+    if abs(a.y_mm - b.y_mm) >= MERGE_HEIGHT_MM:
+        return False
+    along, depth = _offset(a, b)
+    if abs(depth) >= MERGE_MM:
+        return False
+    return _overlap_mm(along, a_width_mm, b_width_mm) > COLLIDE_MM
 
 
 def merge_faces(items: Sequence[T], pose_of: Callable[[T], PalletPose], width_of: Callable[[T], float],
