@@ -127,20 +127,22 @@ def faces_overlap(a: PalletPose, a_width_mm: float, b: PalletPose, b_width_mm: f
     """Whether two level-frame faces of these widths are one pallet's: at one height, in one plane (``b``'s
     reference point within ``MERGE_MM`` of ``a``'s face plane) and overlapping along ``a``'s face by more than
     ``FACE_OVERLAP`` of the narrower face."""
+    along = _along_in_plane(a, b)
+    narrower = min(a_width_mm, b_width_mm)
+    return along is not None and _overlap_mm(along, a_width_mm, b_width_mm) > FACE_OVERLAP * narrower
+
+
+def _along_in_plane(a: PalletPose, b: PalletPose) -> float | None:
+    """How far ``b``'s reference point lies from ``a``'s along ``a``'s face (mm), where the two are at one height
+    (``MERGE_HEIGHT_MM``) and in one plane (``b`` within ``MERGE_MM`` of ``a``'s face plane); None elsewhere."""
     if abs(a.y_mm - b.y_mm) >= MERGE_HEIGHT_MM:
-        return False
-    along, depth = _offset(a, b)
-    if abs(depth) >= MERGE_MM:
-        return False
-    return _overlap_mm(along, a_width_mm, b_width_mm) > FACE_OVERLAP * min(a_width_mm, b_width_mm)
-
-
-def _offset(a: PalletPose, b: PalletPose) -> tuple[float, float]:
-    """``b``'s reference point from ``a``'s along ``a``'s face and along its normal (mm)."""
+        return None
     yaw = math.radians(a.yaw_deg)
     dx, dz = b.x_mm - a.x_mm, b.z_mm - a.z_mm
-    return (dx * math.cos(yaw) - dz * math.sin(yaw),         # a's face direction (PalletPose.rotation()[:, 0])
-            dx * math.sin(yaw) + dz * math.cos(yaw))         # its normal (rotation()[:, 2])
+    depth = dx * math.sin(yaw) + dz * math.cos(yaw)          # a's normal (PalletPose.rotation()[:, 2])
+    if abs(depth) >= MERGE_MM:
+        return None
+    return dx * math.cos(yaw) - dz * math.sin(yaw)           # its face direction (rotation()[:, 0])
 
 
 def _overlap_mm(along: float, a_width_mm: float, b_width_mm: float) -> float:
@@ -162,12 +164,8 @@ COLLIDE_Q_RATIO = 1.5
 def faces_collide(a: PalletPose, a_width_mm: float, b: PalletPose, b_width_mm: float) -> bool:
     """Whether two level-frame faces of these widths stand in one another: at one height, in one plane (as
     :func:`faces_overlap` says) and overlapping along ``a``'s face by more than ``COLLIDE_MM``."""
-    if abs(a.y_mm - b.y_mm) >= MERGE_HEIGHT_MM:
-        return False
-    along, depth = _offset(a, b)
-    if abs(depth) >= MERGE_MM:
-        return False
-    return _overlap_mm(along, a_width_mm, b_width_mm) > COLLIDE_MM
+    along = _along_in_plane(a, b)
+    return along is not None and _overlap_mm(along, a_width_mm, b_width_mm) > COLLIDE_MM
 
 
 def merge_faces(items: Sequence[T], pose_of: Callable[[T], PalletPose], width_of: Callable[[T], float],
