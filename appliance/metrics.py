@@ -213,18 +213,23 @@ def _pct(v: list[float], q: float) -> float | None:
 
 def recording_metrics(lines: list[dict[str, Any]]) -> dict[str, Any]:
     """What needs no ground truth, over every frame: found/accepted counts and rates (all frames are the
-    denominator, as nothing says which frames hold a pallet), latency percentiles and the reasons histogram."""
+    denominator, as nothing says which frames hold a pallet), latency percentiles, the reasons histogram and, for
+    each reason a frame was not accepted for, its frames (what a commissioning engineer opens with ``palletd
+    inspect --frame N`` next)."""
     n = len(lines)
     found = sum(bool(r["found"]) for r in lines)
     accepted = sum(bool(r["accepted"]) for r in lines)
     lat = [r["latency_ms"] for r in lines if r.get("latency_ms")]
     reasons: dict[str, int] = {}
+    rejected: dict[str, list[int]] = {}
     for r in lines:
         reasons[r["reason"]] = reasons.get(r["reason"], 0) + 1
+        if not r["accepted"]:
+            rejected.setdefault(r["reason"], []).append(r["frame"])
     return {"frames": n, "found": found, "accepted": accepted,
             "found_rate": round(found / n, 4) if n else None, "accepted_rate": round(accepted / n, 4) if n else None,
             "latency_ms": {"p50": _pct(lat, 50), "p95": _pct(lat, 95), "p99": _pct(lat, 99), "max": _pct(lat, 100)},
-            "reasons": dict(sorted(reasons.items()))}
+            "reasons": dict(sorted(reasons.items())), "not_accepted_frames": dict(sorted(rejected.items()))}
 
 
 def is_moving(odometry: dict[str, float] | None) -> bool:

@@ -96,7 +96,21 @@ def test_recording_metrics_need_no_ground_truth() -> None:
     r = recording_metrics(lines)
     assert (r["frames"], r["found"], r["accepted"], r["found_rate"]) == (100, 90, 90, 0.9)
     assert r["reasons"] == {"no_pockets": 10, "ok": 90}
+    assert r["not_accepted_frames"] == {"no_pockets": list(range(90, 100))}
     assert r["latency_ms"]["p99"] is not None and r["latency_ms"]["max"] == 90.0
+
+
+def test_the_recording_table_lists_the_frames_each_reason_did_not_accept() -> None:
+    """The frames to open next (``palletd inspect --frame N``): all of them in the JSON, the first 20 a reason in
+    the table, the rest counted."""
+    from appliance.commands.evaluate import recording_table
+    lines = [line(i) for i in range(5)] + [line(5 + i, accepted=False) for i in range(25)]
+    lines[2] = {**lines[2], "accepted": False, "reason": "low_quality"}
+    m = {"recording": recording_metrics(lines), **repeatability(lines)}
+    assert m["recording"]["not_accepted_frames"] == {"low_quality": [2], "no_pockets": list(range(5, 30))}
+    text = recording_table(m)
+    assert f"{'  low_quality in frames':30s} 2\n" in text
+    assert f"{'  no_pockets in frames':30s} " + ", ".join(str(k) for k in range(5, 25)) + " and 5 more\n" in text
 
 
 def test_marking_in_segments_jsonl_and_frames_jsonl(tmp_path: Path) -> None:

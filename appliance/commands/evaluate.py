@@ -113,6 +113,10 @@ def read_references(path: str) -> list[dict[str, Any]]:
     return out
 
 
+#: the frames of each reason for not accepting that the recording table lists (the JSON lists them all)
+NOT_ACCEPTED_SHOWN = 20
+
+
 def recording_table(m: dict[str, Any]) -> str:
     """What needs no ground truth: rates over all frames, latency, reasons, and one row per still segment."""
     def f(v: Any) -> str:
@@ -125,6 +129,10 @@ def recording_table(m: dict[str, Any]) -> str:
     d = r["latency_ms"]
     lines.append(f"{'latency ms':30s} p50 {f(d['p50'])}  p95 {f(d['p95'])}  p99 {f(d['p99'])}  max {f(d['max'])} ms")
     lines.append(f"{'reasons':30s} " + ", ".join(f"{k} {v}" for k, v in r["reasons"].items()))
+    for reason, frames in r["not_accepted_frames"].items():
+        shown = ", ".join(str(k) for k in frames[:NOT_ACCEPTED_SHOWN])
+        more = f" and {len(frames) - NOT_ACCEPTED_SHOWN} more" if len(frames) > NOT_ACCEPTED_SHOWN else ""
+        lines.append(f"{'  ' + reason + ' in frames':30s} {shown}{more}")
     sd = m["still_detection"]
     lines.append(f"{'still segments':30s} {len(m['segments'])} (detected: >= {sd['min_frames']} accepted poses "
                  f"within {sd['band_mm']:g} mm / {sd['band_deg']:g} deg, gaps <= {sd['max_gap']})")
