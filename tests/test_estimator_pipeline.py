@@ -320,14 +320,14 @@ def test_yaw_consensus_keeps_the_sensors_that_agree():
     face was 2° off) — and of two that disagree the face's is kept unless the other is OVERRIDE_RATIO times more
     precise; a smaller disagreement is averaged by the variances (the sensors' σ are too small, not their
     values wrong)."""
-    from appliance.estimator.side_face import consensus, face_yaw_sigma_deg
-    assert consensus([(5.0, 0.7), (0.05, 0.15), (-0.05, 0.12)]) == pytest.approx(0.0, abs=0.03)
-    assert consensus([(0.0, 0.5), (3.0, 0.2), (0.1, 0.2)]) == pytest.approx(0.08, abs=0.03)
-    assert consensus([(0.0, 0.2), (2.0, 0.2)]) == 0.0
-    assert consensus([(0.0, 0.7), (4.0, 0.15)]) == 4.0
-    assert consensus([(0.0, 0.7), (4.0, 0.3)]) == 0.0
-    assert consensus([(0.0, 0.7), (2.6, 0.15)]) == pytest.approx(2.6 * 0.7**2 / (0.7**2 + 0.15**2))
-    assert consensus([(0.0, 0.3), (0.3, 0.3)]) == pytest.approx(0.15)
+    from appliance.estimator.side_face import face_yaw_sigma_deg, fused
+    assert fused([(5.0, 0.7), (0.05, 0.15), (-0.05, 0.12)])[0] == pytest.approx(0.0, abs=0.03)
+    assert fused([(0.0, 0.5), (3.0, 0.2), (0.1, 0.2)])[0] == pytest.approx(0.08, abs=0.03)
+    assert fused([(0.0, 0.2), (2.0, 0.2)])[0] == 0.0
+    assert fused([(0.0, 0.7), (4.0, 0.15)])[0] == 4.0
+    assert fused([(0.0, 0.7), (4.0, 0.3)])[0] == 0.0
+    assert fused([(0.0, 0.7), (2.6, 0.15)])[0] == pytest.approx(2.6 * 0.7**2 / (0.7**2 + 0.15**2))
+    assert fused([(0.0, 0.3), (0.3, 0.3)])[0] == pytest.approx(0.15)
     # the face's σ counts noise cells: points a cell apart are independent, a pixel apart they are not
     assert face_yaw_sigma_deg(1300, 20.0, EPAL, stride_px=1) > 2.0 * face_yaw_sigma_deg(1300, 20.0, EPAL,
                                                                                         stride_px=10)

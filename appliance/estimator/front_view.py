@@ -352,7 +352,7 @@ FOOT_HEIGHTS = 1.3
 def foot_planes(view: LevelView, mask: np.ndarray, box: tuple[int, int, int, int], settings: EstimatorSettings,
                 face_height_mm: float, known: Sequence[Plane]) -> list[Plane]:
     """The face planes of a solid's foot (its points within ``FOOT_HEIGHTS`` · ``face_height_mm`` of its lowest)
-    that none of its ``known`` planes (:func:`box_planes`) is already (2°, 40 mm); none where the foot is about
+    that none of its ``known`` planes (:func:`box_planes`) is already (:func:`same_plane`); none where the foot is about
     the whole solid.
 
     A pallet stands under its load, so its face is the solid's foot. A load larger than the pallet (the real
@@ -367,8 +367,19 @@ def foot_planes(view: LevelView, mask: np.ndarray, box: tuple[int, int, int, int
     if not 50 <= foot.sum() < 0.9 * len(y):
         return []
     hypotheses = [(yaw, off) for yaw, off in plane_hypotheses(pts[foot, 0], pts[foot, 2], settings.max_yaw_deg)
-                  if all(abs(yaw - p[0]) > 2.0 or abs(off - p[1]) > 40.0 for p in known)]
+                  if not any(same_plane(yaw, off, p) for p in known)]
     return _extents(pts, hypotheses)
+
+
+#: two face planes within this of each other in yaw (°) and offset (mm) are one: a plane searched already
+#: (:func:`find_pallets`), a foot's plane its solid's own has (:func:`foot_planes`)
+SAME_PLANE_DEG = 2.0
+SAME_PLANE_MM = 40.0
+
+
+def same_plane(yaw_deg: float, off_mm: float, plane: Sequence[float]) -> bool:
+    """Whether (yaw, offset) is ``plane``'s (its first two items) within SAME_PLANE_DEG / SAME_PLANE_MM."""
+    return abs(yaw_deg - plane[0]) < SAME_PLANE_DEG and abs(off_mm - plane[1]) < SAME_PLANE_MM
 
 
 def _solid_points(view: LevelView, mask: np.ndarray, box: tuple[int, int, int, int]) -> np.ndarray | None:
@@ -597,7 +608,7 @@ def find_pallets(view: LevelView, mask: np.ndarray, z0: float, model: PalletMode
                 continue
             a1 = plane[3] + model.pallet.face_width_mm * 0.5
             b1 = plane[5] + model.pallet.height_mm
-            if any(len(p) == 6 and abs(yaw_deg - p[0]) < 2.0 and abs(off - p[1]) < 40.0
+            if any(len(p) == 6 and same_plane(yaw_deg, off, p)
                    and a0 >= p[2] and a1 <= p[3] and b0 >= p[4] and b1 <= p[5] for p in seen):
                 continue
             seen.append((yaw_deg, off, a0, a1, b0, b1))

@@ -113,21 +113,17 @@ def combine(view: LevelView, pose: PalletPose, model: PalletModel, face_n: int,
     return PalletPose(pose.x_mm, pose.y_mm, pose.z_mm, pose.yaw_deg + shift), sigma
 
 
-def consensus(sensors: list[tuple[float, float]]) -> float:
-    """The variance-weighted mean of (value, σ) estimates after dropping those that disagree with the rest; when
-    only two are left and they disagree, the first, unless the other's σ is OVERRIDE_RATIO times smaller."""
-    return fused(sensors)[0]
-
-
 def fused(sensors: list[tuple[float, float]]) -> tuple[float, float]:
-    """(the :func:`consensus` mean, its σ from the estimates it kept)."""
+    """The variance-weighted mean of (value, σ) estimates after dropping those that disagree with the rest (when
+    only two are left and they disagree, the first, unless the other's σ is OVERRIDE_RATIO times smaller), and
+    that mean's σ from the estimates it kept."""
     kept = _agreeing(sensors)
     w = sum(1.0 / s**2 for _, s in kept)
     return sum(d / s**2 for d, s in kept) / w, 1.0 / math.sqrt(w)
 
 
 def _agreeing(sensors: list[tuple[float, float]]) -> list[tuple[float, float]]:
-    """The (value, σ) estimates :func:`consensus` averages: while three or more are left, the one furthest from
+    """The (value, σ) estimates :func:`fused` averages: while three or more are left, the one furthest from
     the others' mean beyond AGREE_SIGMAS of their combined σ is dropped; of two that disagree, one is kept."""
     live = list(sensors)
     while len(live) >= 2:
