@@ -362,6 +362,19 @@ def test_target_unclear_when_the_pallet_the_rule_prefers_is_only_partly_found():
     assert m.accepted and m.target is neighbour
 
 
+def test_a_pallet_the_budget_left_unregistered_holds_up_a_neighbour_the_rule_prefers_less():
+    """A candidate the frame budget left unregistered (``not_registered``, at its rough pose) is not known to be
+    no pallet: where the rule prefers it to the accepted one by more than MERGE_MM the target is unclear, as for
+    a partly found one (mixed 501 frame 39: the CP1 ahead left so, the EPAL 1.1 m beside it reported); farther
+    off the axis it changes nothing."""
+    from appliance.estimator.estimator import NOT_REGISTERED
+    neighbour = _cand(700.0)
+    m = _conclude([neighbour, _cand(-400.0, NOT_REGISTERED, q=0.0)])
+    assert (m.found, m.accepted, m.reason) == (True, False, "target_unclear") and neighbour in m.candidates
+    m = _conclude([neighbour, _cand(900.0, NOT_REGISTERED, q=0.0)])
+    assert m.accepted and m.target is neighbour
+
+
 def test_a_target_standing_in_another_accepted_pallet_is_unclear_unless_it_fits_clearly_better():
     """Two accepted EPAL faces (800 mm) 700 mm apart overlap by 100 mm: one of them is not where it was found, so
     the target is unclear, both still candidates; where the target's sensor Q is more than 1.5 times the other's

@@ -527,7 +527,9 @@ class Estimator:
         # Accepted first, each part best first (the order of the merge, which ran before the target was judged).
         cands = sorted((c if c.judged else self._gated(ctx, c) for c in cands),
                        key=lambda c: (not c.accepted, -c.quality.q))
-        partly = [c for c in cands if select.partly_found(c.reason)]
+        # A pallet the frame budget left unregistered may be one the rule prefers: it holds the target up as a
+        # partly found one does (mixed 501 frame 39: the CP1 ahead left so, a neighbour 1.1 m aside reported).
+        partly = [c for c in cands if select.partly_found(c.reason) or c.reason == NOT_REGISTERED]
         accepted = [c for c in cands if c.accepted]
         margin = self._margin(target.pose, focus) if target is not None else -self.settings.tie_mm
         if target is not None and partly and select.unclear(
