@@ -176,3 +176,38 @@ def test_neighbours_past_the_budget_are_left_unregistered_and_the_target_is_fini
         assert others and all(c.reason == NOT_REGISTERED and c.pose == c.rough for c in others)
         checked += 1
     assert checked >= 2
+
+
+def test_a_target_found_before_the_cut_is_challenged_by_the_types_the_cut_left_unsearched() -> None:
+    """Several types: the front view stops at the budget with some types not searched through, so a target found
+    before the cut has not met them. Mixed 4242 frame 53 holds one CP3: cut right after the first face the front
+    view finds (a CP1's template fitted 485 mm aside on the CP3's face, which passes the gate), the target used
+    to be that CP1; matched on its own plane the CP3 fits better, its face in the CP1's: ``target_unclear``.
+    Without a budget the CP3 is the target."""
+    from appliance.pallet_types import builtin
+    from appliance.settings import MIXED_TYPES
+
+    with SimulatedD415("mixed", seed=4242, n_frames=54, noise="d415-real") as src:
+        f = list(src)[53]
+    pallets = [builtin(n) for n in MIXED_TYPES]
+    free = Estimator(EstimatorSettings(frame_budget_ms=0.0), pallets=pallets).estimate(f, f.mount)
+    assert free.accepted and free.target.pallet_type == "cp3" and not free.budget_exhausted
+    est = Estimator(pallets=pallets)
+    clock = Clock()
+    est.clock = clock
+    find = front_view.find_pallets
+
+    def spent_after_a_find(*args, **kwargs):
+        found = find(*args, **kwargs)
+        if found:
+            clock.now = 1e6                  # past any budget from the next check on
+        return found
+    front_view.find_pallets = spent_after_a_find
+    try:
+        m = est.estimate(f, f.mount)
+    finally:
+        front_view.find_pallets = find
+    assert m.cut_short[0] == front_view.STEP
+    ghost = [c for c in m.candidates if c.pallet_type == "cp1" and c.accepted]
+    assert ghost and abs(ghost[0].pose.x_mm - free.target.pose.x_mm) > 400.0   # the CP1 found, 485 mm aside
+    assert (m.found, m.accepted, m.reason) == (True, False, "target_unclear")

@@ -18,6 +18,7 @@ import numpy as np
 from appliance.estimator.deadline import Deadline
 from appliance.estimator.level import LevelView
 from appliance.estimator.measurement import Candidate, Measurement
+from appliance.estimator.model import PalletModel
 from appliance.estimator.pockets import SidePoints
 from appliance.estimator.rectangles import Borders, Rect
 from appliance.estimator.types import TypeFit
@@ -65,6 +66,10 @@ class FrameContext:
     #: the front view's face planes of each solid searched, by (slice z0, box) (several types search one solid:
     #: :func:`~appliance.estimator.front_view.box_planes`)
     front_planes: dict = field(default_factory=dict)
+    #: the types the front view was searching when the frame budget cut it (each type's search ends only once a
+    #: pass over the slices is complete): an accepted target is matched against them on its own plane
+    #: (``Estimator._challenged``)
+    unsearched: list[PalletModel] = field(default_factory=list)
 
     def stage(self, name: str) -> Stage:
         return Stage(self.timings, self.totals, name)

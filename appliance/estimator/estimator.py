@@ -183,7 +183,9 @@ class Estimator:
                      else self._neighbour(ctx, h) for k, h in enumerate(hypotheses)]   # §3.4.1 crop; §3.4.2 ICP
             m = self._conclude(ctx, cands, focus, tracking=seeds is not None)   # Q = 10·r/ε, the target
             if skipped and not m.accepted:
-                return self._with_skipped(ctx, cands, skipped, [p for _, p in pairs if not p.weak], focus) or m
+                m = self._with_skipped(ctx, cands, skipped, [p for _, p in pairs if not p.weak], focus) or m
+            if m.accepted and ctx.unsearched:
+                return self._challenged(ctx, m)
             return m
         except Exception:  # a bug must cost one frame, not the appliance
             log.exception("estimator: frame %s failed", getattr(frame, "frame_number", "?"))
@@ -343,8 +345,13 @@ class Estimator:
                         pairs += [(m, p) for p in front_view.find_pallets(
                             ctx.view, sl.mask, sl.z0, m, self.settings, boxes,
                             (feet if foot else seen)[m.pallet.name], deadline, views, foot)]
+                if deadline.cut:
+                    # every type this pass was searching, found or not: a find ends a type's search only once
+                    # the pass is complete (mixed 777 frame 1: an EUR 6's ghost across a gap, its real face unseen)
+                    ctx.unsearched += [m for m in todo if m not in ctx.unsearched]
+                    break
                 todo = [m for m in todo if all(pm is not m for pm, _ in pairs)]
-                if not todo or deadline.cut:
+                if not todo:
                     break
         return pairs
 
@@ -390,6 +397,49 @@ class Estimator:
             return None
         more = [self._neighbour(ctx, h) for h in self._rough_poses(ctx, extra)]
         return self._conclude(ctx, [*cands, *more], focus, tracking=False)
+
+    def _challenged(self, ctx: FrameContext, m: Measurement) -> Measurement:
+        """An accepted target of a frame whose front-view search the budget cut (``ctx.unsearched``: the types its
+        pass was searching), matched against those types on its own face plane: where one of them matches there
+        better than the target's own type does at the target, with a face in the target's
+        (:func:`types.faces_collide`; the target's own type at its place is the target), the target is
+        ``target_unclear``. Without the budget the search would have found that face, registered it and judged
+        the two (:meth:`_collides`, the type fits); cut, the first face found stood unchallenged: mixed 4242 frame
+        53, a CP1's template fitted 485 mm aside on a CP3's face, the CP3 never searched (docs/tuning.md,
+        "Budget-cut frames"). One rectified view, ~1 ms a type, where the whole search costs up to 50."""
+        target = m.target
+        model = self.model_of(target)
+        pose = target.pose
+        yaw = math.radians(pose.yaw_deg)
+        c, sn = math.cos(yaw), math.sin(yaw)
+        along, off = c * pose.x_mm - sn * pose.z_mm, sn * pose.x_mm + c * pose.z_mm
+        rivals = ctx.unsearched
+        # every face that can collide with the target's lies in the view: up to a whole rival face either side
+        own_w, reach = model.pallet.face_width_mm, max(o.pallet.face_width_mm for o in rivals)
+        height = max(o.pallet.height_mm for o in (model, *rivals))
+        a0, b0 = along - own_w / 2.0 - reach, pose.y_mm - 1.5 * height
+        nx = math.ceil((own_w + 2.0 * reach) / front_view.GRID_MM)
+        ny = math.ceil(3.0 * height / front_view.GRID_MM)
+        with ctx.stage("Front view match"):
+            img = front_view.rectified(ctx.view, yaw, off, a0, b0, nx, ny)
+
+            def matches(o: PalletModel, min_match: float) -> list[tuple[float, PalletPose]]:
+                # each peak's reference point on the plane, back in the level frame
+                return [(q, PalletPose(c * a + sn * off, b, c * off - sn * a, pose.yaw_deg))
+                        for q, a, b in front_view.face_peaks(img, o, a0, b0, min_match)]
+
+            own = max((q for q, p in matches(model, 0.0) if select.same_pallet(p, pose)), default=0.0)
+            for o in rivals:
+                for q, p in matches(o, front_view.MIN_MATCH):
+                    # (the target's own type at its place is the target)
+                    hit = not (o is model and select.same_pallet(p, pose)) and types.faces_collide(
+                        pose, own_w, p, o.pallet.face_width_mm)
+                    if hit and q > own:
+                        log.debug("frame %s: %s target (match %.3f) unclear: %s matches %.3f at x %.0f z %.0f",
+                                  getattr(ctx.frame, "frame_number", "?"), model.pallet.name, own, o.pallet.name, q,
+                                  p.x_mm, p.z_mm)
+                        return ctx.measurement("target_unclear", None, list(m.candidates), found=True)
+        return m
 
     # registration --------------------------------------------------------------------------------------------
     def _neighbour(self, ctx: FrameContext, hyp: Hypothesis) -> Candidate:

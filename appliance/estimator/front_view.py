@@ -629,14 +629,28 @@ def match_plane(view: LevelView, yaw: float, off: float, a0: float, b0: float, n
     normal), over ``nx`` × ``ny`` cells of ``GRID_MM`` from (a0, b0) along the plane and down: up to
     ``MAX_PEAKS`` template peaks of at least ``min_match``, each peak's surroundings then masked. ``img``: that
     view's class image where it is rectified already (:class:`FaceViews`), None: rectified here."""
-    pallet = model.pallet
-    tmpl, tx_lo, ty_lo = model.front_template
-    out: list[PocketPair] = []
     if img is None:
         img = rectified(view, yaw, off, a0, b0, nx, ny)
     elif img.shape != (ny, nx):
         raise ValueError(f"front view image {img.shape} is not the {ny} x {nx} cells asked for")
+    out: list[PocketPair] = []
+    for best, ref_a, ref_b in face_peaks(img, model, a0, b0, min_match):
+        left, right = (_pocket(view, yaw, off, ref_a + cx, ref_b, model,
+                               measure_opening(img, ref_a + cx - a0, ref_b - b0, model))
+                       for cx in sorted(model.pallet.pocket_centres_x_mm))
+        out.append(PocketPair(left, right, 100.0 * (1.0 - best), z0))
+    return out
+
+
+def face_peaks(img: np.ndarray, model: PalletModel, a0: float, b0: float,
+               min_match: float = MIN_MATCH) -> list[tuple[float, float, float]]:
+    """The face template's peaks in a rectified class image whose first cell is at (a0, b0) along the plane and
+    down: (match, the reference point along the plane, its height; mm), up to ``MAX_PEAKS`` of at least
+    ``min_match``, best first, each peak's surroundings masked before the next."""
+    pallet = model.pallet
+    tmpl, tx_lo, ty_lo = model.front_template
     score = cv2.matchTemplate(img, tmpl, cv2.TM_CCORR)
+    out: list[tuple[float, float, float]] = []
     for _ in range(MAX_PEAKS):
         _, best, _, (j, k) = cv2.minMaxLoc(score)
         if best < min_match:
@@ -644,12 +658,7 @@ def match_plane(view: LevelView, yaw: float, off: float, a0: float, b0: float, n
         # sub-cell peak by parabola fits along both axes
         dj = _parabola(score, k, j, 0)
         dk = _parabola(score, k, j, 1)
-        ref_a = a0 + (j + dj) * GRID_MM - tx_lo
-        ref_b = b0 + (k + dk) * GRID_MM - ty_lo
-        left, right = (_pocket(view, yaw, off, ref_a + cx, ref_b, model,
-                               measure_opening(img, ref_a + cx - a0, ref_b - b0, model))
-                       for cx in sorted(pallet.pocket_centres_x_mm))
-        out.append(PocketPair(left, right, 100.0 * (1.0 - best), z0))
+        out.append((best, a0 + (j + dj) * GRID_MM - tx_lo, b0 + (k + dk) * GRID_MM - ty_lo))
         rj = math.ceil(pallet.face_width_mm * 0.6 / GRID_MM)
         rk = math.ceil(pallet.height_mm / GRID_MM)
         score[max(k - rk, 0):k + rk + 1, max(j - rj, 0):j + rj + 1] = -1.0
