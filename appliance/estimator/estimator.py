@@ -72,9 +72,11 @@ NEIGHBOUR_RESERVE_MS = 10.0
 NEIGHBOUR_STEP = "neighbours"
 NOT_REGISTERED = "not_registered"
 #: a face probed beside the chosen pallet is searched for (:meth:`Estimator._face_at`) only while this much of the
-#: frame's budget is left (its match ~1 ms, its registration and finishing ~8 ms); and how far along its plane
-#: from the probe the search reaches (mm: the probe steps by 50 mm from the first gap that shows a face)
-PROBED_RESERVE_MS = 12.0
+#: frame's budget is left (its match ~1 ms a type, its registration and finishing ~8 ms: the step may end a few ms
+#: past the budget, where without it the frame is target_unclear: with 12 ms 10-14 of 360 rack frames were, with
+#: 8 ms 4-6; docs/tuning.md, "The face probe's reserve"); and how far along its plane from the probe the search
+#: reaches (mm: the probe steps by 50 mm from the first gap that shows a face)
+PROBED_RESERVE_MS = 8.0
 PROBED_REACH_MM = 250.0
 #: ... and the template match that finds it there: below the whole-frame search's ``front_view.MIN_MATCH`` (0.78),
 #: as the probe has seen a face on that plane already; the rack's bitten faces match 0.56-0.76
