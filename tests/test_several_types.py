@@ -320,6 +320,22 @@ def test_a_pallet_only_the_front_view_finds_is_found_beside_another_types_pocket
     assert m.accepted and m.pallet_type == "cp1" and "Front view match" in m.timings_ms
 
 
+def test_a_target_is_challenged_by_the_types_the_front_view_skipped() -> None:
+    """mixed seed 602 frame 20: an EPAL-long ahead between an EUR 6 and a CP1. The CP1's and the EUR 6's pockets
+    pair, so the front view, which would find the EPAL-long's face, is skipped; two CP1 faces fitted across the
+    EPAL-long and its neighbours pass the gate, and one 453 mm beside the EPAL-long was the target. Matched on its
+    plane, the EPAL-long's face fits better and stands in it; registered there it is accepted and collides with
+    the ghost: ``target_unclear``, both candidates."""
+    with SimulatedD415("mixed", seed=602, n_frames=21, noise="d415-real") as src:
+        frame = list(src)[20]
+    assert [p["type"] for p in frame.ground_truth["pallets"] if p["target"]] == ["epal-long"]
+    m = Estimator(UNTIMED, pallets=[builtin(t) for t in MIXED_TYPES]).estimate(frame, frame.mount)
+    assert (m.found, m.accepted, m.reason) == (True, False, "target_unclear") and "Front view match" in m.timings_ms
+    ghost = [c for c in m.candidates if c.accepted and c.pallet_type == "cp1"]
+    rival = [c for c in m.candidates if c.accepted and c.pallet_type == "epal-long"]    # only the challenge saw it
+    assert ghost and rival and min(abs(g.pose.x_mm - rival[0].pose.x_mm) for g in ghost) > 400.0
+
+
 def test_an_approach_keeps_the_tracked_type_with_its_near_twin_configured_first() -> None:
     """An EPAL approached with the EUR 6's 800 mm side (its near twin) configured first: every accepted frame names
     the EPAL and the tracked target's type never changes."""

@@ -186,8 +186,11 @@ class Estimator:
             m = self._conclude(ctx, cands, focus, tracking=seeds is not None)   # Q = 10·r/ε, the target
             if skipped and not m.accepted:
                 m = self._with_skipped(ctx, cands, skipped, [p for _, p in pairs if not p.weak], focus) or m
-            if m.accepted and ctx.unsearched:
-                return self._challenged(ctx, m)
+            # Types the target was not weighed against: the cut pass's, and the types the front view skipped as
+            # another type's whole pockets were found (searched only for a frame without a target, above)
+            checked = [o for o in skipped if o not in ctx.unsearched]
+            if m.accepted and (ctx.unsearched or checked):
+                return self._challenged(ctx, m, ctx.unsearched, checked)
             return m
         except Exception:  # a bug must cost one frame, not the appliance
             log.exception("estimator: frame %s failed", getattr(frame, "frame_number", "?"))
@@ -400,22 +403,29 @@ class Estimator:
         more = [self._neighbour(ctx, h) for h in self._rough_poses(ctx, extra)]
         return self._conclude(ctx, [*cands, *more], focus, tracking=False)
 
-    def _challenged(self, ctx: FrameContext, m: Measurement) -> Measurement:
-        """An accepted target of a frame whose front-view search the budget cut (``ctx.unsearched``: the types its
-        pass was searching), matched against those types on its own face plane: where one of them matches there
-        better than the target's own type does at the target, with a face in the target's
-        (:func:`types.faces_collide`; the target's own type at its place is the target), the target is
-        ``target_unclear``. Without the budget the search would have found that face, registered it and judged
-        the two (:meth:`_collides`, the type fits); cut, the first face found stood unchallenged: mixed 4242 frame
-        53, a CP1's template fitted 485 mm aside on a CP3's face, the CP3 never searched (docs/tuning.md,
-        "Budget-cut frames"). One rectified view, ~1 ms a type, where the whole search costs up to 50."""
+    def _challenged(self, ctx: FrameContext, m: Measurement, unsearched: Sequence[PalletModel],
+                    skipped: Sequence[PalletModel] = ()) -> Measurement:
+        """An accepted target matched, on its own face plane, against the types it was not weighed against: a
+        rival face matching better than the target's own type does at the target, with a face in the target's
+        (:func:`types.faces_collide`; the target's own type at its place is the target), challenges it.
+
+        ``unsearched``: the types the front view's pass was searching when the frame budget cut it. Without the
+        budget the search would have found that face, registered it and judged the two (:meth:`_collides`, the
+        type fits); cut, the first face found stood unchallenged (mixed 4242 frame 53: a CP1's template fitted
+        485 mm aside on a CP3's face, the CP3 never searched): the target is ``target_unclear``. ``skipped``: the
+        types the front view skipped as other types' whole pockets were found (mixed 602 frame 20: a CP1 face
+        fitted 453 mm beside the EPAL-long ahead, which no pocket pair showed): the winning rival is registered and
+        judged, and the target is unclear where it collides with it as with any accepted pallet
+        (:meth:`_collides`) — on the template alone, ghosts across the gaps between neighbours out-match right
+        targets (docs/tuning.md). One rectified view, ~1 ms a type, where the whole search costs up to 50; the
+        registration only where a skipped type wins and the budget has ``PROBED_RESERVE_MS`` left."""
+        rivals = [*unsearched, *skipped]
         target = m.target
         model = self.model_of(target)
         pose = target.pose
         yaw = math.radians(pose.yaw_deg)
         c, sn = math.cos(yaw), math.sin(yaw)
         along, off = c * pose.x_mm - sn * pose.z_mm, sn * pose.x_mm + c * pose.z_mm
-        rivals = ctx.unsearched
         # every face that can collide with the target's lies in the view: up to a whole rival face either side
         own_w, reach = model.pallet.face_width_mm, max(o.pallet.face_width_mm for o in rivals)
         height = max(o.pallet.height_mm for o in (model, *rivals))
@@ -432,16 +442,33 @@ class Estimator:
 
             own = max((q for q, p in matches(model, 0.0) if select.same_pallet(p, pose)), default=0.0)
             for o in rivals:
-                for q, p in matches(o, front_view.MIN_MATCH):
+                for k, (q, p) in enumerate(matches(o, front_view.MIN_MATCH)):
                     # (the target's own type at its place is the target)
                     hit = not (o is model and select.same_pallet(p, pose)) and types.faces_collide(
                         pose, own_w, p, o.pallet.face_width_mm)
-                    if hit and q > own:
-                        log.debug("frame %s: %s target (match %.3f) unclear: %s matches %.3f at x %.0f z %.0f",
-                                  getattr(ctx.frame, "frame_number", "?"), model.pallet.name, own, o.pallet.name, q,
-                                  p.x_mm, p.z_mm)
+                    if not hit or q <= own:
+                        continue
+                    log.debug("frame %s: %s target (match %.3f) challenged: %s matches %.3f at x %.0f z %.0f",
+                              getattr(ctx.frame, "frame_number", "?"), model.pallet.name, own, o.pallet.name, q,
+                              p.x_mm, p.z_mm)
+                    if o in unsearched:
                         return ctx.measurement("target_unclear", None, list(m.candidates), found=True)
+                    other = self._rival_at(ctx, o, k, (yaw, off, a0, b0, nx, ny), img)
+                    if other is not None and self._collides(target, [other]):
+                        return ctx.measurement("target_unclear", None, [*m.candidates, other], found=True)
         return m
+
+    def _rival_at(self, ctx: FrameContext, model: PalletModel, k: int, plane: tuple, img: np.ndarray,
+                  ) -> Candidate | None:
+        """The ``k``-th face peak of ``model`` in a challenge's rectified view, registered and judged as a
+        neighbour (None where no time is left: the target then stands, as before the challenge)."""
+        if ctx.deadline.expired(PROBED_RESERVE_MS):
+            return None
+        yaw, off, a0, b0, nx, ny = plane
+        pairs = front_view.match_plane(ctx.view, yaw, off, a0, b0, nx, ny, model,
+                                       off - self.settings.slice_depth_mm / 2.0, front_view.MIN_MATCH, img)
+        hyps = self._rough_poses(ctx, [(model, pairs[k])]) if k < len(pairs) else []
+        return self._gated(ctx, self._register(ctx, hyps[0], Budget.NEIGHBOUR)) if hyps else None
 
     # registration --------------------------------------------------------------------------------------------
     def _neighbour(self, ctx: FrameContext, hyp: Hypothesis) -> Candidate:
