@@ -187,7 +187,8 @@ class Estimator:
             if skipped and not m.accepted:
                 m = self._with_skipped(ctx, cands, skipped, [p for _, p in pairs if not p.weak], focus) or m
             # Types the target was not weighed against: the cut pass's, and the types the front view skipped as
-            # another type's whole pockets were found (searched only for a frame without a target, above)
+            # another type's whole pockets were found (searched for a frame without a target, above, on the solids
+            # those pockets do not explain only: challenged all the same, mixed 2718 frame 25)
             checked = [o for o in skipped if o not in ctx.unsearched]
             if m.accepted and (ctx.unsearched or checked):
                 return self._challenged(ctx, m, ctx.unsearched, checked)
@@ -423,9 +424,8 @@ class Estimator:
         target = m.target
         model = self.model_of(target)
         pose = target.pose
-        yaw = math.radians(pose.yaw_deg)
+        yaw, along, off = front_view.plane_of(pose)
         c, sn = math.cos(yaw), math.sin(yaw)
-        along, off = c * pose.x_mm - sn * pose.z_mm, sn * pose.x_mm + c * pose.z_mm
         # every face that can collide with the target's lies in the view: up to a whole rival face either side
         own_w, reach = model.pallet.face_width_mm, max(o.pallet.face_width_mm for o in rivals)
         height = max(o.pallet.height_mm for o in (model, *rivals))
@@ -435,14 +435,14 @@ class Estimator:
         with ctx.stage("Front view match"):
             img = front_view.rectified(ctx.view, yaw, off, a0, b0, nx, ny)
 
-            def matches(o: PalletModel, min_match: float) -> list[tuple[float, PalletPose]]:
-                # each peak's reference point on the plane, back in the level frame
-                return [(q, PalletPose(c * a + sn * off, b, c * off - sn * a, pose.yaw_deg))
+            def matches(o: PalletModel, min_match: float) -> list[tuple[float, PalletPose, tuple]]:
+                # each peak's reference point on the plane, back in the level frame, and the peak
+                return [(q, PalletPose(c * a + sn * off, b, c * off - sn * a, pose.yaw_deg), (q, a, b))
                         for q, a, b in front_view.face_peaks(img, o, a0, b0, min_match)]
 
-            own = max((q for q, p in matches(model, 0.0) if select.same_pallet(p, pose)), default=0.0)
+            own = max((q for q, p, _ in matches(model, 0.0) if select.same_pallet(p, pose)), default=0.0)
             for o in rivals:
-                for k, (q, p) in enumerate(matches(o, front_view.MIN_MATCH)):
+                for q, p, peak in matches(o, front_view.MIN_MATCH):
                     # (the target's own type at its place is the target)
                     hit = not (o is model and select.same_pallet(p, pose)) and types.faces_collide(
                         pose, own_w, p, o.pallet.face_width_mm)
@@ -453,21 +453,22 @@ class Estimator:
                               p.x_mm, p.z_mm)
                     if o in unsearched:
                         return ctx.measurement("target_unclear", None, list(m.candidates), found=True)
-                    other = self._rival_at(ctx, o, k, (yaw, off, a0, b0, nx, ny), img)
+                    other = self._rival_at(ctx, o, peak, (yaw, off, a0, b0), img)
                     if other is not None and self._collides(target, [other]):
                         return ctx.measurement("target_unclear", None, [*m.candidates, other], found=True)
         return m
 
-    def _rival_at(self, ctx: FrameContext, model: PalletModel, k: int, plane: tuple, img: np.ndarray,
-                  ) -> Candidate | None:
-        """The ``k``-th face peak of ``model`` in a challenge's rectified view, registered and judged as a
-        neighbour (None where no time is left: the target then stands, as before the challenge)."""
+    def _rival_at(self, ctx: FrameContext, model: PalletModel, peak: tuple[float, float, float],
+                  plane: tuple[float, float, float, float], img: np.ndarray) -> Candidate | None:
+        """A face peak of ``model`` (:func:`front_view.face_peaks`) in a challenge's rectified view of ``plane``
+        (yaw rad, offset, its first cell's a0, b0), registered and judged as a neighbour (None where no time is
+        left: the target then stands, as before the challenge)."""
         if ctx.deadline.expired(PROBED_RESERVE_MS):
             return None
-        yaw, off, a0, b0, nx, ny = plane
-        pairs = front_view.match_plane(ctx.view, yaw, off, a0, b0, nx, ny, model,
-                                       off - self.settings.slice_depth_mm / 2.0, front_view.MIN_MATCH, img)
-        hyps = self._rough_poses(ctx, [(model, pairs[k])]) if k < len(pairs) else []
+        yaw, off, a0, b0 = plane
+        pair = front_view.peak_pair(ctx.view, img, yaw, off, a0, b0, model, off - self.settings.slice_depth_mm / 2.0,
+                                    peak)
+        hyps = self._rough_poses(ctx, [(model, pair)])
         return self._gated(ctx, self._register(ctx, hyps[0], Budget.NEIGHBOUR)) if hyps else None
 
     # registration --------------------------------------------------------------------------------------------
@@ -721,9 +722,7 @@ class Estimator:
             ctx.deadline.cut_short(PROBED_STEP)
             return None
         s = self.settings
-        yaw = math.radians(probe.yaw_deg)
-        c, sn = math.cos(yaw), math.sin(yaw)
-        along, off = c * probe.x_mm - sn * probe.z_mm, sn * probe.x_mm + c * probe.z_mm
+        yaw, along, off = front_view.plane_of(probe)
         found: list[tuple[float, PalletModel, pockets.PocketPair]] = []
         with ctx.stage("Front view match"):
             for m in (model, *(o for o in self.types.active if o is not model)):

@@ -37,6 +37,7 @@ from appliance.estimator.level import LevelView
 from appliance.estimator.pixels import nonzero
 from appliance.estimator.pockets import Pocket, PocketPair
 from appliance.estimator.rectangles import Borders, Rect, order_corners
+from appliance.geometry import PalletPose
 from appliance.pallet_types import PalletType
 from appliance.settings import EstimatorSettings
 
@@ -633,13 +634,27 @@ def match_plane(view: LevelView, yaw: float, off: float, a0: float, b0: float, n
         img = rectified(view, yaw, off, a0, b0, nx, ny)
     elif img.shape != (ny, nx):
         raise ValueError(f"front view image {img.shape} is not the {ny} x {nx} cells asked for")
-    out: list[PocketPair] = []
-    for best, ref_a, ref_b in face_peaks(img, model, a0, b0, min_match):
-        left, right = (_pocket(view, yaw, off, ref_a + cx, ref_b, model,
-                               measure_opening(img, ref_a + cx - a0, ref_b - b0, model))
-                       for cx in sorted(model.pallet.pocket_centres_x_mm))
-        out.append(PocketPair(left, right, 100.0 * (1.0 - best), z0))
-    return out
+    return [peak_pair(view, img, yaw, off, a0, b0, model, z0, peak)
+            for peak in face_peaks(img, model, a0, b0, min_match)]
+
+
+def peak_pair(view: LevelView, img: np.ndarray, yaw: float, off: float, a0: float, b0: float, model: PalletModel,
+              z0: float, peak: tuple[float, float, float]) -> PocketPair:
+    """The pocket pair of one :func:`face_peaks` peak (match, reference point along the plane, its height) of the
+    rectified class image ``img`` of the plane (yaw rad, ``off``) whose first cell is at (a0, b0)."""
+    best, ref_a, ref_b = peak
+    left, right = (_pocket(view, yaw, off, ref_a + cx, ref_b, model,
+                           measure_opening(img, ref_a + cx - a0, ref_b - b0, model))
+                   for cx in sorted(model.pallet.pocket_centres_x_mm))
+    return PocketPair(left, right, 100.0 * (1.0 - best), z0)
+
+
+def plane_of(pose: PalletPose) -> tuple[float, float, float]:
+    """(yaw rad, the reference point along the face, the face plane's offset along its normal; mm) of a
+    level-frame pose: the coordinates :func:`match_plane` and :func:`rectified` take."""
+    yaw = math.radians(pose.yaw_deg)
+    c, s = math.cos(yaw), math.sin(yaw)
+    return yaw, c * pose.x_mm - s * pose.z_mm, s * pose.x_mm + c * pose.z_mm
 
 
 def face_peaks(img: np.ndarray, model: PalletModel, a0: float, b0: float,
