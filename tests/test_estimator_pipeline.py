@@ -161,6 +161,29 @@ def test_real_tof_plastic_pallet_is_accepted_by_the_sensor_aware_gate():
     assert (spread[:3] <= 5.0).all() and spread[3] <= 0.35
 
 
+@pytest.mark.skipif(not TOF.is_dir(), reason=f"real ToF recording not present at {TOF}")
+def test_real_tof_pallets_turned_past_the_yaw_range_are_found_and_rejected_as_turned(monkeypatch):
+    """Frames 45 and 56 of the real ToF recording show the plastic pallet turned 33-34°: the front view's plane
+    search within ``max_yaw_deg`` (25°) refines its planes to 29-32° there and the face matches 0.75-0.77, under
+    ``MIN_MATCH``, so they were no pallet (``no_pockets``). The planes turned beyond the range
+    (``front_view.WIDE_YAW_DEG``, searched where nothing else was found) match: found, yaw beyond 30°, rejected
+    by the yaw gate; with the wide search off frame 56 is not found (45, levelled by its own floor fit as here, is
+    found by the search within the range too; with the replay's median floor of the frames before, as
+    ``tests/test_real_recordings.py`` counts them, it is not, nor frame 40 at 38°, which the wide search finds)."""
+    from appliance.estimator import front_view
+    from appliance.settings import EstimatorSettings
+    from drivers.folder import FolderSource
+    pallet = custom("plastic-1000", 1000.0, 150.0, 1200.0, [(0, 100), (440, 560), (900, 1000)], 125.0)
+    with FolderSource(TOF) as src:
+        frames = [f for i, f in enumerate(src) if i in (45, 56)]
+    settings = EstimatorSettings(max_range_mm=5000.0, frame_budget_ms=0.0)
+    for f in frames:
+        m = Estimator(settings, pallet).estimate(f, None)
+        assert m.found and m.reason == "yaw_limit" and 30.0 < abs(m.pallet.yaw_deg) < 45.0, (f.frame_number, m.reason)
+    monkeypatch.setattr(front_view, "WIDE_YAW_DEG", 0.0)
+    assert not Estimator(settings, pallet).estimate(frames[1], None).found
+
+
 def test_ground_truth_target_follows_the_forward_rule_the_estimator_uses():
     """Rack scenes: the ground-truth target is the wholly visible pallet nearest the forward axis (level x)."""
     from appliance.geometry import camera_to_level_pose

@@ -633,6 +633,34 @@ def test_front_view_finds_the_face_under_a_load_that_holds_most_of_its_solid():
     assert pose.yaw_deg == pytest.approx(12.0, abs=1.5)
 
 
+def test_wide_planes_are_the_faces_turned_past_the_yaw_range_that_were_not_searched():
+    """A solid's planes turned beyond ``max_yaw_deg`` + ``YAW_EXTRA_DEG`` (the wide pass of a frame that found
+    nothing): a face at 36° is one, at its yaw and offset, unless a plane already searched is it; none where the
+    configured range reaches ``WIDE_YAW_DEG``; a face within the range gives none its own search did not have."""
+    from appliance.estimator import front_view
+    s, pt = EstimatorSettings(), PalletModel.build(epal())
+
+    def points(yaw: float):
+        truth = PalletPose(100.0, 250.0, 2300.0, yaw)
+        view = view_of(yawed_face(truth))
+        mask = slicing.slice_mask(view.z, 2000.0, s.slice_depth_mm)
+        box = front_view.face_boxes(rectangles.contours(mask), view, 2000.0, pt, s)[0]
+        return front_view.solid_points(view, mask, box), truth
+
+    pts, truth = points(36.0)
+    offset = truth.x_mm * math.sin(math.radians(36.0)) + truth.z_mm * math.cos(math.radians(36.0))
+    # the plane the search within the range found there (ToF frame 45: refined to 31.5° on a face at ~35°, its
+    # match 0.77, under MIN_MATCH): another plane
+    short = [(31.0, offset, 0.0, 0.0, 0.0, 0.0)]
+    wide = front_view.wide_planes(pts, s, pt.pallet.height_mm, short)
+    assert wide and wide[0][0] == pytest.approx(36.0, abs=1.0) and wide[0][1] == pytest.approx(offset, abs=20.0)
+    assert front_view.wide_planes(pts, s, pt.pallet.height_mm, wide) == []
+    assert front_view.wide_planes(pts, replace(s, max_yaw_deg=45.0), pt.pallet.height_mm, []) == []
+    # a face within the range: its planes turned beyond it refine back onto the face, which was searched
+    near = points(10.0)[0]
+    assert front_view.wide_planes(near, s, pt.pallet.height_mm, front_view.box_planes(near, s)) == []
+
+
 def test_floor_estimate_recovers_the_mount_of_a_camera_looking_at_a_floor():
     from appliance.estimator.level import estimate_floor
     truth = Mount(650.0, -4.0, 0.8)

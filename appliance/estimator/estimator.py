@@ -166,7 +166,7 @@ class Estimator:
                 self._slice(ctx)                                  # §3.3.1 segmentation, floor closing (§3.3.4)
                 pairs = [p for sl in ctx.slices for p in self._pockets(ctx, sl)]  # §3.3.2-3.3.4
                 if all(p.weak for _, p in pairs):     # none found from whole holes: look for whole faces too
-                    pairs += self._front_view(ctx, self.types.active)
+                    pairs += self._front_view(ctx, self.types.active, wide=not pairs)
                 else:
                     skipped = [m for m in self.types.active if all(pm is not m or p.weak for pm, p in pairs)]
                 if not pairs:
@@ -305,8 +305,8 @@ class Estimator:
             holes = rectangles.find_rectangles(closed, *sl.limits, holes_only=True)
             return pockets.best_pairs(holes, closed, view, model, s, sl.z0, ctx.side_points)
 
-    def _front_view(self, ctx: FrameContext, models: Sequence[PalletModel],
-                    known: Sequence[pockets.PocketPair] = ()) -> list[tuple[PalletModel, pockets.PocketPair]]:
+    def _front_view(self, ctx: FrameContext, models: Sequence[PalletModel], known: Sequence[pockets.PocketPair] = (),
+                    wide: bool = False) -> list[tuple[PalletModel, pockets.PocketPair]]:
         """Whole faces in rectified front views (:mod:`~appliance.estimator.front_view`), for frames where no
         slice held rectangular pockets (yawed faces, floor-cut or blob-bitten holes).
 
@@ -331,15 +331,24 @@ class Estimator:
         Where both halves found no face of a type, every second slice once more with its solids' foot planes
         (:meth:`~appliance.estimator.front_view.FaceViews.foot_planes`: a pallet under a load that holds most
         of its solid); last, because only a frame that found nothing pays for it (the empty aisle ~+5 ms
-        median without a budget, docs/tuning.md), and every second slice suffices (the overlap above)."""
+        median without a budget, docs/tuning.md), and every second slice suffices (the overlap above). ``wide``
+        (no slice held even a hole's core): where that found nothing either, of any type, every second slice once
+        more with its solids' planes turned beyond the configured yaw
+        (:meth:`~appliance.estimator.front_view.FaceViews.wide_planes`): a pallet turned past the pick range is
+        reported found, its yaw judged by the gate (``yaw_limit``), not missed."""
         pairs: list[tuple[PalletModel, pockets.PocketPair]] = []
         deadline = ctx.deadline
         with ctx.stage("Front view match"):
-            seen: dict[str, list] = {m.pallet.name: [] for m in models}
             views = front_view.FaceViews(models, ctx.front_planes)     # planes and class images, once for all
             todo = list(models)
-            feet: dict[str, list] = {m.pallet.name: [] for m in models}
-            for half, foot in ((ctx.slices[::2], False), (ctx.slices[1::2], False), (ctx.slices[::2], True)):
+            # what each kind of pass searched already, per type (find_pallets' ``seen``)
+            searched: dict[str, dict[str, list]] = {kind: {m.pallet.name: [] for m in models}
+                                                    for kind in ("own", "foot", "wide")}
+            passes = ((ctx.slices[::2], "own"), (ctx.slices[1::2], "own"), (ctx.slices[::2], "foot"),
+                      (ctx.slices[::2], "wide"))
+            for half, planes in passes:
+                if planes == "wide" and (pairs or not wide):
+                    break
                 for sl in half:
                     if deadline.expired(front_view.RESERVE_MS):
                         deadline.cut_short(front_view.STEP)
@@ -350,7 +359,8 @@ class Estimator:
                             boxes = [b for b in boxes if not types.explained(b, known)]
                         pairs += [(m, p) for p in front_view.find_pallets(
                             ctx.view, sl.mask, sl.z0, m, self.settings, boxes,
-                            (feet if foot else seen)[m.pallet.name], deadline, views, foot)]
+                            searched[planes][m.pallet.name], deadline, views,
+                            planes == "foot", planes == "wide")]
                 if deadline.cut:
                     # every type this pass was searching, found or not: a find ends a type's search only once
                     # the pass is complete (mixed 777 frame 1: an EUR 6's ghost across a gap, its real face unseen)

@@ -57,6 +57,10 @@ BAND_PER_M2 = 4.0
 #: yaw fan of the plane search (deg) beyond the configured limit, and its step
 YAW_EXTRA_DEG = 3.0
 YAW_STEP_DEG = 1.5
+#: a frame in which no slice and no plane within the configured yaw held a face searches its solids' planes once
+#: more, turned beyond it up to this (deg; :func:`wide_planes`): a pallet turned past the pick range is still
+#: found, and the gate says ``yaw_limit`` (the real ToF recording's faces at 33-41°). 0 or less: never
+WIDE_YAW_DEG = 45.0
 #: the plane search bins distances along the normal this finely (mm)
 HIST_BIN_MM = 15.0
 #: components and points considered per slice
@@ -132,15 +136,20 @@ def work_rays(view: LevelView, u: np.ndarray, v: np.ndarray) -> np.ndarray:
     return cam @ view.level_from_camera.T
 
 
-def plane_hypotheses(x: np.ndarray, z: np.ndarray, max_yaw_deg: float) -> list[tuple[float, float]]:
+def plane_hypotheses(x: np.ndarray, z: np.ndarray, max_yaw_deg: float,
+                     beyond_deg: float | None = None) -> list[tuple[float, float]]:
     """(yaw deg, distance along the normal mm) of the dominant vertical planes of ground-plane points.
 
     The normal of a face at yaw θ is (sin θ, 0, cos θ); a face's points pile up
     at one distance along it when θ is right. Up to two peaks 80 mm apart (a
     load's face in front of or behind the pallet's) are returned, best first.
+    ``beyond_deg``: only yaws turned further than this are tried (:func:`wide_planes`).
     """
     lim = max_yaw_deg + YAW_EXTRA_DEG
-    yaws = np.radians(np.arange(-lim, lim + 1e-6, YAW_STEP_DEG))
+    yaws = np.arange(-lim, lim + 1e-6, YAW_STEP_DEG)
+    if beyond_deg is not None:
+        yaws = yaws[np.abs(yaws) > beyond_deg]
+    yaws = np.radians(yaws)
     n = np.outer(np.sin(yaws), x)                                      # (yaws, points), in place from here
     n += np.outer(np.cos(yaws), z)
     lo = n.min()
@@ -334,12 +343,11 @@ def _same_box(a: tuple[int, int, int, int], b: tuple[int, int, int, int]) -> boo
 Plane = tuple[float, float, float, float, float, float]
 
 
-def box_planes(view: LevelView, mask: np.ndarray, box: tuple[int, int, int, int],
-               settings: EstimatorSettings) -> list[Plane]:
+def box_planes(pts: np.ndarray | None, settings: EstimatorSettings) -> list[Plane]:
     """The face planes of one solid of a slice, nothing of a pallet type in them: its points (subsampled to
     ``MAX_POINTS``), each plane hypothesis holding at least 30 of them, and their extent in the plane. What
-    :func:`find_pallets` of several types shares (``planes``): ~60 % of its cost a solid."""
-    pts = _solid_points(view, mask, box)
+    :func:`find_pallets` of several types shares (``planes``): ~60 % of its cost a solid. ``pts``: the solid's
+    points (:func:`solid_points`)."""
     if pts is None:
         return []
     return _extents(pts, plane_hypotheses(pts[:, 0], pts[:, 2], settings.max_yaw_deg))
@@ -350,8 +358,8 @@ def box_planes(view: LevelView, mask: np.ndarray, box: tuple[int, int, int, int]
 FOOT_HEIGHTS = 1.3
 
 
-def foot_planes(view: LevelView, mask: np.ndarray, box: tuple[int, int, int, int], settings: EstimatorSettings,
-                face_height_mm: float, known: Sequence[Plane]) -> list[Plane]:
+def foot_planes(pts: np.ndarray | None, settings: EstimatorSettings, face_height_mm: float,
+                known: Sequence[Plane]) -> list[Plane]:
     """The face planes of a solid's foot (its points within ``FOOT_HEIGHTS`` · ``face_height_mm`` of its lowest)
     that none of its ``known`` planes (:func:`box_planes`) is already (:func:`same_plane`); none where the foot is about
     the whole solid.
@@ -360,16 +368,47 @@ def foot_planes(view: LevelView, mask: np.ndarray, box: tuple[int, int, int, int
     ToF recording's round tub on a 150 mm plastic pallet) holds most of the solid's points, and its sharpest
     plane, 6° off the face's, matched the face at 0.66-0.71, under ``MIN_MATCH``; the foot's own plane matched
     0.96-0.98 (docs/tuning.md)."""
-    pts = _solid_points(view, mask, box)
-    if pts is None:
-        return []
-    y = pts[:, 1]                                                       # level y: down
-    foot = y >= float(np.percentile(y, 99)) - FOOT_HEIGHTS * face_height_mm
-    if not 50 <= foot.sum() < 0.9 * len(y):
+    foot = _foot(pts, face_height_mm)
+    if foot is None:
         return []
     hypotheses = [(yaw, off) for yaw, off in plane_hypotheses(pts[foot, 0], pts[foot, 2], settings.max_yaw_deg)
                   if not any(same_plane(yaw, off, p) for p in known)]
     return _extents(pts, hypotheses)
+
+
+def _foot(pts: np.ndarray | None, face_height_mm: float) -> np.ndarray | None:
+    """The mask of a solid's points in its foot (:func:`foot_planes`); None where it holds under 50 of them or
+    about the whole solid."""
+    if pts is None:
+        return None
+    y = pts[:, 1]                                                       # level y: down
+    foot = y >= float(np.percentile(y, 99)) - FOOT_HEIGHTS * face_height_mm
+    return foot if 50 <= foot.sum() < 0.9 * len(y) else None
+
+
+def wide_planes(pts: np.ndarray | None, settings: EstimatorSettings, face_height_mm: float,
+                known: Sequence[Plane]) -> list[Plane]:
+    """The face planes of a solid, and of its foot (:func:`foot_planes`), turned beyond the configured yaw
+    search (``max_yaw_deg`` + ``YAW_EXTRA_DEG``) up to ``WIDE_YAW_DEG``, that none of its ``known`` planes is
+    already (:func:`same_plane`).
+
+    The search within the pick range finds a face only up to that yaw, so a pallet a person set down turned
+    further was no pallet at all: on the real ToF recording five of its 59 frames show the plastic pallet turned
+    33-41°, found by neither the slices nor the front view (``no_pockets``). Searched only where nothing of any
+    type was found (:meth:`~appliance.estimator.estimator.Estimator._front_view`, last), so a frame with a face
+    in range pays nothing, and the yaws already tried are not tried again."""
+    if pts is None or settings.max_yaw_deg >= WIDE_YAW_DEG:
+        return []
+    lo = settings.max_yaw_deg + YAW_EXTRA_DEG
+    hypotheses = plane_hypotheses(pts[:, 0], pts[:, 2], WIDE_YAW_DEG, lo)
+    foot = _foot(pts, face_height_mm)
+    if foot is not None:
+        hypotheses += plane_hypotheses(pts[foot, 0], pts[foot, 2], WIDE_YAW_DEG, lo)
+    kept: list[tuple[float, float]] = []
+    for yaw, off in hypotheses:
+        if not any(same_plane(yaw, off, p) for p in (*known, *kept)):
+            kept.append((yaw, off))
+    return _extents(pts, kept)
 
 
 #: two face planes within this of each other in yaw (°) and offset (mm) are one: a plane searched already
@@ -383,7 +422,7 @@ def same_plane(yaw_deg: float, off_mm: float, plane: Sequence[float]) -> bool:
     return abs(yaw_deg - plane[0]) < SAME_PLANE_DEG and abs(off_mm - plane[1]) < SAME_PLANE_MM
 
 
-def _solid_points(view: LevelView, mask: np.ndarray, box: tuple[int, int, int, int]) -> np.ndarray | None:
+def solid_points(view: LevelView, mask: np.ndarray, box: tuple[int, int, int, int]) -> np.ndarray | None:
     """Level-frame points (N×3 mm) of a solid's pixels, subsampled to ``MAX_POINTS``; None under 50."""
     x0, y0, w, h = box
     vv, uu = nonzero(mask[y0:y0 + h, x0:x0 + w])
@@ -465,6 +504,9 @@ class FaceViews:
         self._solids: dict[float, list[Solid]] = {}
         #: each solid's pixel count, by (z0, box)
         self._counts: dict[SolidKey, int] = {}
+        #: each solid's points (:func:`solid_points`; None: too few), by (z0, box): its own planes, its foot's and
+        #: those turned beyond the yaw range are all found from them
+        self._points: dict[SolidKey, np.ndarray | None] = {}
         #: several types: each type's template coarsened to 2 × 2 cells, by name (:meth:`promising`)
         self._coarse: dict[str, np.ndarray] = {}
 
@@ -520,12 +562,18 @@ class FaceViews:
             self._counts[key] = n
         return n
 
+    def points(self, view: LevelView, mask: np.ndarray, key: SolidKey) -> np.ndarray | None:
+        """:func:`solid_points` of the solid ``key`` of the slice ``mask``, taken once a frame."""
+        if key not in self._points:
+            self._points[key] = solid_points(view, mask, key[1])
+        return self._points[key]
+
     def face_planes(self, view: LevelView, mask: np.ndarray, key: SolidKey,
                     settings: EstimatorSettings) -> list[Plane]:
         """:func:`box_planes` of the solid ``key`` of the slice ``mask``, found once a frame."""
         found = self.planes.get(key)
         if found is None:
-            found = box_planes(view, mask, key[1], settings)
+            found = box_planes(self.points(view, mask, key), settings)
             self.planes[key] = found
         return found
 
@@ -536,9 +584,24 @@ class FaceViews:
         feet = self.planes.get((*key, "foot"))
         planes = self.face_planes(view, mask, key, settings)
         if feet is None:
-            feet = foot_planes(view, mask, key[1], settings, max(m.pallet.height_mm for m in self.models), planes)
+            feet = foot_planes(self.points(view, mask, key), settings,
+                               max(m.pallet.height_mm for m in self.models), planes)
             self.planes[(*key, "foot")] = feet
         return list(enumerate(feet, start=len(planes)))
+
+    def wide_planes(self, view: LevelView, mask: np.ndarray, key: SolidKey,
+                    settings: EstimatorSettings) -> list[tuple[int, Plane]]:
+        """(index, plane) of the solid ``key``'s planes turned beyond the configured yaw (:func:`wide_planes`),
+        found once a frame, numbered on after its own and its foot's."""
+        known = self.foot_planes(view, mask, key, settings)
+        start = len(self.face_planes(view, mask, key, settings)) + len(known)
+        wide = self.planes.get((*key, "wide"))
+        if wide is None:
+            wide = wide_planes(self.points(view, mask, key), settings,
+                               max(m.pallet.height_mm for m in self.models),
+                               [*self.face_planes(view, mask, key, settings), *(p for _, p in known)])
+            self.planes[(*key, "wide")] = wide
+        return list(enumerate(wide, start=start))
 
     def window(self, view: LevelView, key: SolidKey, index: int, plane: Plane,
                model: PalletModel) -> tuple[np.ndarray, float, float]:
@@ -575,7 +638,7 @@ class FaceViews:
 def find_pallets(view: LevelView, mask: np.ndarray, z0: float, model: PalletModel,
                  settings: EstimatorSettings, boxes: list[tuple[int, int, int, int]],
                  seen: list | None = None, deadline: Deadline | None = None,
-                 views: FaceViews | None = None, feet: bool = False) -> list[PocketPair]:
+                 views: FaceViews | None = None, feet: bool = False, wide: bool = False) -> list[PocketPair]:
     """Pocket pairs of the pallet faces found by template matching in rectified front views of one slice.
 
     ``boxes`` are the slice's face-sized solids (:func:`face_boxes`). ``seen`` collects what was searched
@@ -585,7 +648,8 @@ def find_pallets(view: LevelView, mask: np.ndarray, z0: float, model: PalletMode
     stops with what it found, and the deadline records the cut. Until then nothing differs from a search
     without one. ``views``: the frame's front views shared by the types searched (:class:`FaceViews`, of which
     ``model`` is one: several types search one solid); None: this search's own. ``feet``: the solids' foot
-    planes are matched (:meth:`FaceViews.foot_planes`) instead of their own.
+    planes are matched (:meth:`FaceViews.foot_planes`) instead of their own; ``wide``: their planes turned beyond
+    the configured yaw (:meth:`FaceViews.wide_planes`).
     """
     seen = [] if seen is None else seen
     views = FaceViews((model,)) if views is None else views
@@ -600,7 +664,8 @@ def find_pallets(view: LevelView, mask: np.ndarray, z0: float, model: PalletMode
         if deadline is not None and deadline.expired(RESERVE_MS):
             deadline.cut_short(STEP)
             return out
-        planes = (views.foot_planes(view, mask, key, settings) if feet
+        planes = (views.wide_planes(view, mask, key, settings) if wide
+                  else views.foot_planes(view, mask, key, settings) if feet
                   else enumerate(views.face_planes(view, mask, key, settings)))
         for index, plane in planes:
             yaw_deg, off = plane[0], plane[1]
@@ -617,7 +682,9 @@ def find_pallets(view: LevelView, mask: np.ndarray, z0: float, model: PalletMode
                 deadline.cut_short(STEP)
                 return out
             img, a0_img, b0_img = views.window(view, key, index, plane, model)
-            if views.screens and not views.promising(key, index, model):
+            # The planes turned beyond the yaw range are searched in frames that found nothing, mostly walls'
+            # and loads' sides: screened with one type too (the screen's margin: :data:`PRESCREEN_MATCH`).
+            if (views.screens or wide) and not views.promising(key, index, model):
                 continue
             out += match_plane(view, math.radians(yaw_deg), off, a0_img, b0_img, nx, ny, model, z0, img=img)
     return out
