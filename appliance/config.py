@@ -636,16 +636,21 @@ class _Checker:
 
         A face of width w at yaw θ spans w·sin θ in depth (:func:`slicing.min_overlap_mm`, the rule the
         estimator deepens its default slices by); with slices of depth d every s mm, some slice holds the
-        whole face only if d - s >= w·sin θ.
+        whole face only if d - s >= w·sin θ, θ the yaw the search is sized for (``searched_yaw_deg``: faces
+        turned further, up to ``max_yaw_deg``, are searched in the front view only).
         Only a slice depth written in the file is refused; the default one is
         deepened to fit by the estimator.
         """
-        depth, step, yaw = (("estimator", k) for k in ("slice_depth_mm", "slice_step_mm", "max_yaw_deg"))
-        if self.any_bad(depth, step, yaw, ("pallet", "type"), ("pallet", "types"), ("pallet", "custom")):
+        depth, step, yaw, search = (("estimator", k) for k in ("slice_depth_mm", "slice_step_mm", "max_yaw_deg",
+                                                                "search_yaw_deg"))
+        if self.any_bad(depth, step, yaw, search, ("pallet", "type"), ("pallet", "types"), ("pallet", "custom")):
             return
         e = s.estimator
+        # the slices are sized for the searched yaw: search_yaw_deg, or max_yaw_deg where that is less
+        if e.max_yaw_deg < e.search_yaw_deg:
+            search = yaw
         overlap = e.slice_depth_mm - e.slice_step_mm
-        where = (depth, step, yaw, ("pallet", "type"))
+        where = (depth, step, search, ("pallet", "type"))
         if overlap <= 0:
             self.error(depth, f"estimator.slice_depth_mm = {_show(e.slice_depth_mm)}: must be > "
                               f"estimator.slice_step_mm = {_show(e.slice_step_mm)} (slices must overlap)", *where)
@@ -655,15 +660,15 @@ class _Checker:
             pallet = max(resolve_pallet_types(s.pallet), key=lambda p: p.face_width_mm)
         except (KeyError, ValueError, TypeError):
             return                                   # reported by check_pallet_type
-        spread = slicing.min_overlap_mm(pallet.face_width_mm, e.max_yaw_deg)
+        spread = slicing.min_overlap_mm(pallet.face_width_mm, e.searched_yaw_deg)
         # A slice depth left at its default is deepened for the pallet type by the estimator
         # (slicing.fitted_depth_mm); one written here is what the user asked for, and is refused when too small.
         if overlap < spread and depth in self.lines:
             self.error(depth, f"estimator.slice_depth_mm - estimator.slice_step_mm = {_show(e.slice_depth_mm)} - "
                               f"{_show(e.slice_step_mm)} = {_show(overlap)} mm of overlap is less than the "
                               f"{pallet.face_width_mm:.0f} mm face of {pallet.name!r} spans in depth at "
-                              f"estimator.max_yaw_deg = {_show(e.max_yaw_deg)}: "
-                              f"{pallet.face_width_mm:.0f}·sin({_show(e.max_yaw_deg)}°) = {spread:.0f} mm; "
+                              f"estimator.{search[1]} = {_show(e.searched_yaw_deg)}: "
+                              f"{pallet.face_width_mm:.0f}·sin({_show(e.searched_yaw_deg)}°) = {spread:.0f} mm; "
                               "raise slice_depth_mm or lower slice_step_mm", *where)
 
     def check_source_path(self, s: Settings) -> None:

@@ -131,10 +131,15 @@ class EstimatorSettings:
     pocket_tolerance_mm: float = setting(50.0, 1.0, 200.0, doc="pocket width/height acceptance")
     pocket_y_diff_max_mm: float = setting(10.0, 1.0, 100.0)
     floor_closing_px: int = setting(5, 1, 50)
-    max_yaw_deg: float = setting(25.0, 1.0, 45.0,
-                                 doc="a face turned further is rejected (yaw_limit); the PLC reads alpha and decides "
-                                     "what it picks (Table A.1's 15 deg was the thesis' case company's pick limit; "
-                                     "pallets a person put down stand at up to ~26 deg in the real ToF recording)")
+    max_yaw_deg: float = setting(45.0, 1.0, 45.0,
+                                 doc="a face turned further is not searched for, and rejected (yaw_limit); the PLC "
+                                     "reads alpha and decides what it picks (Table A.1's 15 deg was the thesis' case "
+                                     "company's pick limit; pallets a person put down stand at up to ~38 deg in the "
+                                     "real ToF recording)")
+    search_yaw_deg: float = setting(25.0, 1.0, 45.0,
+                                    doc="the yaw the slices, the pocket gates and the front view are sized for; a "
+                                        "face turned beyond it, up to max_yaw_deg, is searched for only in a frame "
+                                        "where nothing within it was found (the front view's turned planes)")
     quality_threshold: float = setting(0.5, 0.0, 100.0, doc="accept when Q = 10 r / rmse > this")
     icp_voxel_mm: float = setting(40.0, 1.0, 500.0, doc="kiss-icp voxel size = its capture range: a rough pose "
                                   "about this far off is pulled in (one size, no coarse-to-fine schedule)")
@@ -158,6 +163,12 @@ class EstimatorSettings:
                                      doc="CPU ms a frame may cost (one period at 30 fps): the front-view "
                                          "fallback stops when it is spent and the frame says budget_exhausted; "
                                          "the target's registration and gate always run; 0 = no budget")
+
+    @property
+    def searched_yaw_deg(self) -> float:
+        """The yaw the search is sized for (slices, pocket gates, the front view's first passes): ``search_yaw_deg``,
+        or ``max_yaw_deg`` where that is less (a site that picks only squarer pallets searches only for them)."""
+        return min(self.search_yaw_deg, self.max_yaw_deg)
 
 
 @dataclass

@@ -228,6 +228,12 @@ def test_slice_overlap_uses_the_selected_pallet() -> None:
     s15 = parse_config('[pallet]\ntype = "epal-long"\n[estimator]\nmax_yaw_deg = 15\n', "x.toml")
     assert slicing.fitted_depth_mm(s15.estimator, resolve_pallet_type(s15.pallet)) == 420.0
     assert slicing.fitted_depth_mm(s15.estimator, pallet_types.epal()) == 400.0
+    # the slices follow the yaw the search is sized for (search_yaw_deg, or max_yaw_deg where that is less): a
+    # pallet turned beyond it is found by the front view's turned planes, not by deeper slices
+    wide = parse_config('[pallet]\ntype = "epal-long"\n[estimator]\nmax_yaw_deg = 45\nsearch_yaw_deg = 15\n', "x.toml")
+    assert slicing.fitted_depth_mm(wide.estimator, resolve_pallet_type(wide.pallet)) == 420.0
+    assert "estimator.search_yaw_deg = 15" in one_error(
+        "[estimator]\nsearch_yaw_deg = 15\nslice_depth_mm = 300\nslice_step_mm = 200\n")
 
 
 def test_path_required_for_recordings() -> None:

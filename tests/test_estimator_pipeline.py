@@ -16,6 +16,7 @@ from appliance.estimator.model import PalletModel
 from appliance.geometry import CameraPose, Mount, PalletPose, d415_intrinsics
 from appliance.pallet_types import custom, epal
 from drivers.base import Frame
+from drivers.simulator import SimulatedD415
 from tests.conftest import untimed_estimator
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -162,15 +163,15 @@ def test_real_tof_plastic_pallet_is_accepted_by_the_sensor_aware_gate():
 
 
 @pytest.mark.skipif(not TOF.is_dir(), reason=f"real ToF recording not present at {TOF}")
-def test_real_tof_pallets_turned_past_the_yaw_range_are_found_and_rejected_as_turned(monkeypatch):
-    """Frames 45 and 56 of the real ToF recording show the plastic pallet turned 33-34°: the front view's plane
-    search within ``max_yaw_deg`` (25°) refines its planes to 29-32° there and the face matches 0.75-0.77, under
-    ``MIN_MATCH``, so they were no pallet (``no_pockets``). The planes turned beyond the range
-    (``front_view.WIDE_YAW_DEG``, searched where nothing else was found) match: found, yaw beyond 30°, rejected
-    by the yaw gate; with the wide search off frame 56 is not found (45, levelled by its own floor fit as here, is
-    found by the search within the range too; with the replay's median floor of the frames before, as
-    ``tests/test_real_recordings.py`` counts them, it is not, nor frame 40 at 38°, which the wide search finds)."""
-    from appliance.estimator import front_view
+def test_real_tof_pallets_turned_past_the_searched_yaw_are_found_by_the_front_views_turned_planes():
+    """Frames 45 and 56 of the real ToF recording show the plastic pallet turned 33-34°: the search is sized for
+    ``search_yaw_deg`` (25°), and the front view's planes there refine to 29-32° and the face matches 0.75-0.77,
+    under ``MIN_MATCH``, so they were no pallet (``no_pockets``). The planes turned beyond it up to
+    ``max_yaw_deg`` (45°), searched where nothing else was found, match: found and accepted at 33-34°. With
+    ``max_yaw_deg`` = 25 (no turned planes, and the gate at 25°) frame 56 is not found (45, levelled by its own
+    floor fit as here, is found by the search within the range too and rejected as ``yaw_limit``; with the
+    replay's median floor of the frames before, as ``tests/test_real_recordings.py`` counts them, it is not, nor
+    frame 40 at 38°, which the turned planes find)."""
     from appliance.settings import EstimatorSettings
     from drivers.folder import FolderSource
     pallet = custom("plastic-1000", 1000.0, 150.0, 1200.0, [(0, 100), (440, 560), (900, 1000)], 125.0)
@@ -179,9 +180,36 @@ def test_real_tof_pallets_turned_past_the_yaw_range_are_found_and_rejected_as_tu
     settings = EstimatorSettings(max_range_mm=5000.0, frame_budget_ms=0.0)
     for f in frames:
         m = Estimator(settings, pallet).estimate(f, None)
-        assert m.found and m.reason == "yaw_limit" and 30.0 < abs(m.pallet.yaw_deg) < 45.0, (f.frame_number, m.reason)
-    monkeypatch.setattr(front_view, "WIDE_YAW_DEG", 0.0)
-    assert not Estimator(settings, pallet).estimate(frames[1], None).found
+        assert m.accepted and 30.0 < abs(m.pallet.yaw_deg) < 40.0, (f.frame_number, m.reason)
+    narrow = EstimatorSettings(max_range_mm=5000.0, frame_budget_ms=0.0, max_yaw_deg=25.0)
+    assert Estimator(narrow, pallet).estimate(frames[0], None).reason == "yaw_limit"
+    assert not Estimator(narrow, pallet).estimate(frames[1], None).found
+
+
+def test_simulated_pallets_turned_past_the_searched_yaw_are_found_and_accurate(monkeypatch):
+    """EPALs on the floor turned 30-42° (the ``floor`` scenario with its yaw draw widened; d415-real depth): the
+    search is sized for ``search_yaw_deg`` (25°) and finds them, mostly through the plane refinement and where
+    that falls short through the front view's turned planes; accepted up to the default ``max_yaw_deg`` (45°) at
+    their pose (docs/tuning.md, 80 such frames: position p95 4.7-7.1 mm, yaw p95 0.33-0.76°), rejected as
+    ``yaw_limit`` by a 25° gate."""
+    from appliance.metrics import pose_error, target_of
+    from appliance.settings import EstimatorSettings
+    from drivers.simulator import scenarios
+
+    monkeypatch.setattr(scenarios, "_yaw", lambda rng, limit=15.0: float(rng.uniform(30.0, 42.0))
+                        * (1.0 if rng.random() < 0.5 else -1.0))
+    with SimulatedD415("floor", seed=905, n_frames=6, noise="d415-real") as src:
+        frames = list(src)
+    wide = Estimator(EstimatorSettings(frame_budget_ms=0.0))
+    narrow = Estimator(EstimatorSettings(frame_budget_ms=0.0, max_yaw_deg=25.0))
+    for f in frames:
+        truth = target_of(f.ground_truth)
+        assert abs(truth["yaw_deg"]) >= 30.0
+        m = wide.estimate(f, f.mount)
+        assert m.accepted, (f.frame_number, m.reason)
+        err_mm, err_deg = pose_error(m.pallet.to_dict(), truth)
+        assert err_mm < 20.0 and err_deg < 1.5, (f.frame_number, err_mm, err_deg)
+        assert not narrow.estimate(f, f.mount).accepted
 
 
 def test_ground_truth_target_follows_the_forward_rule_the_estimator_uses():

@@ -73,13 +73,15 @@ def test_slices_cover_the_range_and_are_deep_enough_for_the_pallet_type():
     thesis = EstimatorSettings(max_yaw_deg=15.0)
     assert slicing.fitted_depth_mm(thesis, epal()) == 400.0
     assert slicing.fitted_depth_mm(thesis, epal_long()) == 420.0
-    # at the default 25 deg: 338 mm and 507 mm of depth
+    # at the default search_yaw_deg, 25 deg: 338 mm and 507 mm of depth (faces turned further, up to max_yaw_deg,
+    # are found by the front view's turned planes, not by deeper slices)
     assert Estimator(s, epal_long()).settings.slice_depth_mm == 610.0
     assert Estimator(s, epal()).settings.slice_depth_mm == 440.0
+    assert s.max_yaw_deg > s.searched_yaw_deg == s.search_yaw_deg == 25.0
     shallow = EstimatorSettings(slice_depth_mm=200.0, slice_step_mm=100.0)
     depth = slicing.fitted_depth_mm(shallow, epal())
-    assert depth - shallow.slice_step_mm > epal().face_width_mm * math.sin(math.radians(shallow.max_yaw_deg))
-    # the one statement of the rule, shared with the config check: w·sin(max yaw) of overlap
+    assert depth - shallow.slice_step_mm > epal().face_width_mm * math.sin(math.radians(shallow.searched_yaw_deg))
+    # the one statement of the rule, shared with the config check: w·sin(searched yaw) of overlap
     assert slicing.min_overlap_mm(800.0, 15.0) == 800.0 * math.sin(math.radians(15.0))
     assert round(slicing.min_overlap_mm(1200.0, 15.0)) == 311
 
@@ -634,9 +636,10 @@ def test_front_view_finds_the_face_under_a_load_that_holds_most_of_its_solid():
 
 
 def test_wide_planes_are_the_faces_turned_past_the_yaw_range_that_were_not_searched():
-    """A solid's planes turned beyond ``max_yaw_deg`` + ``YAW_EXTRA_DEG`` (the wide pass of a frame that found
-    nothing): a face at 36° is one, at its yaw and offset, unless a plane already searched is it; none where the
-    configured range reaches ``WIDE_YAW_DEG``; a face within the range gives none its own search did not have."""
+    """A solid's planes turned beyond ``search_yaw_deg`` + ``YAW_EXTRA_DEG`` up to ``max_yaw_deg`` (the wide pass
+    of a frame that found nothing): a face at 36° is one, at its yaw and offset, unless a plane already searched is
+    it; none where ``max_yaw_deg`` is no more than the searched yaw; a face within the range gives none its own
+    search did not have."""
     from appliance.estimator import front_view
     s, pt = EstimatorSettings(), PalletModel.build(epal())
 
@@ -655,7 +658,8 @@ def test_wide_planes_are_the_faces_turned_past_the_yaw_range_that_were_not_searc
     wide = front_view.wide_planes(pts, s, pt.pallet.height_mm, short)
     assert wide and wide[0][0] == pytest.approx(36.0, abs=1.0) and wide[0][1] == pytest.approx(offset, abs=20.0)
     assert front_view.wide_planes(pts, s, pt.pallet.height_mm, wide) == []
-    assert front_view.wide_planes(pts, replace(s, max_yaw_deg=45.0), pt.pallet.height_mm, []) == []
+    assert front_view.wide_planes(pts, replace(s, max_yaw_deg=25.0), pt.pallet.height_mm, []) == []
+    assert front_view.wide_planes(pts, replace(s, max_yaw_deg=30.0, search_yaw_deg=35.0), pt.pallet.height_mm, []) == []
     # a face within the range: its planes turned beyond it refine back onto the face, which was searched
     near = points(10.0)[0]
     assert front_view.wide_planes(near, s, pt.pallet.height_mm, front_view.box_planes(near, s)) == []

@@ -131,12 +131,12 @@ def test_taught_from_the_real_tof_recording_within_15_mm(real_tof_recording: Pat
 def test_the_tof_taught_type_finds_and_accepts_as_many_as_the_hand_written_one(real_tof_recording: Path,
                                                                              tmp_path: Path) -> None:
     """On the taught frames (the command's own report) and over the whole recording as ``palletd evaluate``
-    runs it, within the thesis' ±15° and at the default 25°, the taught type (980.5 mm wide, pockets 141 mm
-    high: the ToF's 16 mm pixel, see the xfail above) finds as many as the hand-written one and accepts at most
-    one fewer. Since the front view's planes turned beyond the yaw range are searched in frames that found nothing
-    (session 15): at 15° both find 54 (48 before), the taught type accepts 39 and the hand-written 40 (38 both
-    before; frame 43 at 14.6°, found by the hand-written type's turned plane only); at 25° both find 55, accepted
-    51 / 52 (48 / 47 against 51 / 51 before; frame 54 at 26.1°, beyond the yaw gate as the taught face fits it)."""
+    runs it, within the thesis' ±15° and at the default ``max_yaw_deg`` (45°), the taught type (980.5 mm wide,
+    pockets 141 mm high: the ToF's 16 mm pixel, see the xfail above) finds as many as the hand-written one and
+    accepts at most one fewer: at 15° both find 49 and accept 39; at 45° both find 55, accepted 54 / 55 (at 25°,
+    the default until session 15: 54 / 51 against 52 / 52; frame 54 at 26.1° is beyond a 25° gate as the taught
+    face fits it). Before session 15's turned planes (the front view searching faces turned beyond
+    ``search_yaw_deg`` up to ``max_yaw_deg`` where nothing else was found) at 25°: 48 / 47 against 51 / 51."""
     r, taught = _teach_tof(real_tof_recording, tmp_path)
     lines = [ln for ln in r.stderr.splitlines() if "found" in ln and "accepted" in ln]
     taught_line, hand_line = lines[-2], lines[-1]
@@ -157,4 +157,4 @@ def test_the_tof_taught_type_finds_and_accepts_as_many_as_the_hand_written_one(r
     assert got["found"] >= want["found"] and got["accepted"] >= want["accepted"] - 1, (got, want)
     got, want = redetect(frames, settings, taught), redetect(frames, settings, hand)
     assert got["found"] >= want["found"] and got["accepted"] >= want["accepted"] - 1, (got, want)
-    assert (got["found"], got["accepted"]) >= (55, 51), got
+    assert (got["found"], got["accepted"]) >= (55, 54), got

@@ -109,7 +109,7 @@ class Estimator:
             widest = max(configured, key=lambda p: p.face_width_mm)
             log.info("estimator: slice depth %.0f -> %.0f mm, so that slices %.0f mm apart overlap by more than "
                      "the %.0f mm face of %r spans at %.0f deg yaw", self.settings.slice_depth_mm, depth,
-                     self.settings.slice_step_mm, widest.face_width_mm, widest.name, self.settings.max_yaw_deg)
+                     self.settings.slice_step_mm, widest.face_width_mm, widest.name, self.settings.searched_yaw_deg)
             self.settings = dataclasses.replace(self.settings, slice_depth_mm=depth)
         self.target = target or TargetSettings()
         #: everything each pallet type derives (templates, face pattern, wall geometry), built once, and the one

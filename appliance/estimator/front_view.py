@@ -57,10 +57,6 @@ BAND_PER_M2 = 4.0
 #: yaw fan of the plane search (deg) beyond the configured limit, and its step
 YAW_EXTRA_DEG = 3.0
 YAW_STEP_DEG = 1.5
-#: a frame in which no slice and no plane within the configured yaw held a face searches its solids' planes once
-#: more, turned beyond it up to this (deg; :func:`wide_planes`): a pallet turned past the pick range is still
-#: found, and the gate says ``yaw_limit`` (the real ToF recording's faces at 33-41°). 0 or less: never
-WIDE_YAW_DEG = 45.0
 #: the plane search bins distances along the normal this finely (mm)
 HIST_BIN_MM = 15.0
 #: components and points considered per slice
@@ -294,7 +290,7 @@ def face_size_px(view: LevelView, z0: float, model: PalletModel, settings: Estim
     pallet = model.pallet
     f = view.intrinsics.fx / view.step
     far = z0 + settings.slice_depth_mm
-    return (pallet.face_width_mm * math.cos(math.radians(settings.max_yaw_deg)) * 0.6 * f / far,
+    return (pallet.face_width_mm * math.cos(math.radians(settings.searched_yaw_deg)) * 0.6 * f / far,
             pallet.height_mm * 0.6 * f / far)
 
 
@@ -350,7 +346,7 @@ def box_planes(pts: np.ndarray | None, settings: EstimatorSettings) -> list[Plan
     points (:func:`solid_points`)."""
     if pts is None:
         return []
-    return _extents(pts, plane_hypotheses(pts[:, 0], pts[:, 2], settings.max_yaw_deg))
+    return _extents(pts, plane_hypotheses(pts[:, 0], pts[:, 2], settings.searched_yaw_deg))
 
 
 #: the foot of a solid (:func:`foot_planes`): its points within this many of the tallest searched face's heights
@@ -371,7 +367,7 @@ def foot_planes(pts: np.ndarray | None, settings: EstimatorSettings, face_height
     foot = _foot(pts, face_height_mm)
     if foot is None:
         return []
-    hypotheses = [(yaw, off) for yaw, off in plane_hypotheses(pts[foot, 0], pts[foot, 2], settings.max_yaw_deg)
+    hypotheses = [(yaw, off) for yaw, off in plane_hypotheses(pts[foot, 0], pts[foot, 2], settings.searched_yaw_deg)
                   if not any(same_plane(yaw, off, p) for p in known)]
     return _extents(pts, hypotheses)
 
@@ -388,22 +384,23 @@ def _foot(pts: np.ndarray | None, face_height_mm: float) -> np.ndarray | None:
 
 def wide_planes(pts: np.ndarray | None, settings: EstimatorSettings, face_height_mm: float,
                 known: Sequence[Plane]) -> list[Plane]:
-    """The face planes of a solid, and of its foot (:func:`foot_planes`), turned beyond the configured yaw
-    search (``max_yaw_deg`` + ``YAW_EXTRA_DEG``) up to ``WIDE_YAW_DEG``, that none of its ``known`` planes is
-    already (:func:`same_plane`).
+    """The face planes of a solid, and of its foot (:func:`foot_planes`), turned beyond the search's yaw
+    (``searched_yaw_deg`` + ``YAW_EXTRA_DEG``) up to ``max_yaw_deg``, that none of its ``known`` planes is already
+    (:func:`same_plane`); none where the two are one.
 
-    The search within the pick range finds a face only up to that yaw, so a pallet a person set down turned
-    further was no pallet at all: on the real ToF recording five of its 59 frames show the plastic pallet turned
-    33-41°, found by neither the slices nor the front view (``no_pockets``). Searched only where nothing of any
-    type was found (:meth:`~appliance.estimator.estimator.Estimator._front_view`, last), so a frame with a face
-    in range pays nothing, and the yaws already tried are not tried again."""
-    if pts is None or settings.max_yaw_deg >= WIDE_YAW_DEG:
+    The search is sized for ``search_yaw_deg`` (25°: the slices' depth, the pocket gates, the planes tried), which
+    finds a face a little beyond it (the plane refinement turns on) but not a pallet a person set down turned
+    further: on the real ToF recording three of its 59 frames show the plastic pallet turned 33-38°, found by
+    neither the slices nor the front view (``no_pockets``). Searched only where nothing of any type was found
+    (:meth:`~appliance.estimator.estimator.Estimator._front_view`, last), so a frame with a face in range pays
+    nothing, and the yaws already tried are not tried again."""
+    if pts is None or settings.max_yaw_deg <= settings.searched_yaw_deg:
         return []
-    lo = settings.max_yaw_deg + YAW_EXTRA_DEG
-    hypotheses = plane_hypotheses(pts[:, 0], pts[:, 2], WIDE_YAW_DEG, lo)
+    lo = settings.searched_yaw_deg + YAW_EXTRA_DEG
+    hypotheses = plane_hypotheses(pts[:, 0], pts[:, 2], settings.max_yaw_deg, lo)
     foot = _foot(pts, face_height_mm)
     if foot is not None:
-        hypotheses += plane_hypotheses(pts[foot, 0], pts[foot, 2], WIDE_YAW_DEG, lo)
+        hypotheses += plane_hypotheses(pts[foot, 0], pts[foot, 2], settings.max_yaw_deg, lo)
     kept: list[tuple[float, float]] = []
     for yaw, off in hypotheses:
         if not any(same_plane(yaw, off, p) for p in (*known, *kept)):

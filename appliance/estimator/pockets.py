@@ -83,7 +83,7 @@ def pixel_limits(view: LevelView, model: PalletModel, settings: EstimatorSetting
     f = view.intrinsics.fx / view.step
     near = max(z0, settings.min_range_mm * 0.5, 200.0)
     far = z0 + settings.slice_depth_mm
-    cos_yaw = math.cos(math.radians(settings.max_yaw_deg))
+    cos_yaw = math.cos(math.radians(settings.searched_yaw_deg))
     min_w = max((pallet.pocket_width_mm - tol) * cos_yaw * f / far * 0.6, 2.0)
     min_h = max((pallet.pocket_height_mm - tol) * f / far, 2.0)
     return min_w, min_h, (pallet.pocket_width_mm + tol) * f / near, (pallet.pocket_height_mm + tol) * f / near

@@ -54,7 +54,7 @@ def fitted_depth_mm(settings: EstimatorSettings, *pallets: PalletType) -> float:
     ``epal-long`` and leaves the slices at their defaults, gets 420 mm. A slice depth written in a config file
     is checked there instead (:mod:`appliance.config` refuses one that is too small).
     """
-    spread = min_overlap_mm(widest_face_mm(pallets), settings.max_yaw_deg)
+    spread = min_overlap_mm(widest_face_mm(pallets), settings.searched_yaw_deg)
     needed = math.floor((spread + settings.slice_step_mm) / 10.0 + 1.0) * 10.0
     return max(float(settings.slice_depth_mm), needed)
 
