@@ -43,7 +43,7 @@ MIXED_TYPES = ("epal", "epal-long", "eur6-long", "cp1", "cp3")
 #: put-away scenes (issue 20): a rack bay in front of a vehicle carrying a pallet, its drop slot empty, holding a
 #: pallet, or debris (drivers/simulator/scenarios.py)
 PUTAWAY_SCENARIOS = ("bay-empty", "bay-occupied", "bay-debris")
-SCENARIOS = ("floor", "loaded", "rack", "pair", "long", "empty", "approach", "rack-approach", "still",
+SCENARIOS = ("floor", "loaded", "rack", "pair", "long", "turned", "empty", "approach", "rack-approach", "still",
              *WAREHOUSE_SCENARIOS, *CALIBRATION_SCENARIOS, "teach", "teach-long", *TYPE_SCENARIOS, "mixed",
              *PUTAWAY_SCENARIOS)
 RS_FILTERS = ("decimation", "spatial", "temporal", "hole_filling", "threshold")

@@ -41,7 +41,7 @@ from appliance import settings
 REPO = Path(__file__).resolve().parents[1]
 #: the scenarios with the pallet type they show (``palletd evaluate --pallet-type``)
 SCENARIOS = (("floor", None), ("loaded", None), ("rack", None), ("pair", None), ("long", "epal-long"),
-             ("approach", None), ("rack-approach", None), ("still", None), ("empty", None))
+             ("turned", None), ("approach", None), ("rack-approach", None), ("still", None), ("empty", None))
 #: the still scenario's frames per the others' (a pallet watched for a while, not a fresh scene per frame)
 STILL_FACTOR = 5
 DEFAULT_SEEDS = (4242, 777)

@@ -186,30 +186,28 @@ def test_real_tof_pallets_turned_past_the_searched_yaw_are_found_by_the_front_vi
     assert not Estimator(narrow, pallet).estimate(frames[1], None).found
 
 
-def test_simulated_pallets_turned_past_the_searched_yaw_are_found_and_accurate(monkeypatch):
-    """EPALs on the floor turned 30-42° (the ``floor`` scenario with its yaw draw widened; d415-real depth): the
-    search is sized for ``search_yaw_deg`` (25°) and finds them, mostly through the plane refinement and where
-    that falls short through the front view's turned planes; accepted up to the default ``max_yaw_deg`` (45°) at
-    their pose (docs/tuning.md, 80 such frames: position p95 4.7-7.1 mm, yaw p95 0.33-0.76°), rejected as
-    ``yaw_limit`` by a 25° gate."""
+def test_simulated_pallets_turned_past_the_searched_yaw_are_found_and_accurate():
+    """The ``turned`` scenario (an EPAL turned 25-45°, d415-real depth): the search is sized for
+    ``search_yaw_deg`` (25°) and finds them, mostly through the plane refinement and where that falls short
+    through the front view's turned planes; accepted up to the default ``max_yaw_deg`` (45°) at their pose
+    (docs/tuning.md: position p95 4.7-7.1 mm, yaw p95 0.33-0.76° over 160 such frames), not by a 25° gate.
+    Seed 905's six frames stand at 25-44°, five beyond 28°."""
     from appliance.metrics import pose_error, target_of
     from appliance.settings import EstimatorSettings
-    from drivers.simulator import scenarios
 
-    monkeypatch.setattr(scenarios, "_yaw", lambda rng, limit=15.0: float(rng.uniform(30.0, 42.0))
-                        * (1.0 if rng.random() < 0.5 else -1.0))
-    with SimulatedD415("floor", seed=905, n_frames=6, noise="d415-real") as src:
+    with SimulatedD415("turned", seed=905, n_frames=6, noise="d415-real") as src:
         frames = list(src)
     wide = Estimator(EstimatorSettings(frame_budget_ms=0.0))
     narrow = Estimator(EstimatorSettings(frame_budget_ms=0.0, max_yaw_deg=25.0))
     for f in frames:
         truth = target_of(f.ground_truth)
-        assert abs(truth["yaw_deg"]) >= 30.0
+        assert abs(truth["yaw_deg"]) >= 25.0
         m = wide.estimate(f, f.mount)
         assert m.accepted, (f.frame_number, m.reason)
         err_mm, err_deg = pose_error(m.pallet.to_dict(), truth)
         assert err_mm < 20.0 and err_deg < 1.5, (f.frame_number, err_mm, err_deg)
-        assert not narrow.estimate(f, f.mount).accepted
+        if abs(truth["yaw_deg"]) > 28.0:                     # beyond a 25° gate and its margin
+            assert not narrow.estimate(f, f.mount).accepted
 
 
 def test_ground_truth_target_follows_the_forward_rule_the_estimator_uses():

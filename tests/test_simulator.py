@@ -220,7 +220,10 @@ def test_every_scenario_renders_with_sane_ground_truth(scenario: str, width: int
             shown = MIXED_TYPES if scenario == "mixed" else ("epal", "epal-long")
             for p in gt["pallets"]:
                 assert set(p) == PALLET_KEYS and p["type"] in shown
-                assert abs(p["yaw_deg"]) <= 18.0
+                # turned: a pallet set down past the yaw the search is sized for (scenarios.TURNED_YAW_DEG)
+                assert abs(p["yaw_deg"]) <= (45.0 if scenario == "turned" and p["target"] else 18.0)
+                if scenario == "turned" and p["target"]:
+                    assert abs(p["yaw_deg"]) >= 25.0
             for p in targets:
                 assert 1100 < p["z_mm"] < 3400
                 u, v = project_points(intr, np.array([[p["x_mm"], p["y_mm"], p["z_mm"]]]))[0]

@@ -182,13 +182,15 @@ def _neighbour(scene: Scene, of: PlacedPallet, dx: float, dz: float, dyaw: float
 # --- single-shot scenarios --------------------------------------------------------------------------------------------
 
 
-def _floor_pallet(rng: np.random.Generator, view: View, ptype: PalletType,
-                  load_p: float) -> tuple[Scene, Mount, PlacedPallet]:
-    """The target on the floor at a random distance, yaw and lateral offset, and a mount that shows it."""
+def _floor_pallet(rng: np.random.Generator, view: View, ptype: PalletType, load_p: float,
+                  turned_deg: tuple[float, float] | None = None) -> tuple[Scene, Mount, PlacedPallet]:
+    """The target on the floor at a random distance, yaw and lateral offset, and a mount that shows it;
+    ``turned_deg``: its yaw drawn from this range, either way, instead of ±15°."""
     d = _distance(rng)
     mount = _floor_mount(rng, view, d)
     scene = Scene()
-    pallet = scene.add_pallet(ptype, _lateral(rng, view, d, ptype), d, _yaw(rng), 0.0, target=True)
+    yaw = _yaw(rng) if turned_deg is None else float(rng.uniform(*turned_deg)) * (1.0 if rng.random() < 0.5 else -1.0)
+    pallet = scene.add_pallet(ptype, _lateral(rng, view, d, ptype), d, yaw, 0.0, target=True)
     if rng.random() < load_p:
         add_load(scene, pallet, rng)
     return scene, mount, pallet
@@ -213,6 +215,22 @@ def loaded(rng: np.random.Generator, view: View) -> tuple[Scene, Mount]:
 def long(rng: np.random.Generator, view: View) -> tuple[Scene, Mount]:
     """An EPAL seen from its 1200 mm side (epal-long), loaded half the time."""
     return _floor_scene(rng, view, epal_long(), 0.5)
+
+
+#: how far a ``turned`` pallet stands turned (deg, either way): past the yaw the estimator's search is sized for
+#: (``search_yaw_deg``, 25°) up to its gate (``max_yaw_deg``, 45°)
+TURNED_YAW_DEG = (25.0, 45.0)
+
+
+def turned(rng: np.random.Generator, view: View) -> tuple[Scene, Mount]:
+    """An EPAL a person set down turned 25-45° (either way), loaded half the time, on the floor.
+
+    Stresses the search beyond the yaw it is sized for: the slices hold such a face only in part, its plane is
+    refined from the edge of the planes tried, and where that falls short only the front view's turned planes
+    find it (the real ToF recording's pallet stands so in three of its frames)."""
+    scene, mount, pallet = _floor_pallet(rng, view, epal(), 0.5, TURNED_YAW_DEG)
+    _backdrop(scene, rng, view, pallet)
+    return scene, mount
 
 
 def pair(rng: np.random.Generator, view: View) -> tuple[Scene, Mount]:
@@ -300,7 +318,7 @@ def empty(rng: np.random.Generator, view: View) -> tuple[Scene, Mount]:
 
 
 SINGLE_SHOT: dict[str, Any] = {"floor": floor, "loaded": loaded, "rack": rack, "pair": pair, "long": long,
-                               "empty": empty}
+                               "turned": turned, "empty": empty}
 
 # --- the catalogue (issue 19): each built-in type alone ---------------------------------------------------------------
 
