@@ -388,10 +388,11 @@ def wide_planes(pts: np.ndarray | None, settings: EstimatorSettings, face_height
     (``searched_yaw_deg`` + ``YAW_EXTRA_DEG``) up to ``max_yaw_deg``, that none of its ``known`` planes is already
     (:func:`same_plane`); none where the two are one.
 
-    The search is sized for ``search_yaw_deg`` (25°: the slices' depth, the pocket gates, the planes tried), which
-    finds a face a little beyond it (the plane refinement turns on) but not a pallet a person set down turned
-    further: on the real ToF recording three of its 59 frames show the plastic pallet turned 33-38°, found by
-    neither the slices nor the front view (``no_pockets``). Searched only where nothing of any type was found
+    The search is sized for ``search_yaw_deg`` (25°: the slices' depth, the pocket gates, the planes tried). It
+    finds a face a few degrees beyond that too, where the plane's refinement (:func:`_refine_line`) follows it,
+    but not every pallet a person set down turned further: on the real ToF recording three of its 59 frames show
+    the plastic pallet turned 33-38°, its planes refined to 29-32° and matched under ``MIN_MATCH`` there
+    (``no_pockets``). Searched only where nothing of any type was found
     (:meth:`~appliance.estimator.estimator.Estimator._front_view`, last), so a frame with a face in range pays
     nothing, and the yaws already tried are not tried again."""
     if pts is None or settings.max_yaw_deg <= settings.searched_yaw_deg:
@@ -588,17 +589,16 @@ class FaceViews:
 
     def wide_planes(self, view: LevelView, mask: np.ndarray, key: SolidKey,
                     settings: EstimatorSettings) -> list[tuple[int, Plane]]:
-        """(index, plane) of the solid ``key``'s planes turned beyond the configured yaw (:func:`wide_planes`),
+        """(index, plane) of the solid ``key``'s planes turned beyond the searched yaw (:func:`wide_planes`),
         found once a frame, numbered on after its own and its foot's."""
-        known = self.foot_planes(view, mask, key, settings)
-        start = len(self.face_planes(view, mask, key, settings)) + len(known)
+        own = self.face_planes(view, mask, key, settings)
+        feet = [p for _, p in self.foot_planes(view, mask, key, settings)]
         wide = self.planes.get((*key, "wide"))
         if wide is None:
             wide = wide_planes(self.points(view, mask, key), settings,
-                               max(m.pallet.height_mm for m in self.models),
-                               [*self.face_planes(view, mask, key, settings), *(p for _, p in known)])
+                               max(m.pallet.height_mm for m in self.models), [*own, *feet])
             self.planes[(*key, "wide")] = wide
-        return list(enumerate(wide, start=start))
+        return list(enumerate(wide, start=len(own) + len(feet)))
 
     def window(self, view: LevelView, key: SolidKey, index: int, plane: Plane,
                model: PalletModel) -> tuple[np.ndarray, float, float]:
