@@ -191,7 +191,7 @@ def test_simulated_pallets_turned_past_the_searched_yaw_are_found_and_accurate()
     ``search_yaw_deg`` (25°) and finds them, mostly through the plane refinement and where that falls short
     through the front view's turned planes; accepted up to the default ``max_yaw_deg`` (45°) at their pose
     (docs/tuning.md: position p95 4.7-7.1 mm, yaw p95 0.33-0.76° over 160 such frames), not by a 25° gate.
-    Seed 905's six frames stand at 25-44°, five beyond 28°."""
+    Seed 905's six frames stand at 25-45°, five beyond 28°."""
     from appliance.metrics import pose_error, target_of
     from appliance.settings import EstimatorSettings
 

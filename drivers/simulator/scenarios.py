@@ -189,8 +189,9 @@ def _floor_pallet(rng: np.random.Generator, view: View, ptype: PalletType, load_
     d = _distance(rng)
     mount = _floor_mount(rng, view, d)
     scene = Scene()
+    lateral = _lateral(rng, view, d, ptype)         # drawn before the yaw: every scenario's scenes stay as they were
     yaw = _yaw(rng) if turned_deg is None else float(rng.uniform(*turned_deg)) * (1.0 if rng.random() < 0.5 else -1.0)
-    pallet = scene.add_pallet(ptype, _lateral(rng, view, d, ptype), d, yaw, 0.0, target=True)
+    pallet = scene.add_pallet(ptype, lateral, d, yaw, 0.0, target=True)
     if rng.random() < load_p:
         add_load(scene, pallet, rng)
     return scene, mount, pallet
