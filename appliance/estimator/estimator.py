@@ -333,9 +333,9 @@ class Estimator:
         of its solid); last, because only a frame that found nothing pays for it (the empty aisle ~+5 ms
         median without a budget, docs/tuning.md), and every second slice suffices (the overlap above). ``wide``
         (no slice held even a hole's core): where that found nothing either, of any type, every second slice once
-        more with its solids' planes turned beyond the configured yaw
-        (:meth:`~appliance.estimator.front_view.FaceViews.wide_planes`): a pallet turned past the pick range is
-        reported found, its yaw judged by the gate (``yaw_limit``), not missed."""
+        more with its solids' planes turned beyond the yaw the search is sized for (``search_yaw_deg``) up to
+        ``max_yaw_deg`` (:meth:`~appliance.estimator.front_view.FaceViews.wide_planes`): a pallet a person set down
+        turned further than the slices and pocket gates allow is found, not missed, and the gate judges it."""
         pairs: list[tuple[PalletModel, pockets.PocketPair]] = []
         deadline = ctx.deadline
         with ctx.stage("Front view match"):

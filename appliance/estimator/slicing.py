@@ -34,20 +34,21 @@ BOX_BLOCK_PX = 8
 Box = tuple[int, int, int, int]
 
 
-def min_overlap_mm(face_width_mm: float, max_yaw_deg: float) -> float:
+def min_overlap_mm(face_width_mm: float, yaw_deg: float) -> float:
     """The depth a pallet face of this width spans at this yaw: w·sin θ (mm).
 
     Consecutive slices must overlap (depth - step) by at least this much, or a face at that yaw is whole in no
     slice. The one statement of the rule: :func:`fitted_depth_mm` deepens the slices to it, and
     :mod:`appliance.config` refuses a slice depth written in a config file that falls short of it.
     """
-    return face_width_mm * math.sin(math.radians(max_yaw_deg))
+    return face_width_mm * math.sin(math.radians(yaw_deg))
 
 
 def fitted_depth_mm(settings: EstimatorSettings, *pallets: PalletType) -> float:
     """The slice depth to use for these pallet types: the configured one, raised (to whole 10 mm) where its
-    overlap would not hold the widest of their faces at the maximum yaw (several types configured: one set of
-    slices serves them all, so it is sized for the largest face).
+    overlap would not hold the widest of their faces at the yaw the search is sized for (``searched_yaw_deg``:
+    a face turned further, up to ``max_yaw_deg``, is left to the front view's turned planes; several types
+    configured: one set of slices serves them all, so it is sized for the largest face).
 
     Table A.1's 400 mm with 100 mm steps fits an EPAL's 800 mm face (207 mm spread at 15°), not the 1200 mm
     face of ``epal-long`` (311 mm): a vehicle that switches pallet type at run time, or a config that names
