@@ -647,7 +647,7 @@ class _Checker:
             return
         e = s.estimator
         # the slices are sized for the searched yaw: search_yaw_deg, or max_yaw_deg where that is less
-        if e.max_yaw_deg < e.search_yaw_deg:
+        if e.searched_yaw_deg < e.search_yaw_deg:
             search = yaw
         overlap = e.slice_depth_mm - e.slice_step_mm
         where = (depth, step, search, ("pallet", "type"))

@@ -628,7 +628,7 @@ def test_front_view_finds_the_face_under_a_load_that_holds_most_of_its_solid():
         for z0 in (1900.0, 2000.0, 2100.0):
             mask = slicing.slice_mask(view.z, z0, s.slice_depth_mm)
             boxes = front_view.face_boxes(rectangles.contours(mask), view, z0, pt, s)
-            found[feet] += front_view.find_pallets(view, mask, z0, pt, s, boxes, seen, feet=feet)
+            found[feet] += front_view.find_pallets(view, mask, z0, pt, s, boxes, seen, planes="foot" if feet else "own")
     assert not found[False]
     pose = rough_pose.rough_pose(min(found[True], key=lambda p: p.score))
     assert math.dist((pose.x_mm, pose.y_mm, pose.z_mm), (truth.x_mm, truth.y_mm, truth.z_mm)) < 20.0

@@ -359,8 +359,7 @@ class Estimator:
                             boxes = [b for b in boxes if not types.explained(b, known)]
                         pairs += [(m, p) for p in front_view.find_pallets(
                             ctx.view, sl.mask, sl.z0, m, self.settings, boxes,
-                            searched[planes][m.pallet.name], deadline, views,
-                            planes == "foot", planes == "wide")]
+                            searched[planes][m.pallet.name], deadline, views, planes)]
                 if deadline.cut:
                     # every type this pass was searching, found or not: a find ends a type's search only once
                     # the pass is complete (mixed 777 frame 1: an EUR 6's ghost across a gap, its real face unseen)

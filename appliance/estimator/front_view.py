@@ -600,6 +600,18 @@ class FaceViews:
             self.planes[(*key, "wide")] = wide
         return list(enumerate(wide, start=len(own) + len(feet)))
 
+    def planes_of(self, kind: str, view: LevelView, mask: np.ndarray, key: SolidKey,
+                  settings: EstimatorSettings) -> list[tuple[int, Plane]]:
+        """(index, plane) of the solid ``key``'s planes of one kind: ``"own"`` (:meth:`face_planes`), ``"foot"``
+        (:meth:`foot_planes`) or ``"wide"`` (:meth:`wide_planes`)."""
+        if kind == "own":
+            return list(enumerate(self.face_planes(view, mask, key, settings)))
+        if kind == "foot":
+            return self.foot_planes(view, mask, key, settings)
+        if kind == "wide":
+            return self.wide_planes(view, mask, key, settings)
+        raise ValueError(f"front view: no planes of kind {kind!r} (own, foot, wide)")
+
     def window(self, view: LevelView, key: SolidKey, index: int, plane: Plane,
                model: PalletModel) -> tuple[np.ndarray, float, float]:
         """(class image, a0, b0 mm) of ``model``'s region (:func:`region`) of the solid's ``index``-th plane, from
@@ -635,7 +647,7 @@ class FaceViews:
 def find_pallets(view: LevelView, mask: np.ndarray, z0: float, model: PalletModel,
                  settings: EstimatorSettings, boxes: list[tuple[int, int, int, int]],
                  seen: list | None = None, deadline: Deadline | None = None,
-                 views: FaceViews | None = None, feet: bool = False, wide: bool = False) -> list[PocketPair]:
+                 views: FaceViews | None = None, planes: str = "own") -> list[PocketPair]:
     """Pocket pairs of the pallet faces found by template matching in rectified front views of one slice.
 
     ``boxes`` are the slice's face-sized solids (:func:`face_boxes`). ``seen`` collects what was searched
@@ -644,9 +656,9 @@ def find_pallets(view: LevelView, mask: np.ndarray, z0: float, model: PalletMode
     (~0.5-1.5 ms apiece, the units a search can be cut into); when less than ``RESERVE_MS`` is left the search
     stops with what it found, and the deadline records the cut. Until then nothing differs from a search
     without one. ``views``: the frame's front views shared by the types searched (:class:`FaceViews`, of which
-    ``model`` is one: several types search one solid); None: this search's own. ``feet``: the solids' foot
-    planes are matched (:meth:`FaceViews.foot_planes`) instead of their own; ``wide``: their planes turned beyond
-    the configured yaw (:meth:`FaceViews.wide_planes`).
+    ``model`` is one: several types search one solid); None: this search's own. ``planes``: which of the solids'
+    planes are matched (:meth:`FaceViews.planes_of`): their own, their foot's, or those turned beyond the
+    searched yaw.
     """
     seen = [] if seen is None else seen
     views = FaceViews((model,)) if views is None else views
@@ -661,10 +673,7 @@ def find_pallets(view: LevelView, mask: np.ndarray, z0: float, model: PalletMode
         if deadline is not None and deadline.expired(RESERVE_MS):
             deadline.cut_short(STEP)
             return out
-        planes = (views.wide_planes(view, mask, key, settings) if wide
-                  else views.foot_planes(view, mask, key, settings) if feet
-                  else enumerate(views.face_planes(view, mask, key, settings)))
-        for index, plane in planes:
+        for index, plane in views.planes_of(planes, view, mask, key, settings):
             yaw_deg, off = plane[0], plane[1]
             a0, b0, nx, ny = region(plane, model.pallet)
             if not _fits(model, nx, ny):
@@ -681,7 +690,7 @@ def find_pallets(view: LevelView, mask: np.ndarray, z0: float, model: PalletMode
             img, a0_img, b0_img = views.window(view, key, index, plane, model)
             # The planes turned beyond the yaw range are searched in frames that found nothing, mostly walls'
             # and loads' sides: screened with one type too (the screen's margin: :data:`PRESCREEN_MATCH`).
-            if (views.screens or wide) and not views.promising(key, index, model):
+            if (views.screens or planes == "wide") and not views.promising(key, index, model):
                 continue
             out += match_plane(view, math.radians(yaw_deg), off, a0_img, b0_img, nx, ny, model, z0, img=img)
     return out

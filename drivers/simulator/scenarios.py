@@ -153,6 +153,11 @@ def _yaw(rng: np.random.Generator, limit: float = 15.0) -> float:
     return float(rng.uniform(-limit, limit))
 
 
+def _either_way(rng: np.random.Generator, lo_hi: tuple[float, float]) -> float:
+    """A magnitude drawn from ``lo_hi``, its sign by a coin (the magnitude drawn first)."""
+    return float(rng.uniform(*lo_hi)) * (1.0 if rng.random() < 0.5 else -1.0)
+
+
 def _backdrop(scene: Scene, rng: np.random.Generator, view: View, target: PlacedPallet | None,
               far_mm: float = 0.0, near_mm: float = 800.0) -> None:
     """Hall walls and floor clutter that keep out of the line of sight to the pallets (add those first).
@@ -190,7 +195,7 @@ def _floor_pallet(rng: np.random.Generator, view: View, ptype: PalletType, load_
     mount = _floor_mount(rng, view, d)
     scene = Scene()
     lateral = _lateral(rng, view, d, ptype)         # drawn before the yaw: every scenario's scenes stay as they were
-    yaw = _yaw(rng) if turned_deg is None else float(rng.uniform(*turned_deg)) * (1.0 if rng.random() < 0.5 else -1.0)
+    yaw = _yaw(rng) if turned_deg is None else _either_way(rng, turned_deg)
     pallet = scene.add_pallet(ptype, lateral, d, yaw, 0.0, target=True)
     if rng.random() < load_p:
         add_load(scene, pallet, rng)
@@ -535,7 +540,7 @@ def tilted(rng: np.random.Generator, view: View, aux: np.random.Generator) -> tu
     """
     d = _distance(rng)
     ptype = epal()
-    angle = float(rng.uniform(*TILT_DEG)) * (1.0 if rng.random() < 0.5 else -1.0)
+    angle = _either_way(rng, TILT_DEG)
     pitch, roll = (angle, 0.0) if rng.random() < 0.5 else (0.0, angle)
     mount = _floor_mount(rng, view, d, top_mm=ptype.height_mm + 70.0)
     scene = Scene()
