@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from appliance.estimator import Estimator
+from appliance.estimator import Estimator, front_view
 from appliance.estimator.model import PalletModel
 from appliance.geometry import CameraPose, Mount, PalletPose, d415_intrinsics
 from appliance.pallet_types import custom, epal
@@ -108,8 +108,10 @@ def test_replay_prints_only_json_lines(tmp_path):
 @pytest.mark.skipif(not TOF.is_dir(), reason=f"real ToF recording not present at {TOF}")
 def test_real_tof_plastic_pallet_does_not_crash_and_pockets_are_plausible():
     """Plastic 1000 mm face, three runners, openings 340 wide, deck underside at 125 (README geometry). A pocket
-    that runs off the image (frame 45, its pallet at 33° at the image's right edge: found, rejected by the yaw
-    gate) shows only part of its width, and is not held to it."""
+    that runs off the image (frame 45, its pallet at 33° at the image's right edge) shows only part of its width,
+    and is not held to it. The front view measures an opening by its cells behind the face plane's band: the first
+    band · tan |yaw| of it (the tunnel's near side wall, which the rays meet within the band) reads as face, so a
+    turned pallet's openings are held to that much less (frame 55, turned −38.5° at 1.9 m: 270 mm)."""
     from drivers.folder import FolderSource
     pallet = custom("plastic-1000", 1000.0, 150.0, 1200.0, [(0, 100), (440, 560), (900, 1000)], 125.0)
     est = Estimator(untimed_estimator(), pallet=pallet)
@@ -124,9 +126,10 @@ def test_real_tof_plastic_pallet_does_not_crash_and_pockets_are_plausible():
                 u, v = pocket.rect.corners[:, 0], pocket.rect.corners[:, 1]
                 if u.min() < 0 or v.min() < 0 or u.max() > 176 or v.max() > 132:
                     continue
-                assert abs(pocket.width_mm - 340.0) <= 50.0
+                near_wall = front_view.band_mm(float(pocket.centre[2])) * math.tan(math.radians(abs(pocket.yaw_deg)))
+                assert abs(pocket.width_mm - (340.0 - near_wall)) <= 50.0
                 checked += 1
-    assert checked >= 100                          # 105 of the 106 pockets of the 53 frames found
+    assert checked >= 100                          # 109 of the 114 pockets of the 57 frames found
 
 
 @pytest.mark.skipif(not TOF.is_dir(), reason=f"real ToF recording not present at {TOF}")
@@ -152,7 +155,10 @@ def test_real_tof_plastic_pallet_is_accepted_by_the_sensor_aware_gate():
     # the thesis' Q would have accepted three of them: frames 4 and 32 (0.51) and 54 (0.52: at 26 deg the template
     # is seen least edge-on)
     assert sum(m.quality.q >= 0.5 for m in accepted) <= 3
-    assert {m.reason for m in results if not m.accepted} <= {"no_pockets", "yaw_limit"}
+    # frame 40 levelled by its own floor fit (the replay's median floor accepts it): found through its view cut by
+    # the image's bottom edge (front_view.in_view_scores) and rejected by the gate
+    assert {m.reason for m in results if not m.accepted} <= {"no_pockets", "yaw_limit", "low_quality"}
+    assert [i for i, m in enumerate(results) if m.reason == "low_quality"] in ([], [40])
     still = np.array([[m.pallet.x_mm, m.pallet.y_mm, m.pallet.z_mm, m.pallet.yaw_deg]
                       for m in results[20:28] if m.accepted])
     assert len(still) == 8

@@ -598,6 +598,73 @@ def test_front_view_finds_a_yawed_face_and_measures_its_pockets(yaw):
                 and abs(p.height_mm - pt.pallet.pocket_height_mm) <= 40.0)
 
 
+def test_front_view_scores_a_face_cut_by_the_image_edge_over_its_part_in_view():
+    """A face whose right end lies 120 mm beyond the image's edge, a tenth of its pixels without depth (a real
+    sensor's zeros): scored as a whole (the cells beyond the edge counted as cells that saw no face) it matches
+    under MIN_MATCH, as the real ToF recording's frames 44 and 55 did; the last-resort pass of a frame that found
+    nothing else (``planes="cut"``: its own planes again, scored over the template's part in view) finds it where
+    it is."""
+    from appliance.estimator import front_view
+    s, pt = EstimatorSettings(), PalletModel.build(epal())
+    z = 2300.0
+    edge_x = (INTR.width - 1 - INTR.cx) / INTR.fx * z
+    truth = PalletPose(edge_x - pt.pallet.face_width_mm / 2.0 + 120.0, 250.0, z, 10.0)
+    depth = yawed_face(truth)
+    depth[np.random.default_rng(5).random(depth.shape) < 0.1] = 0.0
+    view = view_of(depth)
+
+    def search(planes: str) -> list:
+        found: list = []
+        seen: list = []
+        views = front_view.FaceViews((pt,))
+        for z0 in (2000.0, 2100.0, 2200.0):
+            mask = slicing.slice_mask(view.z, z0, s.slice_depth_mm)
+            boxes = front_view.face_boxes(rectangles.contours(mask), view, z0, pt, s)
+            found += front_view.find_pallets(view, mask, z0, pt, s, boxes, seen, views=views, planes=planes)
+        return found
+
+    assert not search("own")
+    found = search("cut")
+    assert found
+    pose = rough_pose.rough_pose(min(found, key=lambda p: p.score))
+    assert math.dist((pose.x_mm, pose.y_mm, pose.z_mm), (truth.x_mm, truth.y_mm, truth.z_mm)) < 20.0
+    assert pose.yaw_deg == pytest.approx(10.0, abs=1.5)
+
+
+def test_in_view_scores_discount_only_the_template_beyond_the_edge():
+    """A perfect face whose last columns lie beyond the image's edge scores its in-view share; rescored, 1 where at
+    least MIN_IN_VIEW of the template and MIN_POCKETS_IN_VIEW of its pockets are in view, unchanged otherwise, and
+    nothing is rescored where a placement wholly in view reaches MIN_MATCH."""
+    import cv2
+
+    from appliance.estimator import front_view
+    tmpl = PalletModel.build(epal()).front_template[0]
+    img = np.sign(tmpl).astype(np.float32)
+    weight = np.abs(tmpl)
+    branches = set()
+    for cut in (3, 12, 40):                          # columns beyond the edge: part of a block, a block, a pocket too
+        outside = np.zeros(img.shape, bool)
+        outside[:, img.shape[1] - cut:] = True
+        shown = np.where(outside, np.float32(0.0), img)
+        raw = cv2.matchTemplate(shown, tmpl, cv2.TM_CCORR)
+        in_view = float(weight[~outside].sum())
+        pockets_in_view = float(weight[~outside & (tmpl < 0)].sum() / weight[tmpl < 0].sum())
+        assert float(raw[0, 0]) == pytest.approx(in_view, abs=1e-4)
+        rescored = float(front_view.in_view_scores(raw, outside, tmpl)[0, 0])
+        rescore = in_view >= front_view.MIN_IN_VIEW and pockets_in_view >= front_view.MIN_POCKETS_IN_VIEW
+        branches.add(rescore)
+        assert rescored == (pytest.approx(1.0, abs=1e-4) if rescore else float(raw[0, 0]))
+    assert branches == {True, False}
+    assert front_view.in_view_scores(raw, np.zeros(img.shape, bool), tmpl) is raw        # nothing cut: as it was
+    # a face wholly in view that reaches MIN_MATCH: no placement is rescored (none may outrank it)
+    wide = np.zeros((img.shape[0], img.shape[1] + 30), np.float32)
+    wide[:, :img.shape[1]] = img
+    beyond = np.zeros(wide.shape, bool)
+    beyond[:, -10:] = True
+    raw = cv2.matchTemplate(wide, tmpl, cv2.TM_CCORR)
+    assert front_view.in_view_scores(raw, beyond, tmpl) is raw
+
+
 def test_front_view_does_not_take_a_solid_face_for_a_pallet():
     from appliance.estimator import front_view
     s, pt = EstimatorSettings(), PalletModel.build(epal())

@@ -14,11 +14,12 @@ The recordings live in ``../shared`` and never ship with the product: without it
 Today's numbers (docs/accuracy-real.md has the table and how they were measured):
 
 real-tof-plastic-pallet (ifm O3D303, 59 frames, config tests/data/real/real-tof-plastic-pallet.toml):
-found 55, accepted 55 (no_pockets 4, ok 55: the 10 frames at 17-23° that max_yaw_deg = 15 rejected as yaw_limit are
+found 57, accepted 57 (no_pockets 2, ok 57: the 10 frames at 17-23° that max_yaw_deg = 15 rejected as yaw_limit are
 accepted since session 10; frame 48, its tub holding most of the solid, since the front view also searches the
 solids' feet; frames 40, 45 and 56, the pallet turned 33-38°, since session 15: the front view's planes turned
-beyond search_yaw_deg = 25° up to max_yaw_deg = 45° find them, searched in a frame that found nothing else; the 4
-left are corner views or cut by the image's edge); still
+beyond search_yaw_deg = 25° up to max_yaw_deg = 45° find them, searched in a frame that found nothing else;
+frames 44 and 55, their faces cut by the image's edge, since session 16: scored over the template's part in
+view; the 2 left are corner views); still
 segments detected: frames 10-15 and 20-27 (the README's two groups; nothing else holds 5 poses in the 25 mm / 1°
 box); spread max − min / std, x y z mm, yaw °:
 10-15 (6 accepted): 2.51 / 0.908, 1.78 / 0.630, 2.64 / 1.019, 0.19 / 0.064;
@@ -53,7 +54,7 @@ RANGE_MARGIN_DEG, STD_MARGIN_DEG = 0.1, 0.05
 #: name with their spread per axis as (max − min, std) (ceilings, + the margins above)
 EXPECTED: dict[str, dict[str, Any]] = {
     "real-tof-plastic-pallet": {
-        "frames": 59, "found": 55, "accepted": 55,
+        "frames": 59, "found": 57, "accepted": 57,
         "segments": {
             "still 10-15": {"frames": 6, "accepted": 6, "x_mm": (2.51, 0.908), "y_mm": (1.78, 0.63),
                             "z_mm": (2.64, 1.019), "yaw_deg": (0.19, 0.064)},

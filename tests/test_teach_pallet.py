@@ -133,10 +133,11 @@ def test_the_tof_taught_type_finds_and_accepts_as_many_as_the_hand_written_one(r
     """On the taught frames (the command's own report) and over the whole recording as ``palletd evaluate``
     runs it, within the thesis' ±15° and at the default ``max_yaw_deg`` (45°), the taught type (980.5 mm wide,
     pockets 141 mm high: the ToF's 16 mm pixel, see the xfail above) finds as many as the hand-written one and
-    accepts at most one fewer: at 15° both find 49 and accept 39; at 45° both find 55, accepted 54 / 55 (at 25°,
-    the default until session 15: 54 / 51 against 52 / 52; frame 54 at 26.1° is beyond a 25° gate as the taught
-    face fits it). Before session 15's turned planes (the front view searching faces turned beyond
-    ``search_yaw_deg`` up to ``max_yaw_deg`` where nothing else was found) at 25°: 48 / 47 against 51 / 51."""
+    accepts at most one fewer (at 15°: 51 / 39 against 50 / 39), but for the two faces cut by the image's edge
+    that the hand-written type's template matches over their part in view (frames 44 and 55, found since
+    session 16: ``front_view.in_view_scores``): the taught template, its pockets 16 mm taller than the real
+    ones, finds 44 (rejected: ``one_sided_face``) and not 55. At 45°: 55 / 54 against 57 / 57; at 25°: 54 / 51
+    against 54 / 52. (Session 15, before them: 55 / 54 against 55 / 55 at 45°.)"""
     r, taught = _teach_tof(real_tof_recording, tmp_path)
     lines = [ln for ln in r.stderr.splitlines() if "found" in ln and "accepted" in ln]
     taught_line, hand_line = lines[-2], lines[-1]
@@ -146,7 +147,10 @@ def test_the_tof_taught_type_finds_and_accepts_as_many_as_the_hand_written_one(r
         a = int(line.split("accepted ")[1].split("/")[0])
         return f, a
 
-    assert counts(taught_line)[0] >= counts(hand_line)[0] and counts(taught_line)[1] >= counts(hand_line)[1] - 1
+    # the hand-written type's two cut faces (docstring): at most two found and three accepted more
+    cut_faces = 2
+    assert (counts(taught_line)[0] >= counts(hand_line)[0] - cut_faces
+            and counts(taught_line)[1] >= counts(hand_line)[1] - 1 - cut_faces)
     settings = load_config(ROOT / "tests/data/real/real-tof-plastic-pallet.toml")
     with open_source(str(real_tof_recording)) as src:
         frames = [f for f in src if not isinstance(f, FrameError)]
@@ -156,5 +160,6 @@ def test_the_tof_taught_type_finds_and_accepts_as_many_as_the_hand_written_one(r
     assert got["frames"] == want["frames"] == 59
     assert got["found"] >= want["found"] and got["accepted"] >= want["accepted"] - 1, (got, want)
     got, want = redetect(frames, settings, taught), redetect(frames, settings, hand)
-    assert got["found"] >= want["found"] and got["accepted"] >= want["accepted"] - 1, (got, want)
+    assert got["found"] >= want["found"] - cut_faces and got["accepted"] >= want["accepted"] - 1 - cut_faces, \
+        (got, want)
     assert (got["found"], got["accepted"]) >= (55, 54), got

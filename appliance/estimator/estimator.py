@@ -335,7 +335,12 @@ class Estimator:
         (no slice held even a hole's core): where that found nothing either, of any type, every second slice once
         more with its solids' planes turned beyond the yaw the search is sized for (``search_yaw_deg``) up to
         ``max_yaw_deg`` (:meth:`~appliance.estimator.front_view.FaceViews.wide_planes`): a pallet a person set down
-        turned further than the slices and pocket gates allow is found, not missed, and the gate judges it."""
+        turned further than the slices and pocket gates allow is found, not missed, and the gate judges it. Before
+        them (``wide`` too, nothing found), the own and foot planes whose view the image's edge cuts are matched once
+        more with a face cut by the edge scored over its part in view, and so are the turned planes
+        (:func:`~appliance.estimator.front_view.in_view_scores`): only in a frame that found nothing else, where a
+        rescored placement competes with no evidence the frame has (a placement a pocket pitch beside a face,
+        rescored, beat the slices' weak pair of the real ToF frame 46 as the taught type, and diverged)."""
         pairs: list[tuple[PalletModel, pockets.PocketPair]] = []
         deadline = ctx.deadline
         with ctx.stage("Front view match"):
@@ -343,11 +348,11 @@ class Estimator:
             todo = list(models)
             # what each kind of pass searched already, per type (find_pallets' ``seen``)
             searched: dict[str, dict[str, list]] = {kind: {m.pallet.name: [] for m in models}
-                                                    for kind in ("own", "foot", "wide")}
+                                                    for kind in ("own", "foot", "cut", "wide")}
             passes = ((ctx.slices[::2], "own"), (ctx.slices[1::2], "own"), (ctx.slices[::2], "foot"),
-                      (ctx.slices[::2], "wide"))
+                      (ctx.slices[::2], "cut"), (ctx.slices[::2], "wide"))
             for half, planes in passes:
-                if planes == "wide" and (pairs or not wide):
+                if planes in ("cut", "wide") and (pairs or not wide):
                     break
                 for sl in half:
                     if deadline.expired(front_view.RESERVE_MS):

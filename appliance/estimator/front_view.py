@@ -16,7 +16,8 @@ slivers that no rectangle fit accepts. Here the face is found without holes:
    pocket openings, 0 elsewhere: load above, floor or beam below, neighbours
    beside) is correlated over the rectified view; peaks above
    ``MIN_MATCH`` are pallets, and their pockets' corners on the plane feed the
-   rough pose exactly like measured holes.
+   rough pose exactly like measured holes. A face cut by the image's edge is
+   scored over its part in view (``MIN_IN_VIEW``).
 
 A solid box of a pallet's size scores ~0.2 (its "pockets" are on the plane),
 a pallet 0.83–1.0 (0.95 typical); clutter and empty rack bays reach ~0.67.
@@ -75,6 +76,15 @@ PRESCREEN_MATCH = 0.6
 #: registration and quality gate (rough pose to gate ~7 ms median, ~12 ms p90 at 848×480 on front-view frames),
 #: which are never skipped; what the search found before it stopped is kept
 RESERVE_MS = 8.0
+#: a face cut by the image's edge is scored over its part in view (:func:`in_view_scores`) where at least this share
+#: of the template's weight is in view (at most a fifth of the face beyond the edge) and this share of its pockets'
+#: weight (at most half of one pocket): the real ToF recording's frame 44, the pallet at the image's side with its
+#: right runner beyond the edge, matched 0.748 as a whole, 0.88 over the 85 % in view (pockets 93 %); frame 55,
+#: turned −38° at 1.9 m, its face's lower left below the image's bottom edge: 0.751, 0.82 over 92 % (97 %). A sum of
+#: float32 weights is 1 within IN_VIEW_EPS
+MIN_IN_VIEW = 0.8
+MIN_POCKETS_IN_VIEW = 0.75
+IN_VIEW_EPS = 1e-4
 #: the name of this step in ``Deadline.cut`` (the measurement's ``cut_short``)
 STEP = "front view"
 
@@ -215,14 +225,24 @@ def _homography(view: LevelView, yaw: float, off: float, a0: float, b0: float, g
 
 def rectified(view: LevelView, yaw: float, off: float, a0: float, b0: float, nx: int, ny: int,
               g: float = GRID_MM) -> np.ndarray:
-    """The class image (+1 on the plane, −1 behind, 0 in front / no data) resampled onto the plane grid.
+    """The class image (+1 on the plane, −1 behind, 0 in front / no data) resampled onto the plane grid
+    (:func:`rectified_view`'s first part)."""
+    return rectified_view(view, yaw, off, a0, b0, nx, ny, g)[0]
+
+
+def rectified_view(view: LevelView, yaw: float, off: float, a0: float, b0: float, nx: int, ny: int,
+                   g: float = GRID_MM) -> tuple[np.ndarray, np.ndarray | None]:
+    """(class image, the cells outside the image or None where there is none): :func:`rectified`'s image, and
+    where the grid reaches past the image's edge which of its cells do (they read 0 there, as cells without data
+    do; :func:`face_peaks` scores a face cut by the edge over its part in view).
 
     The depth image is warped onto the grid (nearest pixel); a cell's plane point has camera depth t (the
     homography's third row), and a pixel of depth d on the same ray lies off·(d/t − 1) behind the plane.
     """
     h = _homography(view, yaw, off, a0, b0, g)
+    # the border reads −1, a depth no pixel has: the cells beyond the image's edge (no depth either: class 0)
     d = cv2.warpPerspective(view.depth_work, h, (nx, ny), flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP,
-                            borderMode=cv2.BORDER_CONSTANT, borderValue=0.0)
+                            borderMode=cv2.BORDER_CONSTANT, borderValue=-1.0)
     jj = np.arange(nx, dtype=np.float32)[None, :]
     ii = np.arange(ny, dtype=np.float32)[:, None]
     t = np.float32(h[2, 0]) * jj + np.float32(h[2, 1]) * ii + np.float32(h[2, 2])
@@ -232,7 +252,7 @@ def rectified(view: LevelView, yaw: float, off: float, a0: float, b0: float, nx:
     cls *= np.float32(-1.0)
     cls[np.abs(behind) <= band] = 1.0
     cls[(d <= 0) | (t <= 1.0)] = 0.0
-    return cls
+    return cls, (d < 0) if float(d.min()) < 0.0 else None
 
 
 def measure_opening(img: np.ndarray, cx: float, cy: float, model: PalletModel) -> tuple[float, float]:
@@ -498,6 +518,8 @@ class FaceViews:
         #: (z0, box, plane index) → (class image, its origin a0, b0 mm, each type's window: j, k, nx, ny cells[,
         #: the image coarsened: :meth:`coarse_score`])
         self._images: dict[tuple, tuple] = {}
+        #: (z0, box, plane index) → that class image's cells beyond the image's edge (None: none is)
+        self._outside: dict[tuple, np.ndarray | None] = {}
         #: each slice's solids that may hold a face of any of ``models``, by z0 (:func:`solids`)
         self._solids: dict[float, list[Solid]] = {}
         #: each solid's pixel count, by (z0, box)
@@ -603,14 +625,18 @@ class FaceViews:
     def planes_of(self, kind: str, view: LevelView, mask: np.ndarray, key: SolidKey,
                   settings: EstimatorSettings) -> list[tuple[int, Plane]]:
         """(index, plane) of the solid ``key``'s planes of one kind: ``"own"`` (:meth:`face_planes`), ``"foot"``
-        (:meth:`foot_planes`) or ``"wide"`` (:meth:`wide_planes`)."""
+        (:meth:`foot_planes`), ``"wide"`` (:meth:`wide_planes`), or ``"cut"``: its own and its foot's again, to be
+        matched where their view is cut by the image's edge (:func:`find_pallets`)."""
         if kind == "own":
             return list(enumerate(self.face_planes(view, mask, key, settings)))
         if kind == "foot":
             return self.foot_planes(view, mask, key, settings)
         if kind == "wide":
             return self.wide_planes(view, mask, key, settings)
-        raise ValueError(f"front view: no planes of kind {kind!r} (own, foot, wide)")
+        if kind == "cut":
+            return [*enumerate(self.face_planes(view, mask, key, settings)),
+                    *self.foot_planes(view, mask, key, settings)]
+        raise ValueError(f"front view: no planes of kind {kind!r} (own, foot, wide, cut)")
 
     def window(self, view: LevelView, key: SolidKey, index: int, plane: Plane,
                model: PalletModel) -> tuple[np.ndarray, float, float]:
@@ -619,7 +645,8 @@ class FaceViews:
         there (:func:`_fits`)."""
         entry = self._images.get((*key, index))
         if entry is None:
-            entry = self._rectify(view, plane)
+            *entry, self._outside[(*key, index)] = self._rectify(view, plane)
+            entry = tuple(entry)
             self._images[(*key, index)] = entry
         img, a0, b0, cells = entry[:4]
         if model.pallet.name not in cells:
@@ -628,8 +655,19 @@ class FaceViews:
         j, k, nx, ny = cells[model.pallet.name]
         return img[k:k + ny, j:j + nx], a0 + j * GRID_MM, b0 + k * GRID_MM
 
-    def _rectify(self, view: LevelView, plane: Plane,
-                 ) -> tuple[np.ndarray, float, float, dict[str, tuple[int, int, int, int]]]:
+    def outside(self, key: SolidKey, index: int, model: PalletModel) -> np.ndarray | None:
+        """The cells of ``model``'s window (:meth:`window`, asked for first) beyond the image's edge; None where
+        none is."""
+        full = self._outside[(*key, index)]
+        if full is None:
+            return None
+        j, k, nx, ny = self._images[(*key, index)][3][model.pallet.name]
+        cut = full[k:k + ny, j:j + nx]
+        return cut if cut.any() else None
+
+    def _rectify(self, view: LevelView, plane: Plane) -> tuple[np.ndarray, float, float,
+                                                               dict[str, tuple[int, int, int, int]],
+                                                               np.ndarray | None]:
         regions = [(m.pallet.name, *region(plane, m.pallet)) for m in self.models]
         regions = [r for r, m in zip(regions, self.models, strict=True) if _fits(m, r[3], r[4])]
         _, ref_a, ref_b, _, _ = regions[0]
@@ -640,8 +678,8 @@ class FaceViews:
         j1 = max(j + nx for j, _, nx, _ in cells.values())
         k1 = max(k + ny for _, k, _, ny in cells.values())
         a0, b0 = ref_a + j0 * GRID_MM, ref_b + k0 * GRID_MM
-        img = rectified(view, math.radians(plane[0]), plane[1], a0, b0, j1 - j0, k1 - k0)
-        return img, a0, b0, {name: (j - j0, k - k0, nx, ny) for name, (j, k, nx, ny) in cells.items()}
+        img, outside = rectified_view(view, math.radians(plane[0]), plane[1], a0, b0, j1 - j0, k1 - k0)
+        return img, a0, b0, {name: (j - j0, k - k0, nx, ny) for name, (j, k, nx, ny) in cells.items()}, outside
 
 
 def find_pallets(view: LevelView, mask: np.ndarray, z0: float, model: PalletModel,
@@ -658,7 +696,9 @@ def find_pallets(view: LevelView, mask: np.ndarray, z0: float, model: PalletMode
     without one. ``views``: the frame's front views shared by the types searched (:class:`FaceViews`, of which
     ``model`` is one: several types search one solid); None: this search's own. ``planes``: which of the solids'
     planes are matched (:meth:`FaceViews.planes_of`): their own, their foot's, or those turned beyond the
-    searched yaw.
+    searched yaw, or (``"cut"``) their own and foot planes again where the image's edge cuts their view; in those
+    two, frames where nothing else was found, a face cut by the edge is scored over its part in view
+    (:func:`in_view_scores`).
     """
     seen = [] if seen is None else seen
     views = FaceViews((model,)) if views is None else views
@@ -688,27 +728,35 @@ def find_pallets(view: LevelView, mask: np.ndarray, z0: float, model: PalletMode
                 deadline.cut_short(STEP)
                 return out
             img, a0_img, b0_img = views.window(view, key, index, plane, model)
+            # The last passes (a frame that found nothing else) score a face cut by the image's edge over its part
+            # in view; the "cut" pass matches again only the own and foot planes whose view the edge cuts.
+            outside = views.outside(key, index, model) if planes in ("cut", "wide") else None
+            if planes == "cut" and outside is None:
+                continue
             # The planes turned beyond the yaw range are searched in frames that found nothing, mostly walls'
             # and loads' sides: screened with one type too (the screen's margin: :data:`PRESCREEN_MATCH`).
             if (views.screens or planes == "wide") and not views.promising(key, index, model):
                 continue
-            out += match_plane(view, math.radians(yaw_deg), off, a0_img, b0_img, nx, ny, model, z0, img=img)
+            out += match_plane(view, math.radians(yaw_deg), off, a0_img, b0_img, nx, ny, model, z0, img=img,
+                               outside=outside)
     return out
 
 
 def match_plane(view: LevelView, yaw: float, off: float, a0: float, b0: float, nx: int, ny: int,
                 model: PalletModel, z0: float, min_match: float = MIN_MATCH,
-                img: np.ndarray | None = None) -> list[PocketPair]:
+                img: np.ndarray | None = None, outside: np.ndarray | None = None) -> list[PocketPair]:
     """Pocket pairs of the faces matched in the front view of one vertical plane (yaw rad, ``off`` mm along its
     normal), over ``nx`` × ``ny`` cells of ``GRID_MM`` from (a0, b0) along the plane and down: up to
     ``MAX_PEAKS`` template peaks of at least ``min_match``, each peak's surroundings then masked. ``img``: that
-    view's class image where it is rectified already (:class:`FaceViews`), None: rectified here."""
+    view's class image where it is rectified already (:class:`FaceViews`), None: rectified here; ``outside``: that
+    image's cells beyond the image's edge (:func:`rectified_view`), where a face cut by the edge is to be scored
+    over its part in view (None: every placement scored whole)."""
     if img is None:
         img = rectified(view, yaw, off, a0, b0, nx, ny)
     elif img.shape != (ny, nx):
         raise ValueError(f"front view image {img.shape} is not the {ny} x {nx} cells asked for")
     return [peak_pair(view, img, yaw, off, a0, b0, model, z0, peak)
-            for peak in face_peaks(img, model, a0, b0, min_match)]
+            for peak in face_peaks(img, model, a0, b0, min_match, outside)]
 
 
 def peak_pair(view: LevelView, img: np.ndarray, yaw: float, off: float, a0: float, b0: float, model: PalletModel,
@@ -731,13 +779,19 @@ def plane_of(pose: PalletPose) -> tuple[float, float, float]:
 
 
 def face_peaks(img: np.ndarray, model: PalletModel, a0: float, b0: float,
-               min_match: float = MIN_MATCH) -> list[tuple[float, float, float]]:
+               min_match: float = MIN_MATCH, outside: np.ndarray | None = None) -> list[tuple[float, float, float]]:
     """The face template's peaks in a rectified class image whose first cell is at (a0, b0) along the plane and
     down: (match, the reference point along the plane, its height; mm), up to ``MAX_PEAKS`` of at least
-    ``min_match``, best first, each peak's surroundings masked before the next."""
+    ``min_match``, best first, each peak's surroundings masked before the next. ``outside``: the image's cells
+    beyond the camera image's edge (:func:`rectified_view`), where a face cut by it is scored over its part in view
+    (:func:`in_view_scores`)."""
     pallet = model.pallet
     tmpl, tx_lo, ty_lo = model.front_template
     score = cv2.matchTemplate(img, tmpl, cv2.TM_CCORR)
+    # a cut placement's score rises at most to its raw one over MIN_IN_VIEW: none reaches min_match where no raw
+    # score reaches MIN_IN_VIEW of it (most views of a frame without a face, at half the cost of the rescoring)
+    if outside is not None and float(score.max()) >= MIN_IN_VIEW * min_match:
+        score = in_view_scores(score, outside, tmpl, min_match)
     out: list[tuple[float, float, float]] = []
     for _ in range(MAX_PEAKS):
         _, best, _, (j, k) = cv2.minMaxLoc(score)
@@ -751,6 +805,36 @@ def face_peaks(img: np.ndarray, model: PalletModel, a0: float, b0: float,
         rk = math.ceil(pallet.height_mm / GRID_MM)
         score[max(k - rk, 0):k + rk + 1, max(j - rj, 0):j + rj + 1] = -1.0
     return out
+
+
+def in_view_scores(score: np.ndarray, outside: np.ndarray, tmpl: np.ndarray,
+                   min_match: float = MIN_MATCH) -> np.ndarray:
+    """The template's scores where the face is cut by the image's edge, over the template's part in view.
+
+    ``score`` is the template's correlation with a class image whose cells ``outside`` lie beyond the image. A
+    placement with part of the template there scores that part as 0, as if the sensor had seen no face in it; but
+    those cells say nothing of the scene, only of the camera's field of view. So a placement with at least
+    ``MIN_IN_VIEW`` of the template's weight in view, and ``MIN_POCKETS_IN_VIEW`` of its pockets' weight, scores
+    its score divided by the weight in view; every other placement keeps its score. Only where no placement with
+    the template wholly in view reaches ``min_match``: a face seen whole is found as it always was, and a
+    placement shifted partly beyond the edge never outranks it (a cut placement's rescored score beat the true
+    one's on the real ToF frame 46 as a taught type, and its registration diverged). (Cells in view without
+    depth are not discounted: the measured-cells normalisation found walls and clutter, docs/tuning.md, "the front
+    view counted over measured cells".)"""
+    in_view = (~outside).astype(np.float32)
+    weight = np.abs(tmpl)
+    seen = cv2.matchTemplate(in_view, weight, cv2.TM_CCORR)
+    whole = seen >= np.float32(1.0 - IN_VIEW_EPS)
+    if whole.any() and float(score[whole].max()) >= min_match:
+        return score
+    pockets = np.where(tmpl < 0, weight, np.float32(0.0))
+    pockets /= np.float32(pockets.sum())
+    pockets_seen = cv2.matchTemplate(in_view, pockets, cv2.TM_CCORR)
+    cut = (seen < np.float32(1.0 - IN_VIEW_EPS)) & (seen >= np.float32(MIN_IN_VIEW)) \
+        & (pockets_seen >= np.float32(MIN_POCKETS_IN_VIEW))
+    if not cut.any():
+        return score
+    return np.where(cut, score / np.maximum(seen, np.float32(MIN_IN_VIEW)), score)
 
 
 def _coarsened(img: np.ndarray) -> np.ndarray:
