@@ -272,14 +272,15 @@ def test_a_put_away_frame_error_line_has_the_keys_of_every_put_away_line() -> No
 def test_fast_helpers_match_numpy() -> None:
     """The cost cuts' helpers give numpy's own answers bit for bit: the percentile on one partition, the sort by
     segment and height as one key sort, the volume's cell counts by bincount and by np.unique."""
-    from appliance.putaway.rack import _percentiles, _sorted_by_segment
+    from appliance.estimator.stats import percentiles
+    from appliance.putaway.rack import _sorted_by_segment
     from appliance.putaway.volume import _cell_counts
     rng = np.random.default_rng(20)
     for n in (1, 2, 3, 31, 500, 4001):
         for dtype in (np.float32, np.float64):
             v = rng.normal(300.0, 80.0, n).astype(dtype)
-            for q in ((2.0, 98.0), (75.0,), (0.0, 100.0)):
-                got, want = _percentiles(v, q), np.percentile(v, q)
+            for q in ((2.0, 98.0), (75.0,), (0.0, 100.0), (1.0, 99.0), (99.0,)):
+                got, want = percentiles(v, q), np.percentile(v, q)
                 assert got.dtype == want.dtype and np.array_equal(got, want)
         y = np.round(rng.normal(200.0, 400.0, n) * 4.0).astype(np.float32) / np.float32(4.0)   # ties, negatives
         seg = rng.integers(0, 12, n)

@@ -38,6 +38,7 @@ from appliance.estimator.level import LevelView
 from appliance.estimator.pixels import nonzero
 from appliance.estimator.pockets import Pocket, PocketPair
 from appliance.estimator.rectangles import Borders, Rect, order_corners
+from appliance.estimator.stats import percentiles
 from appliance.geometry import PalletPose
 from appliance.pallet_types import PalletType
 from appliance.settings import EstimatorSettings
@@ -398,7 +399,7 @@ def _foot(pts: np.ndarray | None, face_height_mm: float) -> np.ndarray | None:
     if pts is None:
         return None
     y = pts[:, 1]                                                       # level y: down
-    foot = y >= float(np.percentile(y, 99)) - FOOT_HEIGHTS * face_height_mm
+    foot = y >= float(percentiles(y, (99.0,))[0]) - FOOT_HEIGHTS * face_height_mm
     return foot if 50 <= foot.sum() < 0.9 * len(y) else None
 
 
@@ -465,7 +466,7 @@ def _extents(pts: np.ndarray, hypotheses: list[tuple[float, float]]) -> list[Pla
         if on.sum() < 30:
             continue
         a_on, b_on = a[on], pts[on, 1]
-        p1, p99 = np.percentile(a_on, (1, 99))
+        p1, p99 = percentiles(a_on, (1.0, 99.0))
         out.append((yaw_deg, off, float(p1), float(p99), float(b_on.min()), float(b_on.max())))
     return out
 

@@ -17,12 +17,30 @@ MAD_TO_SIGMA = 1.4826
 
 
 def percentile(vals: np.ndarray, q: float) -> float:
-    """``np.percentile(vals, q)`` (linear interpolation) by partial sorting: several times faster on small arrays."""
+    """``np.percentile(vals, q)`` (linear interpolation) by partial sorting: several times faster on small arrays.
+    Its interpolation is a + (b − a)·t throughout, numpy's within a rounding (numpy's is b − (b − a)·(1 − t) from
+    t = 0.5 on; :func:`percentiles` is that, exactly)."""
     pos = (vals.size - 1) * q / 100.0
     lo = math.floor(pos)
     hi = min(lo + 1, vals.size - 1)
     part = np.partition(vals, (lo, hi)) if hi != lo else np.partition(vals, lo)
     return float(part[lo] + (part[hi] - part[lo]) * (pos - lo))
+
+
+def percentiles(vals: np.ndarray, q: tuple[float, ...]) -> np.ndarray:
+    """``np.percentile(vals, q)`` of a 1-d array, bit for bit (its 'linear' method: the same virtual index, the
+    same interpolation either side of t = 0.5, the same dtype), on one partition: without np.percentile's generic
+    machinery, which costs more than the partition on the few thousand values of a front-view plane or a beam's
+    band."""
+    n = vals.size
+    vi = (n - 1) * (np.asarray(q, dtype=np.float64) / 100.0)
+    prev = np.floor(vi).astype(np.intp)
+    nxt = np.minimum(prev + 1, n - 1)
+    part = np.partition(vals, np.unique(np.concatenate([prev, nxt])))
+    a, b = part[prev], part[nxt]
+    t = vi - prev
+    diff = b - a
+    return np.where(t >= 0.5, b - diff * (1 - t), a + diff * t)
 
 
 def median(vals: np.ndarray) -> float:

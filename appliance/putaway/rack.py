@@ -44,6 +44,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from appliance.estimator.stats import percentiles
 from appliance.pallet_types import PalletType
 from appliance.putaway.boxes import drop_point
 from appliance.putaway.points import LevelCloud
@@ -444,21 +445,6 @@ class ByHeight:
         return x[keep], y[keep], z[keep]
 
 
-def _percentiles(v: np.ndarray, q: tuple[float, ...]) -> np.ndarray:
-    """``np.percentile(v, q)`` of a 1-d array (its 'linear' method, the same arithmetic and dtype) on one
-    partition: without np.percentile's generic machinery, which costs more than the partition on the few thousand
-    points of a band."""
-    n = v.size
-    vi = (n - 1) * (np.asarray(q, dtype=np.float64) / 100.0)
-    prev = np.floor(vi).astype(np.intp)
-    nxt = np.minimum(prev + 1, n - 1)
-    part = np.partition(v, np.unique(np.concatenate([prev, nxt])))
-    a, b = part[prev], part[nxt]
-    t = vi - prev
-    diff = b - a
-    return np.where(t >= 0.5, b - diff * (1 - t), a + diff * t)
-
-
 def _band(points: ByHeight, yaw_deg: float, rho_lo: float, rho_hi: float,
           top: float, bottom: float) -> tuple[float, float, float, float] | None:
     """(top, bottom) level y of the beam rows of a Hough cell, and (first, last) s of its face: from the lowest
@@ -477,7 +463,7 @@ def _band(points: ByHeight, yaw_deg: float, rho_lo: float, rho_hi: float,
     if int(sel.sum()) < 30:
         return None
     s = s_all[sel]
-    a, b = _percentiles(s, (2.0, 98.0))
+    a, b = percentiles(s, (2.0, 98.0))
     ns = max(1, int((b - a) / ROW_BIN_MM))
     inside = (s >= a) & (s < b)
     sb = ((s[inside] - a) / ROW_BIN_MM).astype(np.int64).clip(0, ns - 1)
@@ -608,7 +594,7 @@ def _density_edges(s: np.ndarray, y: np.ndarray, segment_mm: float = 250.0) -> t
     def intercept(v: np.ndarray) -> float:
         mv = np.bincount(seg_of, weights=v) / m
         slope = np.bincount(seg_of, weights=di * (v - mv[seg_of])) / dd
-        return float(_percentiles(mv - slope * mi, (75.0,))[0])
+        return float(percentiles(mv - slope * mi, (75.0,))[0])
 
     top = intercept(ys[np.repeat(a, m) + ii])
     bottom = -intercept(-ys[np.repeat(a + n - 1, m) - ii])      # the ranks from the bottom, heights negated
