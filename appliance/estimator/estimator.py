@@ -335,12 +335,13 @@ class Estimator:
         (no slice held even a hole's core): where that found nothing either, of any type, every second slice once
         more with its solids' planes turned beyond the yaw the search is sized for (``search_yaw_deg``) up to
         ``max_yaw_deg`` (:meth:`~appliance.estimator.front_view.FaceViews.wide_planes`): a pallet a person set down
-        turned further than the slices and pocket gates allow is found, not missed, and the gate judges it. Before
-        them (``wide`` too, nothing found), the own and foot planes whose view the image's edge cuts are matched once
-        more with a face cut by the edge scored over its part in view, and so are the turned planes
-        (:func:`~appliance.estimator.front_view.in_view_scores`): only in a frame that found nothing else, where a
-        rescored placement competes with no evidence the frame has (a placement a pocket pitch beside a face,
-        rescored, beat the slices' weak pair of the real ToF frame 46 as the taught type, and diverged)."""
+        turned further than the slices and pocket gates allow is found, not missed, and the gate judges it. These
+        last passes (``wide``, nothing found) score a face cut by the image's edge over its part in view
+        (:func:`~appliance.estimator.front_view.in_view_scores`): first the own and foot planes whose view the edge
+        cuts, matched once more (``"cut"``), then the turned planes. Only there, so that a rescored placement
+        competes with no evidence the frame has (rescored in every pass, a placement a pocket pitch beside the real
+        ToF frame 46's face, 8 % of it beyond the edge, outranked the slices' weak pair there as teach-pallet's
+        taught type, and its registration diverged)."""
         pairs: list[tuple[PalletModel, pockets.PocketPair]] = []
         deadline = ctx.deadline
         with ctx.stage("Front view match"):

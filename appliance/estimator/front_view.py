@@ -816,12 +816,11 @@ def in_view_scores(score: np.ndarray, outside: np.ndarray, tmpl: np.ndarray,
     placement with part of the template there scores that part as 0, as if the sensor had seen no face in it; but
     those cells say nothing of the scene, only of the camera's field of view. So a placement with at least
     ``MIN_IN_VIEW`` of the template's weight in view, and ``MIN_POCKETS_IN_VIEW`` of its pockets' weight, scores
-    its score divided by the weight in view; every other placement keeps its score. Only where no placement with
-    the template wholly in view reaches ``min_match``: a face seen whole is found as it always was, and a
-    placement shifted partly beyond the edge never outranks it (a cut placement's rescored score beat the true
-    one's on the real ToF frame 46 as a taught type, and its registration diverged). (Cells in view without
-    depth are not discounted: the measured-cells normalisation found walls and clutter, docs/tuning.md, "the front
-    view counted over measured cells".)"""
+    its score divided by the weight in view; every other placement keeps its score. Nothing is rescored where a
+    placement with the template wholly in view reaches ``min_match``: a face seen whole is found as it always was,
+    and no placement shifted partly beyond the edge outranks it. (Cells in view without depth are not discounted:
+    the measured-cells normalisation found walls and clutter, docs/tuning.md, "the front view counted over
+    measured cells".)"""
     in_view = (~outside).astype(np.float32)
     weight = np.abs(tmpl)
     seen = cv2.matchTemplate(in_view, weight, cv2.TM_CCORR)
