@@ -530,6 +530,8 @@ class FaceViews:
         self._points: dict[SolidKey, np.ndarray | None] = {}
         #: several types: each type's template coarsened to 2 × 2 cells, by name (:meth:`promising`)
         self._coarse: dict[str, np.ndarray] = {}
+        #: (z0, box, plane index, type name) → the type's template correlated over its window (:meth:`scores`)
+        self._scores: dict[tuple, np.ndarray] = {}
 
     @property
     def screens(self) -> bool:
@@ -666,6 +668,20 @@ class FaceViews:
         cut = full[k:k + ny, j:j + nx]
         return cut if cut.any() else None
 
+    def scores(self, key: SolidKey, index: int, model: PalletModel) -> np.ndarray:
+        """``model``'s face template correlated over its window of the solid's ``index``-th plane (:meth:`window`,
+        asked for first), once a frame: a face's match (:func:`face_peaks`) starts from it, and the last passes'
+        rescoring of views the image's edge cuts needs only the views whose best raw score may cross
+        ``MIN_MATCH`` (:func:`find_pallets`)."""
+        k = (*key, index, model.pallet.name)
+        found = self._scores.get(k)
+        if found is None:
+            j, kk, nx, ny = self._images[(*key, index)][3][model.pallet.name]
+            img = self._images[(*key, index)][0][kk:kk + ny, j:j + nx]
+            found = cv2.matchTemplate(img, model.front_template[0], cv2.TM_CCORR)
+            self._scores[k] = found
+        return found
+
     def _rectify(self, view: LevelView, plane: Plane) -> tuple[np.ndarray, float, float,
                                                                dict[str, tuple[int, int, int, int]],
                                                                np.ndarray | None]:
@@ -732,32 +748,37 @@ def find_pallets(view: LevelView, mask: np.ndarray, z0: float, model: PalletMode
             # The last passes (a frame that found nothing else) score a face cut by the image's edge over its part
             # in view; the "cut" pass matches again only the own and foot planes whose view the edge cuts.
             outside = views.outside(key, index, model) if planes in ("cut", "wide") else None
-            if planes == "cut" and outside is None:
+            # ... a view the own or foot pass matched already, whose best raw score cannot cross MIN_MATCH rescored,
+            # needs no second match (in_view_scores: a cut placement rises at most to its raw score / MIN_IN_VIEW)
+            if planes == "cut" and (outside is None
+                                    or float(views.scores(key, index, model).max()) < MIN_IN_VIEW * MIN_MATCH):
                 continue
             # The planes turned beyond the yaw range are searched in frames that found nothing, mostly walls'
             # and loads' sides: screened with one type too (the screen's margin: :data:`PRESCREEN_MATCH`).
             if (views.screens or planes == "wide") and not views.promising(key, index, model):
                 continue
             out += match_plane(view, math.radians(yaw_deg), off, a0_img, b0_img, nx, ny, model, z0, img=img,
-                               outside=outside)
+                               outside=outside, score=views.scores(key, index, model))
     return out
 
 
 def match_plane(view: LevelView, yaw: float, off: float, a0: float, b0: float, nx: int, ny: int,
                 model: PalletModel, z0: float, min_match: float = MIN_MATCH,
-                img: np.ndarray | None = None, outside: np.ndarray | None = None) -> list[PocketPair]:
+                img: np.ndarray | None = None, outside: np.ndarray | None = None,
+                score: np.ndarray | None = None) -> list[PocketPair]:
     """Pocket pairs of the faces matched in the front view of one vertical plane (yaw rad, ``off`` mm along its
     normal), over ``nx`` × ``ny`` cells of ``GRID_MM`` from (a0, b0) along the plane and down: up to
     ``MAX_PEAKS`` template peaks of at least ``min_match``, each peak's surroundings then masked. ``img``: that
     view's class image where it is rectified already (:class:`FaceViews`), None: rectified here; ``outside``: that
     image's cells beyond the image's edge (:func:`rectified_view`), where a face cut by the edge is to be scored
-    over its part in view (None: every placement scored whole)."""
+    over its part in view (None: every placement scored whole); ``score``: the template's correlation over ``img``
+    where it is computed already (:meth:`FaceViews.scores`; not changed)."""
     if img is None:
         img = rectified(view, yaw, off, a0, b0, nx, ny)
     elif img.shape != (ny, nx):
         raise ValueError(f"front view image {img.shape} is not the {ny} x {nx} cells asked for")
     return [peak_pair(view, img, yaw, off, a0, b0, model, z0, peak)
-            for peak in face_peaks(img, model, a0, b0, min_match, outside)]
+            for peak in face_peaks(img, model, a0, b0, min_match, outside, score)]
 
 
 def peak_pair(view: LevelView, img: np.ndarray, yaw: float, off: float, a0: float, b0: float, model: PalletModel,
@@ -780,15 +801,17 @@ def plane_of(pose: PalletPose) -> tuple[float, float, float]:
 
 
 def face_peaks(img: np.ndarray, model: PalletModel, a0: float, b0: float,
-               min_match: float = MIN_MATCH, outside: np.ndarray | None = None) -> list[tuple[float, float, float]]:
+               min_match: float = MIN_MATCH, outside: np.ndarray | None = None,
+               score: np.ndarray | None = None) -> list[tuple[float, float, float]]:
     """The face template's peaks in a rectified class image whose first cell is at (a0, b0) along the plane and
     down: (match, the reference point along the plane, its height; mm), up to ``MAX_PEAKS`` of at least
     ``min_match``, best first, each peak's surroundings masked before the next. ``outside``: the image's cells
     beyond the camera image's edge (:func:`rectified_view`), where a face cut by it is scored over its part in view
-    (:func:`in_view_scores`)."""
+    (:func:`in_view_scores`); ``score``: the template's correlation over ``img`` where it is computed already (the
+    peaks are masked in a copy)."""
     pallet = model.pallet
     tmpl, tx_lo, ty_lo = model.front_template
-    score = cv2.matchTemplate(img, tmpl, cv2.TM_CCORR)
+    score = cv2.matchTemplate(img, tmpl, cv2.TM_CCORR) if score is None else score.copy()
     # a cut placement's score rises at most to its raw one over MIN_IN_VIEW: none reaches min_match where no raw
     # score reaches MIN_IN_VIEW of it (most views of a frame without a face, at half the cost of the rescoring)
     if outside is not None and float(score.max()) >= MIN_IN_VIEW * min_match:
