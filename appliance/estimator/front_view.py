@@ -673,13 +673,13 @@ class FaceViews:
         asked for first), once a frame: a face's match (:func:`face_peaks`) starts from it, and the last passes'
         rescoring of views the image's edge cuts needs only the views whose best raw score may cross
         ``MIN_MATCH`` (:func:`find_pallets`)."""
-        k = (*key, index, model.pallet.name)
-        found = self._scores.get(k)
+        entry = (*key, index, model.pallet.name)
+        found = self._scores.get(entry)
         if found is None:
-            j, kk, nx, ny = self._images[(*key, index)][3][model.pallet.name]
-            img = self._images[(*key, index)][0][kk:kk + ny, j:j + nx]
-            found = cv2.matchTemplate(img, model.front_template[0], cv2.TM_CCORR)
-            self._scores[k] = found
+            image, _, _, cells = self._images[(*key, index)][:4]
+            j, k, nx, ny = cells[model.pallet.name]                      # the window, as :meth:`window` cuts it
+            found = cv2.matchTemplate(image[k:k + ny, j:j + nx], model.front_template[0], cv2.TM_CCORR)
+            self._scores[entry] = found
         return found
 
     def _rectify(self, view: LevelView, plane: Plane) -> tuple[np.ndarray, float, float,
