@@ -530,8 +530,10 @@ class FaceViews:
         self._points: dict[SolidKey, np.ndarray | None] = {}
         #: several types: each type's template coarsened to 2 × 2 cells, by name (:meth:`promising`)
         self._coarse: dict[str, np.ndarray] = {}
-        #: (z0, box, plane index, type name) → the type's template correlated over its window (:meth:`scores`)
+        #: (z0, box, plane index, type name) → the type's template correlated over its window (:meth:`scores`), and
+        #: the best of it coarsened (:meth:`coarse_score`)
         self._scores: dict[tuple, np.ndarray] = {}
+        self._coarse_scores: dict[tuple, float | None] = {}
 
     @property
     def screens(self) -> bool:
@@ -544,7 +546,15 @@ class FaceViews:
         asked for first), both coarsened to 2 × 2 cells (block means, the template's ×4 so that a perfect match
         is still ~1; ~1/4 of the cells, ~1/5 of a match's cost); None where the coarse window is smaller than
         the template. Several types search every solid of a frame without whole pockets, each with its own
-        template: this keeps the matches that cannot find a face from costing a full match (:meth:`promising`)."""
+        template: this keeps the matches that cannot find a face from costing a full match (:meth:`promising`).
+        Found once a frame (the last passes screen a view again)."""
+        scored = (*key, index, model.pallet.name)
+        if scored in self._coarse_scores:
+            return self._coarse_scores[scored]
+        self._coarse_scores[scored] = found = self._coarse_score(key, index, model)
+        return found
+
+    def _coarse_score(self, key: SolidKey, index: int, model: PalletModel) -> float | None:
         tmpl = self._coarse.get(model.pallet.name)
         if tmpl is None:
             tmpl = _coarsened(model.front_template[0]) * np.float32(4.0)
@@ -559,11 +569,11 @@ class FaceViews:
             return None
         return float(cv2.matchTemplate(img, tmpl, cv2.TM_CCORR).max())
 
-    def promising(self, key: SolidKey, index: int, model: PalletModel) -> bool:
-        """Whether ``model``'s face may be on the plane (:meth:`coarse_score` at least ``PRESCREEN_MATCH``, or
-        too small a view to screen)."""
+    def promising(self, key: SolidKey, index: int, model: PalletModel, floor: float = PRESCREEN_MATCH) -> bool:
+        """Whether ``model``'s face may be on the plane (:meth:`coarse_score` at least ``floor``, or too small a
+        view to screen)."""
         score = self.coarse_score(key, index, model)
-        return score is None or score >= PRESCREEN_MATCH
+        return score is None or score >= floor
 
     def face_boxes(self, borders: Borders, view: LevelView, z0: float, model: PalletModel,
                    settings: EstimatorSettings) -> list[tuple[int, int, int, int]]:
@@ -749,9 +759,13 @@ def find_pallets(view: LevelView, mask: np.ndarray, z0: float, model: PalletMode
             # in view; the "cut" pass matches again only the own and foot planes whose view the edge cuts.
             outside = views.outside(key, index, model) if planes in ("cut", "wide") else None
             # ... a view the own or foot pass matched already, whose best raw score cannot cross MIN_MATCH rescored,
-            # needs no second match (in_view_scores: a cut placement rises at most to its raw score / MIN_IN_VIEW)
-            if planes == "cut" and (outside is None
-                                    or float(views.scores(key, index, model).max()) < MIN_IN_VIEW * MIN_MATCH):
+            # needs no second match (in_view_scores: a cut placement rises at most to its raw score / MIN_IN_VIEW);
+            # several types screen it first on the coarsened view, as everywhere, at the screen's floor in raw terms
+            # (the own pass left most of those views unmatched: their full scores are not there to look at)
+            if planes == "cut" and (
+                    outside is None
+                    or (views.screens and not views.promising(key, index, model, PRESCREEN_MATCH * MIN_IN_VIEW))
+                    or float(views.scores(key, index, model).max()) < MIN_IN_VIEW * MIN_MATCH):
                 continue
             # The planes turned beyond the yaw range are searched in frames that found nothing, mostly walls'
             # and loads' sides: screened with one type too (the screen's margin: :data:`PRESCREEN_MATCH`).
