@@ -569,11 +569,11 @@ class FaceViews:
             return None
         return float(cv2.matchTemplate(img, tmpl, cv2.TM_CCORR).max())
 
-    def promising(self, key: SolidKey, index: int, model: PalletModel, floor: float = PRESCREEN_MATCH) -> bool:
-        """Whether ``model``'s face may be on the plane (:meth:`coarse_score` at least ``floor``, or too small a
-        view to screen)."""
+    def promising(self, key: SolidKey, index: int, model: PalletModel) -> bool:
+        """Whether ``model``'s face may be on the plane (:meth:`coarse_score` at least ``PRESCREEN_MATCH``, or
+        too small a view to screen)."""
         score = self.coarse_score(key, index, model)
-        return score is None or score >= floor
+        return score is None or score >= PRESCREEN_MATCH
 
     def face_boxes(self, borders: Borders, view: LevelView, z0: float, model: PalletModel,
                    settings: EstimatorSettings) -> list[tuple[int, int, int, int]]:
@@ -758,13 +758,13 @@ def find_pallets(view: LevelView, mask: np.ndarray, z0: float, model: PalletMode
             # The last passes (a frame that found nothing else) score a face cut by the image's edge over its part
             # in view; the "cut" pass matches again only the own and foot planes whose view the edge cuts.
             outside = views.outside(key, index, model) if planes in ("cut", "wide") else None
-            # ... a view the own or foot pass matched already, whose best raw score cannot cross MIN_MATCH rescored,
-            # needs no second match (in_view_scores: a cut placement rises at most to its raw score / MIN_IN_VIEW);
-            # several types screen it first on the coarsened view, as everywhere, at the screen's floor in raw terms
-            # (the own pass left most of those views unmatched: their full scores are not there to look at)
+            # ... several types screen such a view on the coarsened view first, as every pass does (most of them the
+            # own pass left unmatched: their full scores are not there to look at), and a view whose best raw score
+            # cannot cross MIN_MATCH rescored needs no second match (a cut placement rises at most to its raw score
+            # over MIN_IN_VIEW: in_view_scores)
             if planes == "cut" and (
                     outside is None
-                    or (views.screens and not views.promising(key, index, model, PRESCREEN_MATCH * MIN_IN_VIEW))
+                    or (views.screens and not views.promising(key, index, model))
                     or float(views.scores(key, index, model).max()) < MIN_IN_VIEW * MIN_MATCH):
                 continue
             # The planes turned beyond the yaw range are searched in frames that found nothing, mostly walls'
