@@ -658,15 +658,14 @@ class FaceViews:
         there (:func:`_fits`)."""
         entry = self._images.get((*key, index))
         if entry is None:
-            *entry, self._outside[(*key, index)] = self._rectify(view, plane)
-            entry = tuple(entry)
-            self._images[(*key, index)] = entry
+            image, origin_a, origin_b, regions, self._outside[(*key, index)] = self._rectify(view, plane)
+            entry = self._images[(*key, index)] = (image, origin_a, origin_b, regions)
         img, a0, b0, cells = entry[:4]
         if model.pallet.name not in cells:
             raise ValueError(f"front view: no window of {model.pallet.name!r} on this plane (searched for "
                              f"{', '.join(m.pallet.name for m in self.models)}; its face must fit the view)")
-        j, k, nx, ny = cells[model.pallet.name]
-        return img[k:k + ny, j:j + nx], a0 + j * GRID_MM, b0 + k * GRID_MM
+        j, k, _, _ = cells[model.pallet.name]
+        return self._window_of(img, key, index, model), a0 + j * GRID_MM, b0 + k * GRID_MM
 
     def outside(self, key: SolidKey, index: int, model: PalletModel) -> np.ndarray | None:
         """The cells of ``model``'s window (:meth:`window`, asked for first) beyond the image's edge; None where
@@ -674,8 +673,7 @@ class FaceViews:
         full = self._outside[(*key, index)]
         if full is None:
             return None
-        j, k, nx, ny = self._images[(*key, index)][3][model.pallet.name]
-        cut = full[k:k + ny, j:j + nx]
+        cut = self._window_of(full, key, index, model)
         return cut if cut.any() else None
 
     def scores(self, key: SolidKey, index: int, model: PalletModel) -> np.ndarray:
@@ -686,11 +684,16 @@ class FaceViews:
         entry = (*key, index, model.pallet.name)
         found = self._scores.get(entry)
         if found is None:
-            image, _, _, cells = self._images[(*key, index)][:4]
-            j, k, nx, ny = cells[model.pallet.name]                      # the window, as :meth:`window` cuts it
-            found = cv2.matchTemplate(image[k:k + ny, j:j + nx], model.front_template[0], cv2.TM_CCORR)
+            image = self._window_of(self._images[(*key, index)][0], key, index, model)
+            found = cv2.matchTemplate(image, model.front_template[0], cv2.TM_CCORR)
             self._scores[entry] = found
         return found
+
+    def _window_of(self, full: np.ndarray, key: SolidKey, index: int, model: PalletModel) -> np.ndarray:
+        """``model``'s window (:meth:`window`) of an array the size of the plane's class image: the image itself,
+        its cells beyond the image's edge."""
+        j, k, nx, ny = self._images[(*key, index)][3][model.pallet.name]
+        return full[k:k + ny, j:j + nx]
 
     def _rectify(self, view: LevelView, plane: Plane) -> tuple[np.ndarray, float, float,
                                                                dict[str, tuple[int, int, int, int]],
