@@ -577,18 +577,25 @@ def yawed_face(pose: PalletPose, pt=None, solid: bool = False) -> np.ndarray:
     return np.where(on, t, 6000.0).astype(np.float32)
 
 
-@pytest.mark.parametrize("yaw", [-14.0, 3.0, 14.0])
-def test_front_view_finds_a_yawed_face_and_measures_its_pockets(yaw):
+def front_view_search(view, pt: PalletModel, s: EstimatorSettings, z0s: tuple[float, ...], planes: str = "own",
+                      views=None) -> list:
+    """Pocket pairs of :func:`front_view.find_pallets` over the slices at ``z0s``, one ``seen`` list for all of
+    them (as a pass of the estimator searches its slices)."""
     from appliance.estimator import front_view
-    s, pt = EstimatorSettings(), PalletModel.build(epal())
-    truth = PalletPose(120.0, 250.0, 2300.0, yaw)
-    view = view_of(yawed_face(truth))
-    found = []
+    found: list = []
     seen: list = []
-    for z0 in (2000.0, 2100.0, 2200.0):
+    for z0 in z0s:
         mask = slicing.slice_mask(view.z, z0, s.slice_depth_mm)
         boxes = front_view.face_boxes(rectangles.contours(mask), view, z0, pt, s)
-        found += front_view.find_pallets(view, mask, z0, pt, s, boxes, seen)
+        found += front_view.find_pallets(view, mask, z0, pt, s, boxes, seen, views=views, planes=planes)
+    return found
+
+
+@pytest.mark.parametrize("yaw", [-14.0, 3.0, 14.0])
+def test_front_view_finds_a_yawed_face_and_measures_its_pockets(yaw):
+    s, pt = EstimatorSettings(), PalletModel.build(epal())
+    truth = PalletPose(120.0, 250.0, 2300.0, yaw)
+    found = front_view_search(view_of(yawed_face(truth)), pt, s, (2000.0, 2100.0, 2200.0))
     assert found
     pose = rough_pose.rough_pose(min(found, key=lambda p: p.score))
     assert math.dist((pose.x_mm, pose.y_mm, pose.z_mm), (truth.x_mm, truth.y_mm, truth.z_mm)) < 20.0
@@ -614,14 +621,7 @@ def test_front_view_scores_a_face_cut_by_the_image_edge_over_its_part_in_view():
     view = view_of(depth)
 
     def search(planes: str) -> list:
-        found: list = []
-        seen: list = []
-        views = front_view.FaceViews((pt,))
-        for z0 in (2000.0, 2100.0, 2200.0):
-            mask = slicing.slice_mask(view.z, z0, s.slice_depth_mm)
-            boxes = front_view.face_boxes(rectangles.contours(mask), view, z0, pt, s)
-            found += front_view.find_pallets(view, mask, z0, pt, s, boxes, seen, views=views, planes=planes)
-        return found
+        return front_view_search(view, pt, s, (2000.0, 2100.0, 2200.0), planes, front_view.FaceViews((pt,)))
 
     assert not search("own")
     found = search("cut")
@@ -678,7 +678,6 @@ def test_front_view_does_not_take_a_solid_face_for_a_pallet():
 def test_front_view_finds_the_face_under_a_load_that_holds_most_of_its_solid():
     """A load wider and four times as tall as the pallet, square to the camera on a pallet turned 12° (the real
     ToF recording's tub): the solid's planes are the load's and match no face; its foot's plane does."""
-    from appliance.estimator import front_view
     s, pt = EstimatorSettings(), PalletModel.build(epal())
     truth = PalletPose(0.0, 250.0, 2300.0, 12.0)
     depth = yawed_face(truth)
@@ -689,13 +688,8 @@ def test_front_view_finds_the_face_under_a_load_that_holds_most_of_its_solid():
     # the load's front: a plane 2250 mm ahead, from the face's top row up 600 mm, 100 mm wider than the face
     depth[rows[0] - load_px:rows[0], cols[0] - 20:cols[-1] + 20] = 2250.0
     view = view_of(depth)
-    found = {False: [], True: []}
-    for feet in (False, True):
-        seen: list = []
-        for z0 in (1900.0, 2000.0, 2100.0):
-            mask = slicing.slice_mask(view.z, z0, s.slice_depth_mm)
-            boxes = front_view.face_boxes(rectangles.contours(mask), view, z0, pt, s)
-            found[feet] += front_view.find_pallets(view, mask, z0, pt, s, boxes, seen, planes="foot" if feet else "own")
+    found = {feet: front_view_search(view, pt, s, (1900.0, 2000.0, 2100.0), "foot" if feet else "own")
+             for feet in (False, True)}
     assert not found[False]
     pose = rough_pose.rough_pose(min(found[True], key=lambda p: p.score))
     assert math.dist((pose.x_mm, pose.y_mm, pose.z_mm), (truth.x_mm, truth.y_mm, truth.z_mm)) < 20.0
