@@ -202,10 +202,12 @@ PUTAWAY_BITS: tuple[StatusBit, ...] = (
     StatusBit("width_valid", 1, "both uprights beside the bay were found: clear_width is the bay's"),
     StatusBit("volume_valid", 2, "mode volume: the drop volume was checked in this frame (free/occupied/unknown "
                                  "below; no beam and no box: not checked)"),
-    StatusBit("volume_free", 3, "the drop volume holds no measured points and at least [putaway] "
-                                "min_seen_fraction of it was seen; never set on a volume mostly unseen"),
+    StatusBit("volume_free", 3, "the drop volume holds no measured points, at least [putaway] "
+                                "min_seen_fraction of it was seen and no surface in front of it hides any of its "
+                                "front layer; never set on a volume mostly unseen"),
     StatusBit("volume_occupied", 4, "the drop volume holds measured points (after outlier rejection)"),
-    StatusBit("volume_unknown", 5, "checked, neither free nor occupied: too little of the volume seen"),
+    StatusBit("volume_unknown", 5, "checked, neither free nor occupied: too little of the volume seen, or its "
+                                   "front hidden by something standing before it"),
 )
 
 

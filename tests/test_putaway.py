@@ -122,6 +122,33 @@ def test_a_neighbours_load_grown_into_an_empty_volume_leaves_it_free(index: int)
     assert r.volume.state == "free"
 
 
+def test_a_volume_hidden_at_its_front_by_something_standing_before_it_is_not_free() -> None:
+    """bay-debris seed 2718 frame 56: a person stands on the floor in front of the bay, the back of them 70 mm into
+    the drop volume's front (occupied). The camera sees their front, 400 mm ahead of the volume: no point inside,
+    81 % of the volume seen, once "free". Their body hides part of the volume's front layer: unknown."""
+    frame = SimulatedD415("bay-debris", seed=2718, n_frames=57, noise="d415-real").frame(56)
+    assert frame.ground_truth["putaway"]["drop_volume"]["state"] == "occupied"
+    r = PutawayStage(Settings(), epal()).process(frame, frame.mount, _vf(frame), "volume")
+    assert r.volume is not None and r.volume.seen_fraction >= 0.8 and r.volume.points == 0
+    assert r.volume.front_occluded_fraction > 0.05
+    assert r.volume.state == "unknown"
+
+
+def test_the_front_layer_is_the_near_samples_of_the_box() -> None:
+    """Two 75 mm sample layers along the box's depth from its near face (local z lo), whatever its width and height;
+    a box thinner than one layer has its one layer."""
+    from appliance.putaway import volume
+
+    box = YawBox((0.0, -150.0, 0.0), (300.0, 0.0, 450.0), 20.0, (100.0, 50.0, 2000.0))
+    local = box.to_local(volume._grid(box))
+    front = volume._front_layer(box)
+    assert front.shape == (len(local),)
+    assert np.array_equal(front, local[:, 2] < volume.FRONT_LAYER_MM)
+    assert front.sum() == 4 * 2 * 2     # 4 across, 2 high, 2 of 6 layers deep
+    thin = YawBox((0.0, -150.0, 0.0), (300.0, 0.0, 30.0), 0.0, (0.0, 0.0, 2000.0))
+    assert volume._front_layer(thin).all()
+
+
 def test_no_beam_in_a_hall_without_racks() -> None:
     stage = PutawayStage(Settings(), epal())
     for frame in SimulatedD415("loaded", seed=8, n_frames=3, noise="d415-real"):

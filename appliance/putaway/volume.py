@@ -4,11 +4,12 @@ A volume is **occupied** when enough measured points lie inside it in 50 mm cell
 stray pixel's worth (flying pixels at depth jumps and isolated noise fall alone into a cell), not counting the
 rim pixels of a nearer surface at a depth jump (where a stereo camera grows the surface outwards) nor the sliver
 along the box's sides that a neighbour's load beside it grows into it the same way; **free** when it
-holds none of those *and* at least ``min_seen_fraction`` of it was seen; **unknown** otherwise. "Seen" is a ray
-cast: the volume is sampled on a grid and each sample projected into the depth image; it is seen when the
-measured depth along its pixel's ray reaches it (the ray passed through it, or ended on a surface there),
-occluded when a surface lies in front, and unseen when the pixel has no depth or lies outside the image. So an
-empty volume behind a load, or one the camera sees only as holes, is never reported free.
+holds none of those, at least ``min_seen_fraction`` of it was seen *and* no surface hides any of its front layer
+(``FRONT_LAYER_MM``); **unknown** otherwise. "Seen" is a ray cast: the volume is sampled on a grid and each sample
+projected into the depth image; it is seen when the measured depth along its pixel's ray reaches it (the ray passed
+through it, or ended on a surface there), occluded when a surface lies in front, and unseen when the pixel has no
+depth or lies outside the image. So an empty volume behind a load, or one the camera sees only as holes, is never
+reported free; nor one with something standing right in front of it, which may reach into the part it hides.
 """
 
 from __future__ import annotations
@@ -33,6 +34,12 @@ SAMPLE_MM = 75.0
 RIM_JUMP_MM = 100.0
 #: a sample is seen when the measured depth reaches to within this of it
 SEEN_TOLERANCE_MM = 30.0
+#: the volume's front layer (along its depth, from its near face): two sample layers. A surface hiding any of it
+#: stands in front of the volume and may reach into it, so the volume is not free, however much of the rest was
+#: seen (bay-debris 2718 frame 56: a person standing in front of the bay, 70 mm of them inside the volume's front,
+#: hid 13 % of the layer and left 81 % of the volume seen, "free"; of 95 empty volumes seen 80 % or more in 18
+#: bay recordings, none had a front sample occluded)
+FRONT_LAYER_MM = 150.0
 #: a near face beside the volume reaches this far into it (px at the stream's resolution, at the face's depth):
 #: empty volumes beside a neighbour's load held points up to 27 mm inside their sides at 2-3 m under d415-real
 #: (the D4xx's ~2 px fattening, more at a face's corners, and its invalid bands' jitter); issue 20's smallest
@@ -52,11 +59,14 @@ class VolumeResult:
     seen_fraction: float
     occluded_fraction: float
     invalid_fraction: float      # no depth, or outside the image
+    #: of the front layer's samples (FRONT_LAYER_MM), those a surface in front of them hides
+    front_occluded_fraction: float = 0.0
 
     def to_dict(self) -> dict[str, object]:
         return {"state": self.state, "points": self.points, "cells": self.cells,
                 "seen_fraction": round(self.seen_fraction, 4), "occluded_fraction": round(self.occluded_fraction, 4),
-                "invalid_fraction": round(self.invalid_fraction, 4)}
+                "invalid_fraction": round(self.invalid_fraction, 4),
+                "front_occluded_fraction": round(self.front_occluded_fraction, 4)}
 
 
 def _grid(box: YawBox) -> np.ndarray:
@@ -69,8 +79,9 @@ def _grid(box: YawBox) -> np.ndarray:
     return g @ box.rotation().T + np.asarray(box.origin)
 
 
-def seen(cloud: LevelCloud, box: YawBox) -> tuple[float, float, float]:
-    """(seen, occluded, invalid) fractions of the box's samples (module docstring)."""
+def seen(cloud: LevelCloud, box: YawBox) -> tuple[float, float, float, float]:
+    """(seen, occluded, invalid) fractions of the box's samples (module docstring), and the occluded fraction of
+    its front layer's (``FRONT_LAYER_MM``)."""
     pts = _grid(box)
     u, v, zc = cloud.project(pts)
     h, w = cloud.depth.shape
@@ -80,8 +91,21 @@ def seen(cloud: LevelCloud, box: YawBox) -> tuple[float, float, float]:
     d[inside] = cloud.depth[vi[inside], ui[inside]]
     valid = inside & (d > 0)
     is_seen = valid & (d >= zc - SEEN_TOLERANCE_MM)
+    occluded = valid & ~is_seen
     n = float(len(pts))
-    return float(is_seen.sum()) / n, float((valid & ~is_seen).sum()) / n, float((~valid).sum()) / n
+    front = _front_layer(box)
+    return (float(is_seen.sum()) / n, float(occluded.sum()) / n, float((~valid).sum()) / n,
+            float(occluded[front].sum()) / float(front.sum()))
+
+
+def _front_layer(box: YawBox) -> np.ndarray:
+    """Which of the box's samples (:func:`_grid`, in its order) lie in its front layer: their local depth within
+    ``FRONT_LAYER_MM`` of its near face (at least the first layer of samples, however thin the box)."""
+    n = max(1, round((box.hi[2] - box.lo[2]) / SAMPLE_MM))
+    z = box.lo[2] + (np.arange(n) + 0.5) * (box.hi[2] - box.lo[2]) / n
+    layer = (z - box.lo[2] < FRONT_LAYER_MM) | (np.arange(n) == 0)
+    counts = [max(1, round((hi - lo) / SAMPLE_MM)) for lo, hi in zip(box.lo[:2], box.hi[:2], strict=True)]
+    return np.broadcast_to(layer, (*counts, n)).reshape(-1)
 
 
 def rim_pixels(depth: np.ndarray) -> np.ndarray:
@@ -171,11 +195,11 @@ def check_volume(cloud: LevelCloud, box: YawBox, min_seen_fraction: float) -> Vo
                 patch = (CELL_MM / float(pixel_mm[keep].min())) ** 2
                 if points < max(MIN_OBJECT_POINTS, OBJECT_FILL * patch):
                     cells = points = 0
-    seen_f, occ_f, inv_f = seen(cloud, box)
+    seen_f, occ_f, inv_f, front_occ_f = seen(cloud, box)
     if cells > 0:
         state = "occupied"
-    elif seen_f >= min_seen_fraction:
+    elif seen_f >= min_seen_fraction and front_occ_f == 0.0:
         state = "free"
     else:
         state = "unknown"
-    return VolumeResult(state, points, cells, seen_f, occ_f, inv_f)
+    return VolumeResult(state, points, cells, seen_f, occ_f, inv_f, front_occ_f)
