@@ -75,8 +75,9 @@ PUTAWAY_SCENARIOS = (("bay-empty", None), ("bay-occupied", None), ("bay-debris",
 PUTAWAY_TARGETS = {"found_rate": 0.99, "height_p95_mm": 10.0, "distance_p95_mm": 10.0, "yaw_p95_deg": 0.5,
                    "free_rate_on_empty": 0.99}
 PUTAWAY_TARGETS_LINE = ("Put-away (issue 20): beam found ≥ 99 % of frames with a bay, top-edge height, distance "
-                        "p95 ≤ 10 mm, yaw p95 ≤ 0.5°, no beam where there is none; volume: no \"free\" on an "
-                        "occupied volume, ≥ 99 % \"free\" on empty volumes seen ≥ 80 %, unknown otherwise.")
+                        "p95 ≤ 10 mm, yaw p95 ≤ 0.5°, no beam where there is none nor one more than 50 mm off; "
+                        "volume: no \"free\" on an occupied volume, ≥ 99 % \"free\" on empty volumes seen ≥ 80 %, "
+                        "unknown otherwise.")
 #: the groups of rows, in table order: their scenarios, targets and the line that states them
 GROUPS = {"standard": (SCENARIOS, TARGETS, TARGETS_LINE),
           "warehouse": (WAREHOUSE_SCENARIOS, WAREHOUSE_TARGETS, WAREHOUSE_TARGETS_LINE),
@@ -260,6 +261,8 @@ def _putaway_misses(m: dict[str, Any]) -> list[str]:
                              ("yaw_error_deg", "yaw", t["yaw_p95_deg"])):
         if rack[key]["p95"] is None or rack[key]["p95"] > limit:
             out.append(name)
+    if rack.get("wrong_beams"):
+        out.append("wrong beams")
     if vol["free_on_occupied"]:
         out.append("free on occupied")
     if vol["free_rate_on_empty"] is not None and vol["free_rate_on_empty"] < t["free_rate_on_empty"]:
@@ -271,12 +274,13 @@ def _putaway_table(results: list[dict[str, Any]]) -> str:
     """The put-away group's rows: the beam against the truth, the drop volume's verdicts by its true state."""
     lines = [PUTAWAY_TARGETS_LINE, "",
              "| scenario | seed | frames | beam found | height p95 (mm) | distance p95 (mm) | yaw p95 (°) | "
-             "beams where none | free on occupied | free on empty (seen ≥ 80 %) | empty → occupied / unknown | "
-             "unknown | CPU ms p50 / p95 | targets |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "wrong beams (> 50 mm) | beams where none | free on occupied | free on empty (seen ≥ 80 %) | "
+             "empty → occupied / unknown | unknown | CPU ms p50 / p95 | targets |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in results:
         m = r["metrics"]
         rack, vol = m["rack"], m["volume"]
+        wrong = rack.get("wrong_beams", "—")         # a result file from before the count: not measured
         missed = _putaway_misses(m)
         mark = "✓" if not missed else "✗ " + ", ".join(missed)
         empty = vol["truth_vs_reported"].get("empty", {})
@@ -286,7 +290,7 @@ def _putaway_table(results: list[dict[str, Any]]) -> str:
         unknown = "—" if vol["unknown_rate"] is None else f"{vol['unknown_rate']:.1%}"
         lines.append(f"| {r['scenario']} | {r['seed']} | {rack['frames']} | {found} | "
                      f"{_f(rack['height_error_mm']['p95'], 1)} | {_f(rack['distance_error_mm']['p95'], 1)} | "
-                     f"{_f(rack['yaw_error_deg']['p95'], 2)} | {rack['beams_where_none']} of "
+                     f"{_f(rack['yaw_error_deg']['p95'], 2)} | {wrong} | {rack['beams_where_none']} of "
                      f"{rack['frames_without_bay']} | {vol['free_on_occupied']} | {fe} | "
                      f"{empty.get('occupied', 0)} / {empty.get('unknown', 0)} | {unknown} | "
                      f"{_f(m['cpu_ms']['p50'], 1)} / {_f(m['cpu_ms']['p95'], 1)} | {mark} |")

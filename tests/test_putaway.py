@@ -186,11 +186,26 @@ def test_replay_and_evaluate_modes(tmp_path, capsys) -> None:
     assert main(["evaluate", str(rec), "--mode", "rack", "--json"]) == 0
     m = json.loads(capsys.readouterr().out)
     assert m["frames_with_bay"] == 2 and m["found"] == 2 and m["height_error_mm"]["max"] < 25.0
+    assert m["wrong_beams"] == 0
     assert main(["evaluate", str(rec), "--mode", "volume", "--json"]) == 0
     v = json.loads(capsys.readouterr().out)
     assert v["free_on_occupied"] == 0 and v["frames"] == 2
     assert not math.isnan(v["unknown_rate"])
     assert np.isfinite(m["distance_error_mm"]["p95"])
+
+
+def test_a_beam_found_more_than_50_mm_off_is_counted_wrong() -> None:
+    """Percentiles hide a few beams of another level or a load's edge (300-500 mm off in 4 of 240 report frames,
+    docs/tuning.md): score_rack counts every beam more than WRONG_BEAM_MM off in height or distance."""
+    from appliance.putaway.metrics import WRONG_BEAM_MM, score_rack
+
+    frame = SimulatedD415("bay-debris", seed=41, n_frames=1, noise="d415-real").frame(0)
+    line = PutawayStage(Settings(), epal()).process(frame, frame.mount, _vf(frame), "rack").record()
+    assert score_rack([(line, frame.ground_truth)], Settings())["wrong_beams"] == 0
+    for key in ("z_mm", "x_mm"):
+        off = {**line, "beam": {**line["beam"], key: line["beam"][key] + WRONG_BEAM_MM + 10.0}}
+        m = score_rack([(off, frame.ground_truth), (line, frame.ground_truth)], Settings())
+        assert m["wrong_beams"] == 1 and m["found"] == 2
 
 
 @mbpoll_missing

@@ -2,11 +2,13 @@
 
 Rack: over frames whose truth holds a bay (``putaway``), the found rate and the errors of the beam's distance
 (x to the front face on the forward axis), top-edge height and yaw in the vehicle frame, the truth taken to the
-same vehicle frame (the frame's mount and the config's ``[mount]`` x, y, yaw); over frames without a bay, the
-beams reported where there is none. Volume: the drop volume the truth's beam gives with the configured
-``[putaway]`` numbers, its true state from the truth's objects (:func:`appliance.putaway.boxes.volume_state`),
-against the state reported: ``free_on_occupied`` (the one that must be 0), ``free_rate_on_empty`` over empty
-volumes reported at least ``min_seen_fraction`` seen, ``unknown_rate`` over all, and the rest of the table.
+same vehicle frame (the frame's mount and the config's ``[mount]`` x, y, yaw), and the wrong beams (found more than
+``WRONG_BEAM_MM`` off in height or distance: another level, a load's edge; percentiles hide a few of them); over
+frames without a bay, the beams reported where there is none. Volume: the drop volume the truth's beam gives with
+the configured ``[putaway]`` numbers, its true state from the truth's objects
+(:func:`appliance.putaway.boxes.volume_state`), against the state reported: ``free_on_occupied`` (the one that
+must be 0), ``free_rate_on_empty`` over empty volumes reported at least ``min_seen_fraction`` seen,
+``unknown_rate`` over all, and the rest of the table.
 """
 
 from __future__ import annotations
@@ -22,6 +24,10 @@ from appliance.putaway.boxes import drop_box, volume_state
 from appliance.putaway.rack import BeamFinder
 from appliance.settings import MountSettings, Settings
 from appliance.vehicle import VehicleFrame
+
+#: a beam found this far off the true one in top-edge height or distance is another structure (a level below, a
+#: load's or a pallet's edge), not a measurement error: the pick side's false-accept distance
+WRONG_BEAM_MM = 50.0
 
 
 def _vehicle_frame(settings: Settings, gt: dict[str, Any]) -> VehicleFrame:
@@ -46,7 +52,7 @@ def _p(values: list[float], q: float) -> float | None:
 
 
 def score_rack(rows: list[tuple[dict[str, Any], dict[str, Any] | None]], settings: Settings) -> dict[str, Any]:
-    with_bay = found = none_frames = beams_where_none = 0
+    with_bay = found = none_frames = beams_where_none = wrong = 0
     ex: list[float] = []
     ez: list[float] = []
     eyaw: list[float] = []
@@ -65,10 +71,11 @@ def score_rack(rows: list[tuple[dict[str, Any], dict[str, Any] | None]], setting
         b = line["beam"]
         ex.append(b["x_mm"] - float(tv[0]))
         ez.append(b["z_mm"] - float(tv[2]))
+        wrong += abs(ex[-1]) > WRONG_BEAM_MM or abs(ez[-1]) > WRONG_BEAM_MM
         eyaw.append(b["yaw_deg"] - (vf.settings.yaw_deg - yaw))
     return {"mode": "rack", "frames": len(rows), "frames_with_bay": with_bay, "found": found,
             "found_rate": round(found / with_bay, 4) if with_bay else None,
-            "frames_without_bay": none_frames, "beams_where_none": beams_where_none,
+            "frames_without_bay": none_frames, "beams_where_none": beams_where_none, "wrong_beams": wrong,
             "distance_error_mm": {"p50": _p(ex, 50), "p95": _p(ex, 95), "max": _p(ex, 100)},
             "height_error_mm": {"p50": _p(ez, 50), "p95": _p(ez, 95), "max": _p(ez, 100)},
             "yaw_error_deg": {"p50": _p(eyaw, 50), "p95": _p(eyaw, 95), "max": _p(eyaw, 100)}}
@@ -107,6 +114,7 @@ def table(m: dict[str, Any]) -> str:
     if m["mode"] == "rack":
         lines = [f"{'frames with a bay':30s} {m['frames_with_bay']}",
                  f"{'beam found':30s} {m['found']} ({m['found_rate']})",
+                 f"{'wrong beams (> 50 mm off)':30s} {m['wrong_beams']}",
                  f"{'beams where none':30s} {m['beams_where_none']} of {m['frames_without_bay']}"]
         for k in ("distance_error_mm", "height_error_mm", "yaw_error_deg"):
             d = m[k]
