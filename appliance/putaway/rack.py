@@ -14,8 +14,10 @@ sets a pallet down looks at it from above. The search, in the level frame:
    broken by its pockets), 70–250 mm tall, covering at least a metre along the beam, with open space under it
    (what stands on a beam has the beam under it), clear of the floor, within ``beam_max_distance_mm``, at least
    half as long as the longest such band; of those the nearest face plane (the rear beam and walls lie behind it),
-   on that plane the highest level (the one above is above the carriage, the one below a level pitch lower), and
-   there the longest band (loads and debris standing on the beam are shorter).
+   on that plane the highest level (the one above is above the carriage), and there the longest band (debris
+   standing on the beam is shorter). A level's bands reach a pallet's height above its beam (a pallet's face on
+   the beam may read as a band of its own), no further: the loads of the level below show their top edges under
+   the drop beam, and a row of them can be longer in view than a beam half hidden.
 4. *Refinement*: a total-least-squares line through the band's face points (trimmed twice) gives yaw and offset.
    The top edge is the height of the beam's *top surface*, which the camera (above the beam when it puts a
    pallet away) sees as a narrow peak in the heights of the points 28-80 mm behind the face plane
@@ -77,7 +79,11 @@ VOTE_STRIDE = 2
 #: the Hough searches this far either side of the faces' dominant yaw first (dominant_yaw_deg)
 YAW_WINDOW_DEG = 6.0
 YAW_PAIR_COLUMNS = 16
-LEVEL_SPAN_MM = 1000.0
+#: a level's bands (step 3) reach the put-away pallet type's height and this much more above its beam's: a pallet
+#: on the beam reads as a band up to 30 mm above its top (the D4xx's fattening, 20 mm height bins); the level below
+#: shows its loads' top edges from ~290 mm under the drop beam's top down (bay scenes, seeds 4242 777 500 501 31337
+#: 2718: with 1000 mm, six frames chose such a load's edge, longer in view than the beam, 290-530 mm too low)
+LEVEL_SLACK_MM = 100.0
 #: a beam's bottom edge is at least this far above the floor
 BEAM_ABOVE_FLOOR_MM = 80.0
 #: a beam's face covers at least this much along it in the image (a pallet's face is 800 mm, the view of a beam
@@ -343,12 +349,12 @@ class BeamFinder:
         longest = max(c[0] for c in bands)
         good = [c for c in bands if c[0] >= 0.5 * longest]
         # the nearest face plane holding a beam (the rear beam and walls lie behind it); on that plane the bands of
-        # the highest level (a level's pallets and loads stand less than LEVEL_SPAN_MM above its beam, the next
-        # level's beam is further), and of those the longest: the drop level's beam
+        # the highest level (its beam and what stands on it reading as a band: a pallet's face, LEVEL_SLACK_MM),
+        # and of those the longest: the drop level's beam
         nearest = min(c[2] for c in good)
         plane = [c for c in good if c[2] <= nearest + SAME_PLANE_MM]
         highest = min(c[3] for c in plane)
-        level = [c for c in plane if c[3] <= highest + LEVEL_SPAN_MM]
+        level = [c for c in plane if c[3] <= highest + self.pallet.height_mm + LEVEL_SLACK_MM]
         _, yaw, rho_c, top, bottom = max(level, key=lambda c: c[0])
         return yaw, rho_c, top, bottom
 
