@@ -149,6 +149,24 @@ def test_the_front_layer_is_the_near_samples_of_the_box() -> None:
     assert volume._front_layer(thin).all()
 
 
+@pytest.mark.parametrize("scenario, seed, index", [
+    # the level below's loads showed their top edge 516 mm under the beam, longer in view than the beam
+    ("bay-debris", 4242, 31),
+    # pallets on the beam joined its band: the top edge was read on their deck, 144 mm high, and the default
+    # volume, put on top of the pallet in the bay, read free
+    ("bay-occupied", 31337, 47),
+])
+def test_the_drop_beam_not_a_lower_loads_edge_nor_the_pallets_on_it(scenario: str, seed: int, index: int) -> None:
+    frame = SimulatedD415(scenario, seed=seed, n_frames=index + 1, noise="d415-real").frame(index)
+    truth = frame.ground_truth["putaway"]
+    r = PutawayStage(Settings(), epal()).process(frame, frame.mount, _vf(frame), "volume")
+    assert r.beam is not None
+    assert abs(r.beam.z_mm - truth["vehicle"]["beam_z_mm"]) < 10.0
+    assert abs(r.beam.x_mm - truth["vehicle"]["beam_x_mm"]) < 10.0
+    if truth["drop_volume"]["state"] == "occupied":
+        assert r.volume is not None and r.volume.state == "occupied"
+
+
 def test_no_beam_in_a_hall_without_racks() -> None:
     stage = PutawayStage(Settings(), epal())
     for frame in SimulatedD415("loaded", seed=8, n_frames=3, noise="d415-real"):

@@ -98,6 +98,10 @@ ROW_BIN_MM = 50.0 * FACE_COLUMN_STRIDE
 #: a vertical pixel: level x and z change by less than this fraction of the height change over ±2 rows
 VERTICAL_SLOPE = 0.5
 FACE_BAND_MM = 40.0
+#: the band's lowest part (a beam's face) fits a line this much behind the whole band's: pallets on the beam joined
+#: the band (bay-occupied 31337 frame 47: 13 mm, its top edge then read on the pallets' deck, 144 mm high; in 24 bay
+#: recordings the lowest part of a band of an empty bay or one with debris lies within 6.5 mm of the whole, p99 3.7)
+BEHIND_PALLETS_MM = 8.0
 #: the beam's top surface (seen from above) lies this far behind its front face: a box or step beam's section
 #: is 40-65 mm deep; nearer than 20 mm the face's own noise at 2-3 m (σ 10-15 mm along the ray) crowds it
 TOP_SURFACE_BEHIND_MM = (28.0, 80.0)
@@ -366,6 +370,15 @@ class BeamFinder:
         line = _face_line(px, pz, np.ones(px.shape, dtype=bool), math.radians(yaw_deg), rho, FACE_BAND_MM, 3)
         if line is None:
             return None
+        # pallets standing on the beam overhang its face by 20-60 mm: where they cover much of the band, its line is
+        # a mix of both faces, ahead of the beam's, and the face's top below is theirs. The band's lowest
+        # BEAM_PROFILE_MM[0] (the least a beam is tall, under what stands on it) is the beam's face alone: where its
+        # line lies more than BEHIND_PALLETS_MM behind, that is the beam's
+        low = by > bottom - BEAM_PROFILE_MM[0]
+        if int(low.sum()) >= 30:
+            beam_line = _face_line(px, pz, low, math.radians(yaw_deg), rho, FACE_BAND_MM, 3)
+            if beam_line is not None and beam_line[1] - line[1] > BEHIND_PALLETS_MM:
+                line = beam_line
         psi, rho, sel, tol = line
         if abs(math.degrees(psi)) > self.settings.beam_max_yaw_deg:
             return None
