@@ -152,6 +152,8 @@ def test_the_front_layer_is_the_near_samples_of_the_box() -> None:
 @pytest.mark.parametrize("scenario, seed, index", [
     # the level below's loads showed their top edge 516 mm under the beam, longer in view than the beam
     ("bay-debris", 4242, 31),
+    # the front beam's bands refused, the rear beam's (1049 mm behind) was taken
+    ("bay-debris", 4242, 40),
     # pallets on the beam joined its band: the top edge was read on their deck, 144 mm high, and the default
     # volume, put on top of the pallet in the bay, read free
     ("bay-occupied", 31337, 47),

@@ -13,11 +13,12 @@ sets a pallet down looks at it from above. The search, in the level frame:
 3. *Which beam*: measured from its points (:func:`_band`), a band whose rows run on along it (a pallet's face is
    broken by its pockets), 70–250 mm tall, covering at least a metre along the beam, with open space under it
    (what stands on a beam has the beam under it), clear of the floor, within ``beam_max_distance_mm``, at least
-   half as long as the longest such band; of those the nearest face plane (the rear beam and walls lie behind it),
-   on that plane the highest level (the one above is above the carriage), and there the longest band (debris
-   standing on the beam is shorter). A level's bands reach a pallet's height above its beam (a pallet's face on
-   the beam may read as a band of its own), no further: the loads of the level below show their top edges under
-   the drop beam, and a row of them can be longer in view than a beam half hidden.
+   half as long as the longest such band and not behind a run twice its length whose band was refused (the front
+   beam, hidden or broken: behind it lies the rear beam); of those the nearest face plane (the rear beam and
+   walls lie behind it), on that plane the highest level (the one above is above the carriage), and there the
+   longest band (debris standing on the beam is shorter). A level's bands reach a pallet's height above its beam
+   (a pallet's face on the beam may read as a band of its own), no further: the loads of the level below show
+   their top edges under the drop beam, and a row of them can be longer in view than a beam half hidden.
 4. *Refinement*: a total-least-squares line through the band's face points (trimmed twice) gives yaw and offset.
    The top edge is the height of the beam's *top surface*, which the camera (above the beam when it puts a
    pallet away) sees as a narrow peak in the heights of the points 28-80 mm behind the face plane
@@ -326,6 +327,7 @@ class BeamFinder:
         order = np.argsort(-length, kind="stable")
         seen: set[tuple[int, int]] = set()
         bands = []
+        refused: list[tuple[float, float]] = []        # (length, ρ) of the runs measured and refused
         for i in order.tolist():
             if bands and length[i] < 0.5 * bands[0][0]:
                 break                                      # shorter than half the longest beam band: never chosen
@@ -346,12 +348,20 @@ class BeamFinder:
             if band is not None and band[1] < floor_y_mm - BEAM_ABOVE_FLOOR_MM and band[0] > y0 + HEIGHT_BIN_MM \
                     and not _bottom_hidden(cloud, float(yaws_deg[k]), r0 + (r + 1.0) * RHO_BIN_MM, *band[1:]):
                 bands.append((float(length[i]), float(yaws_deg[k]), r0 + (r + 1.0) * RHO_BIN_MM, *band[:2]))
+            else:
+                refused.append((float(length[i]), r0 + (r + 1.0) * RHO_BIN_MM))
             if len(seen) >= BANDS_MEASURED:
                 break
         if not bands:
             return None
         longest = max(c[0] for c in bands)
-        good = [c for c in bands if c[0] >= 0.5 * longest]
+        # at least half as long as the longest band, and not behind a refused run twice its length on a nearer face:
+        # that is the front beam, its bands refused here (hidden, broken), and what lies behind it the rear beam
+        # (bay-debris 4242 frame 40: reported 1049 mm too far; the search over every yaw then finds the front one)
+        good = [c for c in bands if c[0] >= 0.5 * longest
+                and not any(rl >= 2.0 * c[0] and rr < c[2] - SAME_PLANE_MM for rl, rr in refused)]
+        if not good:
+            return None
         # the nearest face plane holding a beam (the rear beam and walls lie behind it); on that plane the bands of
         # the highest level (its beam and what stands on it reading as a band: a pallet's face, LEVEL_SLACK_MM),
         # and of those the longest: the drop level's beam
