@@ -192,6 +192,38 @@ def test_real_tof_pallets_turned_past_the_searched_yaw_are_found_by_the_front_vi
     assert not Estimator(narrow, pallet).estimate(frames[1], None).found
 
 
+@pytest.mark.skipif(not TOF.is_dir(), reason=f"real ToF recording not present at {TOF}")
+def test_real_tof_pallet_turned_past_the_fan_is_matched_in_the_own_pass():
+    """Frame 55 of the real ToF recording: the pallet turned −38° at 1.9 m, a solid's own plane refined to −29°
+    8 ms into the front view, the face under MIN_MATCH on it. The own pass of a frame whose last passes may search
+    turned planes matches that solid's turned planes at once (find_pallets' ``turned_seen``): found there, not
+    only in the wide pass ~100 ms on, which a frame budget never reaches."""
+    from appliance.estimator import front_view
+    from appliance.estimator.context import FrameContext
+    from appliance.estimator.deadline import Deadline
+    from appliance.settings import EstimatorSettings
+    from drivers.folder import FolderSource
+    pallet = custom("plastic-1000", 1000.0, 150.0, 1200.0, [(0, 100), (440, 560), (900, 1000)], 125.0)
+    with FolderSource(TOF) as src:
+        frame = next(f for i, f in enumerate(src) if i == 55)
+    est = Estimator(EstimatorSettings(max_range_mm=5000.0, frame_budget_ms=0.0), pallet)
+    ctx = FrameContext(frame, est.timings, None, deadline=Deadline(0.0))
+    assert est._level(ctx, None)
+    est._slice(ctx)
+
+    def own_pass(turned: list | None) -> list:
+        views, seen, found = front_view.FaceViews([est.model]), [], []
+        for sl in [*ctx.slices[::2], *ctx.slices[1::2]]:
+            boxes = views.face_boxes(sl.borders, ctx.view, sl.z0, est.model, est.settings)
+            found += front_view.find_pallets(ctx.view, sl.mask, sl.z0, est.model, est.settings, boxes, seen,
+                                             views=views, turned_seen=turned)
+        return found
+
+    assert not own_pass(None)
+    found = own_pass([])
+    assert found and all(30.0 < abs(p.left.yaw_deg) < 45.0 for p in found)
+
+
 def test_simulated_pallets_turned_past_the_searched_yaw_are_found_and_accurate():
     """The ``turned`` scenario (an EPAL turned 25-45°, d415-real depth): the search is sized for
     ``search_yaw_deg`` (25°) and finds them, mostly through the plane refinement and where that falls short

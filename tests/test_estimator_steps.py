@@ -578,16 +578,17 @@ def yawed_face(pose: PalletPose, pt=None, solid: bool = False) -> np.ndarray:
 
 
 def front_view_search(view, pt: PalletModel, s: EstimatorSettings, z0s: tuple[float, ...], planes: str = "own",
-                      views=None) -> list:
+                      views=None, turned: list | None = None) -> list:
     """Pocket pairs of :func:`front_view.find_pallets` over the slices at ``z0s``, one ``seen`` list for all of
-    them (as a pass of the estimator searches its slices)."""
+    them (as a pass of the estimator searches its slices); ``turned``: its ``turned_seen``."""
     from appliance.estimator import front_view
     found: list = []
     seen: list = []
     for z0 in z0s:
         mask = slicing.slice_mask(view.z, z0, s.slice_depth_mm)
         boxes = front_view.face_boxes(rectangles.contours(mask), view, z0, pt, s)
-        found += front_view.find_pallets(view, mask, z0, pt, s, boxes, seen, views=views, planes=planes)
+        found += front_view.find_pallets(view, mask, z0, pt, s, boxes, seen, views=views, planes=planes,
+                                         turned_seen=turned)
     return found
 
 
@@ -603,6 +604,15 @@ def test_front_view_finds_a_yawed_face_and_measures_its_pockets(yaw):
     for p in (found[0].left, found[0].right):
         assert (abs(p.width_mm - pt.pallet.pocket_width_mm) <= 40.0
                 and abs(p.height_mm - pt.pallet.pocket_height_mm) <= 40.0)
+
+
+def test_turned_beyond_is_a_plane_refined_past_the_searched_fan() -> None:
+    from appliance.estimator import front_view
+    s = EstimatorSettings()
+    planes = [(36.0, 2300.0, 0.0, 0.0, 0.0, 0.0)]
+    assert front_view.turned_beyond(planes, s)
+    assert not front_view.turned_beyond([(27.5, 2300.0, 0.0, 0.0, 0.0, 0.0)], s)
+    assert not front_view.turned_beyond(planes, EstimatorSettings(max_yaw_deg=25.0))
 
 
 def test_front_view_scores_a_face_cut_by_the_image_edge_over_its_part_in_view():

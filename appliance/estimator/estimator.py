@@ -335,7 +335,9 @@ class Estimator:
         (no slice held even a hole's core): where that found nothing either, of any type, every second slice once
         more with its solids' planes turned beyond the yaw the search is sized for (``search_yaw_deg``) up to
         ``max_yaw_deg`` (:meth:`~appliance.estimator.front_view.FaceViews.wide_planes`): a pallet a person set down
-        turned further than the slices and pocket gates allow is found, not missed, and the gate judges it. These
+        turned further than the slices and pocket gates allow is found, not missed, and the gate judges it. A solid
+        whose own plane the refinement already turned beyond the fan has its turned planes matched in the own pass,
+        right after its own (:func:`~appliance.estimator.front_view.turned_beyond`), where a budget still holds. These
         last passes (``wide``, nothing found) score a face cut by the image's edge over its part in view
         (:func:`~appliance.estimator.front_view.in_view_scores`): first the own and foot planes whose view the edge
         cuts, matched once more (``"cut"``), then the turned planes. Only there, so that a rescored placement
@@ -363,9 +365,12 @@ class Estimator:
                         boxes = views.face_boxes(sl.borders, ctx.view, sl.z0, m, self.settings)
                         if known:
                             boxes = [b for b in boxes if not types.explained(b, known)]
+                        # a frame whose last passes may search turned planes: a solid found turned beyond the fan in
+                        # the own pass has them searched at once (find_pallets' turned_seen)
+                        turned = searched["wide"][m.pallet.name] if wide and planes == "own" else None
                         pairs += [(m, p) for p in front_view.find_pallets(
                             ctx.view, sl.mask, sl.z0, m, self.settings, boxes,
-                            searched[planes][m.pallet.name], deadline, views, planes)]
+                            searched[planes][m.pallet.name], deadline, views, planes, turned)]
                 if deadline.cut:
                     # every type this pass was searching, found or not: a find ends a type's search only once
                     # the pass is complete (mixed 777 frame 1: an EUR 6's ghost across a gap, its real face unseen)

@@ -715,7 +715,8 @@ class FaceViews:
 def find_pallets(view: LevelView, mask: np.ndarray, z0: float, model: PalletModel,
                  settings: EstimatorSettings, boxes: list[tuple[int, int, int, int]],
                  seen: list | None = None, deadline: Deadline | None = None,
-                 views: FaceViews | None = None, planes: str = "own") -> list[PocketPair]:
+                 views: FaceViews | None = None, planes: str = "own",
+                 turned_seen: list | None = None) -> list[PocketPair]:
     """Pocket pairs of the pallet faces found by template matching in rectified front views of one slice.
 
     ``boxes`` are the slice's face-sized solids (:func:`face_boxes`). ``seen`` collects what was searched
@@ -729,6 +730,14 @@ def find_pallets(view: LevelView, mask: np.ndarray, z0: float, model: PalletMode
     searched yaw, or (``"cut"``) their own and foot planes again where the image's edge cuts their view; in those
     two, frames where nothing else was found, a face cut by the edge is scored over its part in view
     (:func:`in_view_scores`).
+
+    ``turned_seen`` (the own planes' search of a frame whose last passes may search turned planes: the ``"wide"``
+    pass's ``seen``): a solid whose own plane the refinement took beyond the yaw fan (:func:`turned_beyond`) is
+    turned further than the search is sized for, and its turned planes are matched right after its own, as the
+    ``"wide"`` pass would match them (which then skips them): that pass comes last, and a frame's budget ends
+    before it where the own planes of every slice are searched first (the real ToF recording's frames 40 and 55,
+    the pallet turned 33-38°: their solids' own planes refined to 31-35° 3-8 ms into the search, the wide pass
+    after 60-100 ms).
     """
     seen = [] if seen is None else seen
     views = FaceViews((model,)) if views is None else views
@@ -737,46 +746,72 @@ def find_pallets(view: LevelView, mask: np.ndarray, z0: float, model: PalletMode
         key = (z0, box)
         count = views.count(mask, key)
         # The same solid in the next slice (same box, about the same pixels) needs no second search.
-        if any(len(s) == 2 and _same_box(box, s[0]) and abs(count - s[1]) < 0.05 * s[1] for s in seen):
+        if _seen_solid(seen, box, count):
             continue
         seen.append((box, count))
         if deadline is not None and deadline.expired(RESERVE_MS):
             deadline.cut_short(STEP)
             return out
-        for index, plane in views.planes_of(planes, view, mask, key, settings):
-            yaw_deg, off = plane[0], plane[1]
-            a0, b0, nx, ny = region(plane, model.pallet)
-            if not _fits(model, nx, ny):
-                continue
-            a1 = plane[3] + model.pallet.face_width_mm * 0.5
-            b1 = plane[5] + model.pallet.height_mm
-            if any(len(p) == 6 and same_plane(yaw_deg, off, p)
-                   and a0 >= p[2] and a1 <= p[3] and b0 >= p[4] and b1 <= p[5] for p in seen):
-                continue
-            seen.append((yaw_deg, off, a0, a1, b0, b1))
-            if deadline is not None and deadline.expired(RESERVE_MS):
-                deadline.cut_short(STEP)
+        if _match_solid(view, mask, key, model, settings, seen, deadline, views, planes, out):
+            return out
+        if turned_seen is not None and planes == "own" and not _seen_solid(turned_seen, box, count) \
+                and turned_beyond(views.face_planes(view, mask, key, settings), settings):
+            turned_seen.append((box, count))
+            if _match_solid(view, mask, key, model, settings, turned_seen, deadline, views, "wide", out):
                 return out
-            img, a0_img, b0_img = views.window(view, key, index, plane, model)
-            # The last passes (a frame that found nothing else) score a face cut by the image's edge over its part
-            # in view; the "cut" pass matches again only the own and foot planes whose view the edge cuts.
-            outside = views.outside(key, index, model) if planes in ("cut", "wide") else None
-            # ... several types screen such a view on the coarsened view first, as every pass does (most of them the
-            # own pass left unmatched: their full scores are not there to look at), and a view whose best raw score
-            # cannot cross MIN_MATCH rescored needs no second match (a cut placement rises at most to its raw score
-            # over MIN_IN_VIEW: in_view_scores)
-            if planes == "cut" and (
-                    outside is None
-                    or (views.screens and not views.promising(key, index, model))
-                    or float(views.scores(key, index, model).max()) < MIN_IN_VIEW * MIN_MATCH):
-                continue
-            # The planes turned beyond the yaw range are searched in frames that found nothing, mostly walls'
-            # and loads' sides: screened with one type too (the screen's margin: :data:`PRESCREEN_MATCH`).
-            if (views.screens or planes == "wide") and not views.promising(key, index, model):
-                continue
-            out += match_plane(view, math.radians(yaw_deg), off, a0_img, b0_img, nx, ny, model, z0, img=img,
-                               outside=outside, score=views.scores(key, index, model))
     return out
+
+
+def turned_beyond(planes: Sequence[Plane], settings: EstimatorSettings) -> bool:
+    """Whether a solid's own planes (:func:`box_planes`) hold one the line refinement turned beyond the plane search's
+    yaw fan (``searched_yaw_deg`` + ``YAW_EXTRA_DEG``): its face is turned further than the search is sized for."""
+    return settings.max_yaw_deg > settings.searched_yaw_deg and \
+        any(abs(p[0]) > settings.searched_yaw_deg + YAW_EXTRA_DEG for p in planes)
+
+
+def _seen_solid(seen: list, box: tuple[int, int, int, int], count: int) -> bool:
+    """Whether ``seen`` (:func:`find_pallets`) holds this solid already: the same box, about the same pixels."""
+    return any(len(s) == 2 and _same_box(box, s[0]) and abs(count - s[1]) < 0.05 * s[1] for s in seen)
+
+
+def _match_solid(view: LevelView, mask: np.ndarray, key: SolidKey, model: PalletModel, settings: EstimatorSettings,
+                 seen: list, deadline: Deadline | None, views: FaceViews, planes: str, out: list[PocketPair]) -> bool:
+    """Match ``model``'s face on the solid ``key``'s planes of one kind (:func:`find_pallets`), the pairs found added
+    to ``out``; True where the frame's budget cut the search."""
+    for index, plane in views.planes_of(planes, view, mask, key, settings):
+        yaw_deg, off = plane[0], plane[1]
+        a0, b0, nx, ny = region(plane, model.pallet)
+        if not _fits(model, nx, ny):
+            continue
+        a1 = plane[3] + model.pallet.face_width_mm * 0.5
+        b1 = plane[5] + model.pallet.height_mm
+        if any(len(p) == 6 and same_plane(yaw_deg, off, p)
+               and a0 >= p[2] and a1 <= p[3] and b0 >= p[4] and b1 <= p[5] for p in seen):
+            continue
+        seen.append((yaw_deg, off, a0, a1, b0, b1))
+        if deadline is not None and deadline.expired(RESERVE_MS):
+            deadline.cut_short(STEP)
+            return True
+        img, a0_img, b0_img = views.window(view, key, index, plane, model)
+        # The last passes (a frame that found nothing else) score a face cut by the image's edge over its part in
+        # view; the "cut" pass matches again only the own and foot planes whose view the edge cuts.
+        outside = views.outside(key, index, model) if planes in ("cut", "wide") else None
+        # ... several types screen such a view on the coarsened view first, as every pass does (most of them the
+        # own pass left unmatched: their full scores are not there to look at), and a view whose best raw score
+        # cannot cross MIN_MATCH rescored needs no second match (a cut placement rises at most to its raw score
+        # over MIN_IN_VIEW: in_view_scores)
+        if planes == "cut" and (
+                outside is None
+                or (views.screens and not views.promising(key, index, model))
+                or float(views.scores(key, index, model).max()) < MIN_IN_VIEW * MIN_MATCH):
+            continue
+        # The planes turned beyond the yaw range are searched in frames that found nothing, mostly walls'
+        # and loads' sides: screened with one type too (the screen's margin: :data:`PRESCREEN_MATCH`).
+        if (views.screens or planes == "wide") and not views.promising(key, index, model):
+            continue
+        out += match_plane(view, math.radians(yaw_deg), off, a0_img, b0_img, nx, ny, model, z0=key[0], img=img,
+                           outside=outside, score=views.scores(key, index, model))
+    return False
 
 
 def match_plane(view: LevelView, yaw: float, off: float, a0: float, b0: float, nx: int, ny: int,
