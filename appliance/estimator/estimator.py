@@ -365,9 +365,10 @@ class Estimator:
                         boxes = views.face_boxes(sl.borders, ctx.view, sl.z0, m, self.settings)
                         if known:
                             boxes = [b for b in boxes if not types.explained(b, known)]
-                        # a frame whose last passes may search turned planes: a solid found turned beyond the fan in
-                        # the own pass has them searched at once (find_pallets' turned_seen)
-                        turned = searched["wide"][m.pallet.name] if wide and planes == "own" else None
+                        # a frame whose last passes may search turned planes and no face of the type yet: a solid found
+                        # turned beyond the fan in the own pass has them searched at once (find_pallets' turned_seen)
+                        turned = searched["wide"][m.pallet.name] \
+                            if wide and planes == "own" and all(pm is not m for pm, _ in pairs) else None
                         pairs += [(m, p) for p in front_view.find_pallets(
                             ctx.view, sl.mask, sl.z0, m, self.settings, boxes,
                             searched[planes][m.pallet.name], deadline, views, planes, turned)]

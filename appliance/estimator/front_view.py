@@ -732,12 +732,12 @@ def find_pallets(view: LevelView, mask: np.ndarray, z0: float, model: PalletMode
     (:func:`in_view_scores`).
 
     ``turned_seen`` (the own planes' search of a frame whose last passes may search turned planes: the ``"wide"``
-    pass's ``seen``): a solid whose own plane the refinement took beyond the yaw fan (:func:`turned_beyond`) is
-    turned further than the search is sized for, and its turned planes are matched right after its own, as the
-    ``"wide"`` pass would match them (which then skips them): that pass comes last, and a frame's budget ends
-    before it where the own planes of every slice are searched first (the real ToF recording's frames 40 and 55,
-    the pallet turned 33-38°: their solids' own planes refined to 31-35° 3-8 ms into the search, the wide pass
-    after 60-100 ms).
+    pass's ``seen``, given while the frame found no face of ``model``): a solid whose own plane the refinement took
+    beyond the yaw fan (:func:`turned_beyond`), in a search that matched no face yet, is turned further than the
+    search is sized for, and its turned planes are matched right after its own, as the ``"wide"`` pass would match
+    them (which then skips them): that pass comes last, and a frame's budget ends before it where the own planes of
+    every slice are searched first (the real ToF recording's frames 40 and 55, the pallet turned 33-38°: their
+    solids' own planes refined to 29-35° 3-8 ms into the search, the wide pass after 60-100 ms).
     """
     seen = [] if seen is None else seen
     views = FaceViews((model,)) if views is None else views
@@ -754,7 +754,8 @@ def find_pallets(view: LevelView, mask: np.ndarray, z0: float, model: PalletMode
             return out
         if _match_solid(view, mask, key, model, settings, seen, deadline, views, planes, out):
             return out
-        if turned_seen is not None and planes == "own" and not _seen_solid(turned_seen, box, count) \
+        if turned_seen is not None and planes == "own" and not out \
+                and not _seen_solid(turned_seen, box, count) \
                 and turned_beyond(views.face_planes(view, mask, key, settings), settings):
             turned_seen.append((box, count))
             if _match_solid(view, mask, key, model, settings, turned_seen, deadline, views, "wide", out):
