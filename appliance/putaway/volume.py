@@ -100,7 +100,8 @@ def seen(cloud: LevelCloud, box: YawBox) -> tuple[float, float, float, float]:
 
 def _front_layer(box: YawBox) -> np.ndarray:
     """Which of the box's samples (:func:`_grid`, in its order) lie in its front layer: their local depth within
-    ``FRONT_LAYER_MM`` of its near face (at least the first layer of samples, however thin the box)."""
+    ``FRONT_LAYER_MM`` of its near face, local z ``lo`` (the drop box's front, ahead of the beam; a PLC box's end
+    towards the vehicle), at least the first layer of samples however thin the box."""
     n = max(1, round((box.hi[2] - box.lo[2]) / SAMPLE_MM))
     z = box.lo[2] + (np.arange(n) + 0.5) * (box.hi[2] - box.lo[2]) / n
     layer = (z - box.lo[2] < FRONT_LAYER_MM) | (np.arange(n) == 0)
