@@ -348,6 +348,20 @@ def _table(results: list[dict[str, Any]], targets_line: str = TARGETS_LINE, grou
     return "\n".join(lines)
 
 
+def _speed_line(result: dict[str, Any]) -> str:
+    """How fast the machine was: the pick rows run with the default frame budget (CPU time), which ends the front
+    view's search sooner on a slower machine, so the rows whose frames need it move with the machine's speed."""
+    floor = next((r for r in result["results"] if r["scenario"] == "floor" and "latency_ms" in r["metrics"]), None)
+    speed = "" if floor is None else (
+        f" This run's speed: `floor` seed {floor['seed']}'s median frame latency "
+        f"{floor['metrics']['latency_ms']['p50']:.1f} ms.")
+    return ("The pick rows run with the default 33 ms frame budget (`[estimator] frame_budget_ms`, the estimating "
+            "thread's CPU time): on a slower or busier machine it ends the front view's search sooner, so the rows "
+            "whose frames need that search (racks, `dark`, `turned`, `mixed`, the catalogue) move with the "
+            "machine's speed from run to run; `palletd evaluate` with `frame_budget_ms = 0` measures the estimator "
+            "alone." + speed)
+
+
 def render(result: dict[str, Any]) -> str:
     """``docs/accuracy.md``: the table, where and how it was measured, how to rerun it."""
     mi, st = result["machine"], result["settings"]
@@ -373,6 +387,8 @@ def render(result: dict[str, Any]) -> str:
         "axis, top-edge height and yaw against the truth (vehicle frame), beams reported in scenes without a "
         "rack, and the drop volume's verdict by its true state (an object ≥ 50 mm in every dimension in it: "
         "occupied; nothing: empty); CPU ms is put-away's thread time a frame, rack and volume together.",
+        "",
+        _speed_line(result),
         "",
         table(result),
         "",
