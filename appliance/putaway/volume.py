@@ -69,13 +69,18 @@ class VolumeResult:
                 "front_occluded_fraction": round(self.front_occluded_fraction, 4)}
 
 
-def _grid(box: YawBox) -> np.ndarray:
-    """Level-frame sample points filling the box, SAMPLE_MM apart (cell centres)."""
+def _sample_axes(box: YawBox) -> list[np.ndarray]:
+    """The box's sample coordinates along each of its local axes, SAMPLE_MM apart (cell centres)."""
     axes = []
     for lo, hi in zip(box.lo, box.hi, strict=True):
         n = max(1, round((hi - lo) / SAMPLE_MM))
         axes.append(lo + (np.arange(n) + 0.5) * (hi - lo) / n)
-    g = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+    return axes
+
+
+def _grid(box: YawBox) -> np.ndarray:
+    """Level-frame sample points filling the box (:func:`_sample_axes`, x slowest, local z fastest)."""
+    g = np.stack(np.meshgrid(*_sample_axes(box), indexing="ij"), axis=-1).reshape(-1, 3)
     return g @ box.rotation().T + np.asarray(box.origin)
 
 
@@ -102,11 +107,9 @@ def _front_layer(box: YawBox) -> np.ndarray:
     """Which of the box's samples (:func:`_grid`, in its order) lie in its front layer: their local depth within
     ``FRONT_LAYER_MM`` of its near face, local z ``lo`` (the drop box's front, ahead of the beam; a PLC box's end
     towards the vehicle), at least the first layer of samples however thin the box."""
-    n = max(1, round((box.hi[2] - box.lo[2]) / SAMPLE_MM))
-    z = box.lo[2] + (np.arange(n) + 0.5) * (box.hi[2] - box.lo[2]) / n
-    layer = (z - box.lo[2] < FRONT_LAYER_MM) | (np.arange(n) == 0)
-    counts = [max(1, round((hi - lo) / SAMPLE_MM)) for lo, hi in zip(box.lo[:2], box.hi[:2], strict=True)]
-    return np.broadcast_to(layer, (*counts, n)).reshape(-1)
+    x, y, z = _sample_axes(box)
+    layer = (z - box.lo[2] < FRONT_LAYER_MM) | (np.arange(z.size) == 0)
+    return np.broadcast_to(layer, (x.size, y.size, z.size)).reshape(-1)
 
 
 def rim_pixels(depth: np.ndarray) -> np.ndarray:
